@@ -1,0 +1,781 @@
+//! Flight and service configuration: the serde types of `configs/*.toml`.
+//!
+//! A file is read into a *raw* form that mirrors the TOML one to one ([`RawConfig`], unknown keys
+//! are errors so typos do not pass silently), then turned into a *validated* [`Config`] in which
+//! every vehicle has its physical parameters, its leader index, its endpoint and its start point
+//! resolved. Every error names the file and the field (and the vehicle where there is one).
+//!
+//! All positions in a config are **ENU metres** in the swarm's common local frame (x east, y north,
+//! z up), the frame of the controller and of the paper. The SITL converts spawn points to NED
+//! itself through `model::frames`' conventions.
+//!
+//! The `[sitl]` table belongs to the `swarm-sitl` crate: it is carried here as a raw TOML value and
+//! parsed (and validated) there, so one file serves both programs.
+
+use std::collections::HashMap;
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+
+use rand::{Rng, SeedableRng};
+use serde::{Deserialize, Serialize};
+
+/// What can go wrong when loading a config. Every variant names the file.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("{file}: cannot read: {source}")]
+    Io {
+        file: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{file}: {source}")]
+    Parse {
+        file: PathBuf,
+        source: Box<toml::de::Error>,
+    },
+    #[error("{file}: field `{field}`: {message}")]
+    Invalid {
+        file: PathBuf,
+        field: String,
+        message: String,
+    },
+}
+
+// ------------------------------------------------------------------------------------------------
+// Raw form (what the TOML says)
+// ------------------------------------------------------------------------------------------------
+
+/// The file as written. See `configs/` for annotated examples.
+#[derive(Debug, Clone, Default, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawConfig {
+    /// Scenario name (default: the file stem).
+    pub name: Option<String>,
+    #[serde(default)]
+    pub sim: RawSim,
+    /// Physical defaults for every vehicle (each `[[vehicle]]` may override).
+    #[serde(default)]
+    pub model: RawModel,
+    #[serde(default)]
+    pub control: RawControl,
+    /// Safe-mode collision settings (issue "safety beyond the paper"); absent = paper cuboids.
+    pub collision: Option<toml::Value>,
+    /// Flight-envelope rows (safe mode); absent = none.
+    pub envelope: Option<toml::Value>,
+    /// Generated swarm: `count` vehicles assigned to one leader, random start positions.
+    pub swarm: Option<RawSwarm>,
+    #[serde(default, rename = "leader")]
+    pub leaders: Vec<RawLeader>,
+    #[serde(default, rename = "vehicle")]
+    pub vehicles: Vec<RawVehicle>,
+    /// Service settings (`swarmctl run`).
+    pub safety: Option<toml::Value>,
+    pub mission: Option<toml::Value>,
+    pub gcs: Option<toml::Value>,
+    pub link: Option<toml::Value>,
+    /// Plant options of swarm-sitl, parsed by that crate.
+    pub sitl: Option<toml::Value>,
+}
+
+#[derive(Debug, Clone, Default, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawSim {
+    /// Integration and control step of `swarmctl sim` (s). Default 0.005.
+    pub dt: Option<f64>,
+    /// Simulated duration (s). Default 20.
+    pub t_end: Option<f64>,
+}
+
+#[derive(Debug, Clone, Default, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawModel {
+    /// kg. Default 5 (the paper).
+    pub mass: Option<f64>,
+    /// [Ix, Iy, Iz] kg·m². Default [0.5, 0.5, 1].
+    pub inertia: Option<[f64; 3]>,
+    /// m/s². Default 9.8 (the paper).
+    pub g: Option<f64>,
+    /// Thrust at normalized thrust 1 (N). Default 2 m g.
+    pub max_thrust_n: Option<f64>,
+    /// Lowest thrust the law may command (keeps B invertible), N. Default 0.02 max_thrust_n.
+    pub min_thrust_n: Option<f64>,
+}
+
+/// Baumgarte gains: either the coefficients or two (ω, ζ) pairs (eq. 8-10).
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawGains {
+    /// (β0, β1, β2, β3).
+    pub beta: Option<[f64; 4]>,
+    /// (ω1, ω2) rad/s.
+    pub omega: Option<[f64; 2]>,
+    /// (ζ1, ζ2).
+    pub zeta: Option<[f64; 2]>,
+}
+
+#[derive(Debug, Clone, Default, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawControl {
+    /// Control rate of the service (Hz). Default 200.
+    pub rate_hz: Option<f64>,
+    /// Regularization α of eq. 12. Default mass / 10⁴.
+    pub alpha: Option<f64>,
+    /// Tracking gains β^t (eq. 26).
+    pub tracking: Option<RawGains>,
+    /// Collision gains β^c (eq. 26).
+    pub collision: Option<RawGains>,
+    /// Cuboid edge lengths r (eq. 23), m. Default [2, 2, 2].
+    pub r: Option<[f64; 3]>,
+    /// Optional yaw-rate damping row `ṙ = -k r` (1/s); absent = yaw free as in the paper.
+    pub yaw_damping: Option<f64>,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawSwarm {
+    pub count: usize,
+    /// Leader every generated vehicle tracks (default: the first).
+    pub leader: Option<String>,
+    pub random_cube: RandomCube,
+    /// First MAVLink system id (default 1).
+    pub sysid_start: Option<u8>,
+}
+
+/// Start positions uniform in an axis-aligned cube centred at `center` (default origin).
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RandomCube {
+    pub edge: f64,
+    pub seed: u64,
+    pub center: Option<[f64; 3]>,
+}
+
+/// A virtual leader (eq. 22).
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawLeader {
+    pub name: String,
+    pub trajectory: Trajectory,
+    /// Time shift of the trajectory (s): it is evaluated at `t - start_s`.
+    pub start_s: Option<f64>,
+}
+
+/// Leader trajectories; each gives position and four continuous derivatives.
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Trajectory {
+    /// A fixed point.
+    Stationary { position: [f64; 3] },
+    /// The paper's conical spiral (§IV-1) from `start` to `end` in `duration` s, `turns` turns.
+    Spiral {
+        #[serde(default)]
+        start: [f64; 3],
+        end: [f64; 3],
+        #[serde(default = "default_turns")]
+        turns: f64,
+        #[serde(default = "default_spiral_duration")]
+        duration: f64,
+    },
+    /// Waypoints joined by rest-to-rest segments with 4 continuous derivatives.
+    Waypoints {
+        points: Vec<[f64; 3]>,
+        /// Speed limit (m/s) used to time each segment.
+        #[serde(default = "default_speed")]
+        speed: f64,
+        /// Acceleration limit (m/s²) used to time each segment.
+        #[serde(default = "default_accel")]
+        accel: f64,
+        /// Hold time at each waypoint (s).
+        #[serde(default)]
+        hold: f64,
+    },
+    /// Keep the vehicle's take-off point (service only; resolved at run time).
+    Hold,
+}
+
+fn default_turns() -> f64 {
+    1.5
+}
+fn default_spiral_duration() -> f64 {
+    12.0
+}
+fn default_speed() -> f64 {
+    2.0
+}
+fn default_accel() -> f64 {
+    2.0
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawVehicle {
+    pub name: Option<String>,
+    /// MAVLink system id (default: 1 + index).
+    pub sysid: Option<u8>,
+    /// Start point of the flight (ENU, m).
+    pub position: [f64; 3],
+    /// Where the vehicle stands before take-off (ENU, m); default: `position` with z = 0.
+    pub spawn: Option<[f64; 3]>,
+    /// Name of the leader it tracks (default: the first leader).
+    pub leader: Option<String>,
+    /// rust-mavlink address: `udpout:HOST:PORT` (we send to the vehicle) or `udpin:HOST:PORT`.
+    pub endpoint: Option<String>,
+    /// Address the SITL binds for this vehicle (default: the `udpout` endpoint's address).
+    pub bind: Option<String>,
+    pub mass: Option<f64>,
+    pub inertia: Option<[f64; 3]>,
+    pub max_thrust_n: Option<f64>,
+}
+
+// ------------------------------------------------------------------------------------------------
+// Validated form
+// ------------------------------------------------------------------------------------------------
+
+/// Physical parameters of one vehicle (SI).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Physical {
+    pub mass: f64,
+    /// [Ix, Iy, Iz].
+    pub inertia: [f64; 3],
+    pub g: f64,
+    pub max_thrust_n: f64,
+    pub min_thrust_n: f64,
+}
+
+/// Baumgarte gains as coefficients (β0, β1, β2, β3); pairs were converted by `ggplc::baumgarte`.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Gains {
+    Beta([f64; 4]),
+    Pairs { omega: [f64; 2], zeta: [f64; 2] },
+}
+
+/// A MAVLink UDP endpoint in rust-mavlink's address form.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub enum Endpoint {
+    /// We send to this address (the vehicle listens there).
+    UdpOut(SocketAddr),
+    /// We listen on this address (the vehicle sends to it).
+    UdpIn(SocketAddr),
+}
+
+impl Endpoint {
+    pub fn parse(s: &str) -> Result<Self, String> {
+        let (kind, addr) = s.split_once(':').ok_or_else(|| {
+            format!("`{s}` is not of the form udpout:HOST:PORT or udpin:HOST:PORT")
+        })?;
+        let addr: SocketAddr = addr
+            .parse()
+            .map_err(|e| format!("`{addr}` is not a HOST:PORT socket address ({e})"))?;
+        match kind {
+            "udpout" => Ok(Endpoint::UdpOut(addr)),
+            "udpin" => Ok(Endpoint::UdpIn(addr)),
+            other => Err(format!("unknown transport `{other}` (use udpout or udpin)")),
+        }
+    }
+    pub fn addr(&self) -> SocketAddr {
+        match self {
+            Endpoint::UdpOut(a) | Endpoint::UdpIn(a) => *a,
+        }
+    }
+}
+
+impl std::fmt::Display for Endpoint {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Endpoint::UdpOut(a) => write!(f, "udpout:{a}"),
+            Endpoint::UdpIn(a) => write!(f, "udpin:{a}"),
+        }
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct LeaderConfig {
+    pub name: String,
+    pub trajectory: Trajectory,
+    pub start_s: f64,
+}
+
+#[derive(Debug, Clone)]
+pub struct VehicleConfig {
+    /// Position in the config's vehicle list (0-based); the column block of this drone.
+    pub index: usize,
+    pub name: String,
+    pub sysid: u8,
+    /// Start point of the flight (ENU).
+    pub position: [f64; 3],
+    /// Ground spawn point (ENU).
+    pub spawn: [f64; 3],
+    /// Index into [`Config::leaders`].
+    pub leader: usize,
+    pub endpoint: Option<Endpoint>,
+    /// Address the SITL binds for this vehicle.
+    pub bind: Option<SocketAddr>,
+    pub physical: Physical,
+}
+
+#[derive(Debug, Clone)]
+pub struct ControlConfig {
+    pub rate_hz: f64,
+    /// α of eq. 12.
+    pub alpha: f64,
+    pub tracking: Gains,
+    pub collision: Gains,
+    pub r: [f64; 3],
+    pub yaw_damping: Option<f64>,
+}
+
+/// A validated configuration.
+#[derive(Debug, Clone)]
+pub struct Config {
+    pub file: PathBuf,
+    pub name: String,
+    pub dt: f64,
+    pub t_end: f64,
+    pub control: ControlConfig,
+    pub leaders: Vec<LeaderConfig>,
+    pub vehicles: Vec<VehicleConfig>,
+    /// The raw file, for the sections other modules validate themselves
+    /// (`collision`, `envelope`, `safety`, `mission`, `gcs`, `link`, `sitl`).
+    pub raw: RawConfig,
+}
+
+/// Read and validate a config file.
+pub fn load(path: impl AsRef<Path>) -> Result<Config, ConfigError> {
+    let file = path.as_ref().to_path_buf();
+    let text = std::fs::read_to_string(&file).map_err(|source| ConfigError::Io {
+        file: file.clone(),
+        source,
+    })?;
+    from_str(&text, &file)
+}
+
+/// Parse and validate config text; `file` is used in messages and for the default name.
+pub fn from_str(text: &str, file: &Path) -> Result<Config, ConfigError> {
+    let raw: RawConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
+        file: file.to_path_buf(),
+        source: Box::new(e),
+    })?;
+    validate(raw, file)
+}
+
+struct Ctx<'a> {
+    file: &'a Path,
+}
+
+impl Ctx<'_> {
+    fn err(&self, field: impl Into<String>, message: impl Into<String>) -> ConfigError {
+        ConfigError::Invalid {
+            file: self.file.to_path_buf(),
+            field: field.into(),
+            message: message.into(),
+        }
+    }
+    fn positive(&self, field: &str, v: f64) -> Result<f64, ConfigError> {
+        if v.is_finite() && v > 0.0 {
+            Ok(v)
+        } else {
+            Err(self.err(field, format!("must be a finite number > 0, got {v}")))
+        }
+    }
+    fn finite3(&self, field: &str, v: [f64; 3]) -> Result<[f64; 3], ConfigError> {
+        if v.iter().all(|x| x.is_finite()) {
+            Ok(v)
+        } else {
+            Err(self.err(field, format!("must be finite, got {v:?}")))
+        }
+    }
+    fn gains(
+        &self,
+        field: &str,
+        g: &Option<RawGains>,
+        default: [f64; 4],
+    ) -> Result<Gains, ConfigError> {
+        let Some(g) = g else {
+            return Ok(Gains::Beta(default));
+        };
+        match (g.beta, g.omega, g.zeta) {
+            (Some(b), None, None) => {
+                for (k, v) in b.iter().enumerate() {
+                    self.positive(&format!("{field}.beta[{k}]"), *v)?;
+                }
+                Ok(Gains::Beta(b))
+            }
+            (None, Some(w), Some(z)) => {
+                for k in 0..2 {
+                    self.positive(&format!("{field}.omega[{k}]"), w[k])?;
+                    self.positive(&format!("{field}.zeta[{k}]"), z[k])?;
+                }
+                Ok(Gains::Pairs { omega: w, zeta: z })
+            }
+            _ => Err(self.err(
+                field,
+                "give either `beta = [b0, b1, b2, b3]` or both `omega = [w1, w2]` and `zeta = [z1, z2]`",
+            )),
+        }
+    }
+}
+
+fn validate(raw: RawConfig, file: &Path) -> Result<Config, ConfigError> {
+    let cx = Ctx { file };
+    let name = raw.name.clone().unwrap_or_else(|| {
+        file.file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "scenario".into())
+    });
+    let dt = cx.positive("sim.dt", raw.sim.dt.unwrap_or(0.005))?;
+    let t_end = cx.positive("sim.t_end", raw.sim.t_end.unwrap_or(20.0))?;
+    if dt > t_end {
+        return Err(cx.err(
+            "sim.dt",
+            format!("dt = {dt} s is longer than t_end = {t_end} s"),
+        ));
+    }
+
+    // Physical defaults.
+    let mass = cx.positive("model.mass", raw.model.mass.unwrap_or(5.0))?;
+    let inertia = raw.model.inertia.unwrap_or([0.5, 0.5, 1.0]);
+    for (k, v) in inertia.iter().enumerate() {
+        cx.positive(&format!("model.inertia[{k}]"), *v)?;
+    }
+    let g = cx.positive("model.g", raw.model.g.unwrap_or(9.8))?;
+    let physical_default =
+        |m: f64, i: [f64; 3], max: Option<f64>, field: &str| -> Result<Physical, ConfigError> {
+            let max_thrust_n = cx.positive(
+                &format!("{field}max_thrust_n"),
+                max.or(raw.model.max_thrust_n).unwrap_or(2.0 * m * g),
+            )?;
+            let min_thrust_n = raw.model.min_thrust_n.unwrap_or(0.02 * max_thrust_n);
+            if !(min_thrust_n > 0.0 && min_thrust_n < max_thrust_n) {
+                return Err(cx.err(
+                    "model.min_thrust_n",
+                    format!("must lie in (0, max_thrust_n = {max_thrust_n}), got {min_thrust_n}"),
+                ));
+            }
+            if max_thrust_n <= m * g {
+                return Err(cx.err(
+                    format!("{field}max_thrust_n"),
+                    format!("{max_thrust_n} N cannot lift {m} kg (m g = {:.2} N)", m * g),
+                ));
+            }
+            Ok(Physical {
+                mass: m,
+                inertia: i,
+                g,
+                max_thrust_n,
+                min_thrust_n,
+            })
+        };
+
+    // Control.
+    let c = &raw.control;
+    let control = ControlConfig {
+        rate_hz: cx.positive("control.rate_hz", c.rate_hz.unwrap_or(200.0))?,
+        alpha: cx.positive("control.alpha", c.alpha.unwrap_or(mass / 1e4))?,
+        tracking: cx.gains(
+            "control.tracking",
+            &c.tracking,
+            [97.409, 125.02, 59.851, 12.667],
+        )?,
+        collision: cx.gains(
+            "control.collision",
+            &c.collision,
+            [1558.5, 982.3, 233.73, 24.882],
+        )?,
+        r: {
+            let r = c.r.unwrap_or([2.0, 2.0, 2.0]);
+            for (k, v) in r.iter().enumerate() {
+                cx.positive(&format!("control.r[{k}]"), *v)?;
+            }
+            r
+        },
+        yaw_damping: match c.yaw_damping {
+            Some(k) => Some(cx.positive("control.yaw_damping", k)?),
+            None => None,
+        },
+    };
+
+    // Leaders.
+    if raw.leaders.is_empty() {
+        return Err(cx.err("leader", "at least one [[leader]] is required"));
+    }
+    let mut leader_index = HashMap::new();
+    let mut leaders = Vec::with_capacity(raw.leaders.len());
+    for (k, l) in raw.leaders.iter().enumerate() {
+        let field = format!("leader[{k}] ({})", l.name);
+        if leader_index.insert(l.name.clone(), k).is_some() {
+            return Err(cx.err(field, "duplicate leader name"));
+        }
+        validate_trajectory(&cx, &field, &l.trajectory)?;
+        let start_s = l.start_s.unwrap_or(0.0);
+        if !start_s.is_finite() {
+            return Err(cx.err(format!("{field}.start_s"), "must be finite"));
+        }
+        leaders.push(LeaderConfig {
+            name: l.name.clone(),
+            trajectory: l.trajectory.clone(),
+            start_s,
+        });
+    }
+    let find_leader = |name: &Option<String>, field: &str| -> Result<usize, ConfigError> {
+        match name {
+            None => Ok(0),
+            Some(n) => leader_index.get(n).copied().ok_or_else(|| {
+                cx.err(
+                    field,
+                    format!(
+                        "no [[leader]] named `{n}` (known: {:?})",
+                        raw.leaders.iter().map(|l| &l.name).collect::<Vec<_>>()
+                    ),
+                )
+            }),
+        }
+    };
+
+    // Vehicles: listed, or generated by [swarm].
+    let mut raw_vehicles = raw.vehicles.clone();
+    if let Some(s) = &raw.swarm {
+        if !raw_vehicles.is_empty() {
+            return Err(cx.err(
+                "swarm",
+                "give either [swarm] or [[vehicle]] entries, not both",
+            ));
+        }
+        if s.count == 0 {
+            return Err(cx.err("swarm.count", "must be at least 1"));
+        }
+        let edge = cx.positive("swarm.random_cube.edge", s.random_cube.edge)?;
+        let center = cx.finite3(
+            "swarm.random_cube.center",
+            s.random_cube.center.unwrap_or([0.0; 3]),
+        )?;
+        let first = s.sysid_start.unwrap_or(1) as usize;
+        if first + s.count - 1 > 255 {
+            return Err(cx.err(
+                "swarm.count",
+                format!("{} vehicles from sysid {first} exceed sysid 255", s.count),
+            ));
+        }
+        for (k, p) in random_cube(s.count, edge, s.random_cube.seed)
+            .into_iter()
+            .enumerate()
+        {
+            raw_vehicles.push(RawVehicle {
+                name: None,
+                sysid: Some((first + k) as u8),
+                position: [p[0] + center[0], p[1] + center[1], p[2] + center[2]],
+                spawn: None,
+                leader: s.leader.clone(),
+                endpoint: None,
+                bind: None,
+                mass: None,
+                inertia: None,
+                max_thrust_n: None,
+            });
+        }
+    }
+    if raw_vehicles.is_empty() {
+        return Err(cx.err(
+            "vehicle",
+            "at least one [[vehicle]] (or a [swarm] table) is required",
+        ));
+    }
+    let mut sysids = HashMap::new();
+    let mut vehicles = Vec::with_capacity(raw_vehicles.len());
+    for (k, v) in raw_vehicles.iter().enumerate() {
+        let name = v.name.clone().unwrap_or_else(|| format!("drone{}", k + 1));
+        let field = format!("vehicle[{k}] ({name})");
+        let sysid = match v.sysid {
+            Some(0) => {
+                return Err(cx.err(
+                    format!("{field}.sysid"),
+                    "0 is the broadcast id; use 1..=255",
+                ))
+            }
+            Some(s) => s,
+            None => u8::try_from(k + 1).map_err(|_| {
+                cx.err(
+                    format!("{field}.sysid"),
+                    "more than 255 vehicles need explicit sysids",
+                )
+            })?,
+        };
+        if let Some(other) = sysids.insert(sysid, name.clone()) {
+            return Err(cx.err(
+                format!("{field}.sysid"),
+                format!("sysid {sysid} is already used by `{other}`"),
+            ));
+        }
+        let position = cx.finite3(&format!("{field}.position"), v.position)?;
+        let spawn = cx.finite3(
+            &format!("{field}.spawn"),
+            v.spawn.unwrap_or([position[0], position[1], 0.0]),
+        )?;
+        let leader = find_leader(&v.leader, &format!("{field}.leader"))?;
+        let endpoint = match &v.endpoint {
+            Some(s) => {
+                Some(Endpoint::parse(s).map_err(|m| cx.err(format!("{field}.endpoint"), m))?)
+            }
+            None => None,
+        };
+        let bind = match (&v.bind, endpoint) {
+            (Some(s), _) => Some(
+                s.parse()
+                    .map_err(|e| cx.err(format!("{field}.bind"), format!("`{s}`: {e}")))?,
+            ),
+            (None, Some(Endpoint::UdpOut(a))) => Some(a),
+            _ => None,
+        };
+        let m = cx.positive(&format!("{field}.mass"), v.mass.unwrap_or(mass))?;
+        let i = v.inertia.unwrap_or(inertia);
+        for (kk, x) in i.iter().enumerate() {
+            cx.positive(&format!("{field}.inertia[{kk}]"), *x)?;
+        }
+        let physical = physical_default(m, i, v.max_thrust_n, &format!("{field}."))?;
+        vehicles.push(VehicleConfig {
+            index: k,
+            name,
+            sysid,
+            position,
+            spawn,
+            leader,
+            endpoint,
+            bind,
+            physical,
+        });
+    }
+
+    Ok(Config {
+        file: file.to_path_buf(),
+        name,
+        dt,
+        t_end,
+        control,
+        leaders,
+        vehicles,
+        raw,
+    })
+}
+
+fn validate_trajectory(cx: &Ctx, field: &str, t: &Trajectory) -> Result<(), ConfigError> {
+    match t {
+        Trajectory::Stationary { position } => {
+            cx.finite3(&format!("{field}.trajectory.position"), *position)?;
+        }
+        Trajectory::Spiral {
+            start,
+            end,
+            turns,
+            duration,
+        } => {
+            cx.finite3(&format!("{field}.trajectory.start"), *start)?;
+            cx.finite3(&format!("{field}.trajectory.end"), *end)?;
+            if !turns.is_finite() {
+                return Err(cx.err(format!("{field}.trajectory.turns"), "must be finite"));
+            }
+            cx.positive(&format!("{field}.trajectory.duration"), *duration)?;
+        }
+        Trajectory::Waypoints {
+            points,
+            speed,
+            accel,
+            hold,
+        } => {
+            if points.is_empty() {
+                return Err(cx.err(
+                    format!("{field}.trajectory.points"),
+                    "needs at least one point",
+                ));
+            }
+            for (k, p) in points.iter().enumerate() {
+                cx.finite3(&format!("{field}.trajectory.points[{k}]"), *p)?;
+            }
+            cx.positive(&format!("{field}.trajectory.speed"), *speed)?;
+            cx.positive(&format!("{field}.trajectory.accel"), *accel)?;
+            if !(hold.is_finite() && *hold >= 0.0) {
+                return Err(cx.err(format!("{field}.trajectory.hold"), "must be >= 0"));
+            }
+        }
+        Trajectory::Hold => {}
+    }
+    Ok(())
+}
+
+/// `n` points uniform in a cube of edge `edge` centred at the origin, from a seeded ChaCha8 stream.
+pub fn random_cube(n: usize, edge: f64, seed: u64) -> Vec<[f64; 3]> {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    (0..n)
+        .map(|_| {
+            let mut p = [0.0; 3];
+            for x in &mut p {
+                *x = (rng.gen::<f64>() - 0.5) * edge;
+            }
+            p
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(text: &str) -> Result<Config, ConfigError> {
+        from_str(text, Path::new("test.toml"))
+    }
+
+    const MINIMAL: &str = r#"
+        [[leader]]
+        name = "l"
+        trajectory = { kind = "stationary", position = [0, 0, 1] }
+        [[vehicle]]
+        position = [1, 2, 3]
+        endpoint = "udpout:127.0.0.1:14541"
+    "#;
+
+    #[test]
+    fn minimal_config_gets_documented_defaults() {
+        let c = parse(MINIMAL).unwrap();
+        assert_eq!(c.name, "test");
+        assert_eq!(c.dt, 0.005);
+        assert_eq!(c.vehicles[0].sysid, 1);
+        assert_eq!(c.vehicles[0].spawn, [1.0, 2.0, 0.0]);
+        assert_eq!(c.vehicles[0].bind, Some("127.0.0.1:14541".parse().unwrap()));
+        assert!((c.control.alpha - 5e-4).abs() < 1e-15);
+        assert!((c.vehicles[0].physical.max_thrust_n - 98.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn errors_name_file_and_field() {
+        let bad = MINIMAL.replace("udpout:127.0.0.1:14541", "tcp:1.2.3.4:5");
+        let e = parse(&bad).unwrap_err().to_string();
+        assert!(
+            e.contains("test.toml") && e.contains("vehicle[0] (drone1).endpoint"),
+            "{e}"
+        );
+        let bad = MINIMAL.replace(
+            "position = [1, 2, 3]",
+            "position = [1, 2, 3]\nleader = \"nope\"",
+        );
+        let e = parse(&bad).unwrap_err().to_string();
+        assert!(e.contains("leader") && e.contains("nope"), "{e}");
+        let bad = format!("{MINIMAL}\n[control]\nalpah = 1\n");
+        let e = parse(&bad).unwrap_err().to_string();
+        assert!(e.contains("alpah"), "{e}");
+        let bad = format!("{MINIMAL}\n[model]\nmass = -1\n");
+        let e = parse(&bad).unwrap_err().to_string();
+        assert!(e.contains("model.mass"), "{e}");
+    }
+
+    #[test]
+    fn duplicate_sysid_is_rejected() {
+        let text = format!("{MINIMAL}\n[[vehicle]]\nsysid = 1\nposition = [0,0,0]\n");
+        let e = parse(&text).unwrap_err().to_string();
+        assert!(e.contains("sysid 1 is already used"), "{e}");
+    }
+
+    #[test]
+    fn random_cube_is_seeded_and_inside() {
+        let a = random_cube(50, 7.0, 3);
+        assert_eq!(a, random_cube(50, 7.0, 3));
+        assert_ne!(a, random_cube(50, 7.0, 4));
+        assert!(a.iter().flatten().all(|x| x.abs() <= 3.5));
+    }
+}
