@@ -1,1 +1,264 @@
-//! (in progress)
+//! The swarm's constraints and their assembly into eq. 12 (§III-B to III-E).
+//!
+//! Column layout: drone `i` owns the four columns `4i..4i+3` of `ẋ = (p⃜_x, p⃜_y, p⃜_z, ṙ)`.
+//! Each tick [`SwarmLaw::step`]:
+//! 1. builds the three **tracking** rows of every drone (eq. 22, stabilized with β^t, eq. 26);
+//! 2. decides the **collision active set** ([`active_set`]) among candidate pairs from a spatial
+//!    hash ([`neighbors`]) and builds three rows per active pair (eq. 23-26, β^c), plus rows against
+//!    fixed obstacles (lost vehicles) that touch only the live drone's columns;
+//! 3. solves the regularized KKT system (eq. 12) with [`crate::ggplc::KktSolver`];
+//! 4. returns `u = −B⁻¹Aᵀλ` per drone (closed-form `B⁻¹`, [`crate::model::quadrotor`]).
+//!
+//! The active set is recomputed from scratch every tick; nothing assumes it is fixed.
+
+pub mod active_set;
+pub mod neighbors;
+
+use nalgebra::Vector3;
+
+use crate::config::ControlConfig;
+use crate::ggplc::{Baumgarte, KktSolver, Row};
+use crate::leader::LeaderState;
+use crate::model::quadrotor::{f_nc, input_from_control_force};
+use crate::model::{Input, Kinematics, Params};
+
+/// Settings of the law (see `[control]` in the config for defaults).
+#[derive(Debug, Clone)]
+pub struct LawSettings {
+    /// α of eq. 12 for every row.
+    pub alpha: f64,
+    /// β^t of eq. 26.
+    pub tracking: Baumgarte,
+    /// β^c of eq. 26.
+    pub collision: Baumgarte,
+    /// Cuboid edge lengths `r` of eq. 23.
+    pub r: Vector3<f64>,
+    /// Optional first-order yaw-rate row `ṙ = −k r` (the paper leaves yaw free).
+    pub yaw_damping: Option<f64>,
+}
+
+impl LawSettings {
+    pub fn from_config(c: &ControlConfig) -> Self {
+        LawSettings {
+            alpha: c.alpha,
+            tracking: Baumgarte::from_gains(&c.tracking),
+            collision: Baumgarte::from_gains(&c.collision),
+            r: Vector3::from(c.r),
+            yaw_damping: c.yaw_damping,
+        }
+    }
+}
+
+/// A point the swarm must keep clear of (a lost vehicle's propagated position).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Obstacle {
+    pub p: Vector3<f64>,
+    pub v: Vector3<f64>,
+}
+
+/// Counts of one tick.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StepStats {
+    pub tracking_rows: usize,
+    pub collision_rows: usize,
+    pub obstacle_rows: usize,
+    pub active_pairs: usize,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum LawError {
+    #[error("input sizes disagree: {drones} drones, {params} parameter sets, {targets} targets")]
+    Sizes {
+        drones: usize,
+        params: usize,
+        targets: usize,
+    },
+    #[error("drone {0}: thrust {1} N is not positive; B is singular")]
+    ZeroThrust(usize, f64),
+    #[error("the KKT solve failed: {0:?}")]
+    Kkt(crate::ggplc::KktError),
+}
+
+/// The GGPLC swarm controller with all its reusable buffers.
+#[derive(Default)]
+pub struct SwarmLaw {
+    pub settings: Option<LawSettings>,
+    positions: Vec<Vector3<f64>>,
+    grid: neighbors::Grid,
+    candidates: Vec<(u32, u32)>,
+    pairs: Vec<(u32, u32)>,
+    rows: Vec<Row>,
+    m_diag: Vec<f64>,
+    f_nc: Vec<f64>,
+    xdot: Vec<f64>,
+    lambda: Vec<f64>,
+    fc: Vec<f64>,
+    inputs: Vec<Input>,
+    solver: KktSolver,
+    stats: StepStats,
+}
+
+impl SwarmLaw {
+    pub fn new(settings: LawSettings) -> Self {
+        SwarmLaw {
+            settings: Some(settings),
+            ..Default::default()
+        }
+    }
+
+    fn settings(&self) -> &LawSettings {
+        // Invariant: `new` is the only public constructor that yields a usable law.
+        self.settings
+            .as_ref()
+            .expect("SwarmLaw::new sets the settings")
+    }
+
+    /// One control tick: the command `u_i = (f̈_t, τ_B)` of every drone.
+    ///
+    /// `targets[i]` is the state of the leader drone `i` tracks (eq. 22).
+    pub fn step(
+        &mut self,
+        drones: &[Kinematics],
+        params: &[Params],
+        targets: &[LeaderState],
+        obstacles: &[Obstacle],
+    ) -> Result<&[Input], LawError> {
+        let n = drones.len();
+        if params.len() != n || targets.len() != n {
+            return Err(LawError::Sizes {
+                drones: n,
+                params: params.len(),
+                targets: targets.len(),
+            });
+        }
+        if let Some((i, d)) = drones.iter().enumerate().find(|(_, d)| !(d.ft > 0.0)) {
+            return Err(LawError::ZeroThrust(i, d.ft));
+        }
+        let s = self.settings().clone();
+        self.rows.clear();
+        self.m_diag.clear();
+        self.f_nc.clear();
+        // M and f_nc of eq. 20/21.
+        for (k, par) in drones.iter().zip(params) {
+            let (f_ut, yaw) = f_nc(k, par);
+            self.m_diag
+                .extend_from_slice(&[par.mass, par.mass, par.mass, par.inertia.z]);
+            self.f_nc.extend_from_slice(&[f_ut.x, f_ut.y, f_ut.z, yaw]);
+        }
+        // Tracking rows (eq. 22, 26): g = p_i − p̄, g⁽⁴⁾ = s_i − p̄⁽⁴⁾.
+        for (i, (k, l)) in drones.iter().zip(targets).enumerate() {
+            let e = [k.p - l.p[0], k.v - l.p[1], k.a - l.p[2], k.j - l.p[3]];
+            for a in 0..3 {
+                let b_hat = l.p[4][a]
+                    + s.tracking
+                        .stabilized([e[0][a], e[1][a], e[2][a], e[3][a]], 0.0);
+                self.rows
+                    .push(Row::new(&[(4 * i + a, 1.0)], b_hat, s.alpha));
+            }
+            if let Some(kr) = s.yaw_damping {
+                self.rows
+                    .push(Row::new(&[(4 * i + 3, 1.0)], -kr * k.w.z, s.alpha));
+            }
+        }
+        let tracking_rows = self.rows.len();
+        // Collision active set (eq. 23-26).
+        self.positions.clear();
+        self.positions.extend(drones.iter().map(|d| d.p));
+        self.grid
+            .pairs_within(&self.positions, s.r, &mut self.candidates);
+        self.pairs.clear();
+        for &(i, j) in &self.candidates {
+            let (di, dj) = (&drones[i as usize], &drones[j as usize]);
+            let dp = di.p - dj.p;
+            if !active_set::cuboid_active(&dp, &s.r) {
+                continue;
+            }
+            self.pairs.push((i, j));
+            let (dv, da, dj3) = (di.v - dj.v, di.a - dj.a, di.j - dj.j);
+            for a in 0..3 {
+                let c = active_set::branch_target(dp[a], s.r[a]);
+                let b_hat = s.collision.stabilized([dp[a], dv[a], da[a], dj3[a]], c);
+                self.rows.push(Row::new(
+                    &[(4 * i as usize + a, 1.0), (4 * j as usize + a, -1.0)],
+                    b_hat,
+                    s.alpha,
+                ));
+            }
+        }
+        let collision_rows = self.rows.len() - tracking_rows;
+        // Obstacles: the same rows with only the live drone's column (obstacle snap and jerk
+        // taken as zero, acceleration as zero: it is propagated at constant velocity).
+        for o in obstacles {
+            for (i, k) in drones.iter().enumerate() {
+                let dp = k.p - o.p;
+                if !active_set::cuboid_active(&dp, &s.r) {
+                    continue;
+                }
+                let dv = k.v - o.v;
+                for a in 0..3 {
+                    let c = active_set::branch_target(dp[a], s.r[a]);
+                    let b_hat = s.collision.stabilized([dp[a], dv[a], k.a[a], k.j[a]], c);
+                    self.rows
+                        .push(Row::new(&[(4 * i + a, 1.0)], b_hat, s.alpha));
+                }
+            }
+        }
+        let obstacle_rows = self.rows.len() - tracking_rows - collision_rows;
+        // Eq. 12.
+        self.xdot.resize(4 * n, 0.0);
+        self.lambda.resize(self.rows.len(), 0.0);
+        self.solver
+            .solve(
+                &self.m_diag,
+                &self.f_nc,
+                &self.rows,
+                &mut self.xdot,
+                &mut self.lambda,
+            )
+            .map_err(LawError::Kkt)?;
+        // f_c = −Aᵀλ, then u = B⁻¹ f_c per drone.
+        self.fc.clear();
+        self.fc.resize(4 * n, 0.0);
+        for (r, l) in self.rows.iter().zip(&self.lambda) {
+            for k in 0..r.len as usize {
+                self.fc[r.col[k] as usize] -= r.val[k] * l;
+            }
+        }
+        self.inputs.clear();
+        for (i, (k, par)) in drones.iter().zip(params).enumerate() {
+            let f = Vector3::new(self.fc[4 * i], self.fc[4 * i + 1], self.fc[4 * i + 2]);
+            self.inputs
+                .push(input_from_control_force(k, par, f, self.fc[4 * i + 3]));
+        }
+        self.stats = StepStats {
+            tracking_rows,
+            collision_rows,
+            obstacle_rows,
+            active_pairs: self.pairs.len(),
+        };
+        Ok(&self.inputs)
+    }
+
+    pub fn stats(&self) -> StepStats {
+        self.stats
+    }
+    /// The active rows of the last tick.
+    pub fn rows(&self) -> &[Row] {
+        &self.rows
+    }
+    /// `ẋ` of the last tick (4 per drone).
+    pub fn xdot(&self) -> &[f64] {
+        &self.xdot
+    }
+    pub fn lambda(&self) -> &[f64] {
+        &self.lambda
+    }
+    /// Active collision pairs of the last tick.
+    pub fn pairs(&self) -> &[(u32, u32)] {
+        &self.pairs
+    }
+    /// `M` (diagonal) and `f_nc` of the last tick, for comparison with a dense solve.
+    pub fn system(&self) -> (&[f64], &[f64]) {
+        (&self.m_diag, &self.f_nc)
+    }
+}

@@ -1,0 +1,45 @@
+//! The collision active set of the paper (§III-B/C, eq. 23-26).
+//!
+//! A pair {i, j} is active when its centres are inside the cuboid of edge lengths `r`, i.e.
+//! `|Δp_a| < r_a` in **all three** components; then all three components are active, each on the
+//! branch given by the sign of `Δp_a = p_i,a − p_j,a`: stabilized towards `+r_a` if `Δp_a ≥ 0`
+//! (the lower branch, eq. 25) and towards `−r_a` if `Δp_a < 0` (the upper branch, eq. 24).
+//! The set is recomputed from scratch every tick.
+
+use nalgebra::Vector3;
+
+/// Target of the stabilized collision constraint on one axis (eq. 26): `+r` if `Δp ≥ 0`, else `−r`.
+pub fn branch_target(dp: f64, r: f64) -> f64 {
+    if dp >= 0.0 {
+        r
+    } else {
+        -r
+    }
+}
+
+/// The paper's activation rule for one pair.
+pub fn cuboid_active(dp: &Vector3<f64>, r: &Vector3<f64>) -> bool {
+    dp.x.abs() < r.x && dp.y.abs() < r.y && dp.z.abs() < r.z
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn hand_made_pairs() {
+        let r = Vector3::new(2.0, 2.0, 2.0);
+        assert!(cuboid_active(&Vector3::new(1.9, -1.9, 0.0), &r));
+        assert!(
+            !cuboid_active(&Vector3::new(2.0, 0.0, 0.0), &r),
+            "on the boundary: inactive"
+        );
+        assert!(
+            !cuboid_active(&Vector3::new(0.1, 0.1, -2.5), &r),
+            "outside in one axis only"
+        );
+        assert_eq!(branch_target(0.0, 2.0), 2.0, "Δp = 0 goes to +r");
+        assert_eq!(branch_target(-1e-12, 2.0), -2.0);
+        assert_eq!(branch_target(1.0, 2.0), 2.0);
+    }
+}
