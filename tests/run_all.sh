@@ -1,0 +1,32 @@
+#!/usr/bin/env bash
+# The whole test suite, from a fresh clone: builds everything, installs the Python test
+# dependencies into a venv under target/, runs the Rust tests, then the pymavlink tests.
+# Exits non-zero on any failure.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+echo "== build (release: the Python tests fly the real binaries)"
+cargo build --release --workspace --locked
+
+echo "== rust tests"
+cargo test --workspace --locked
+
+echo "== python test environment (target/venv)"
+venv=target/venv
+if [ ! -x "$venv/bin/python" ]; then
+    python3 -m venv "$venv"
+fi
+"$venv/bin/python" -m pip install --quiet --disable-pip-version-check -r tests/py/requirements.txt
+
+echo "== python tests"
+export SWARMCTL_BIN="$PWD/target/release/swarmctl"
+export SWARM_SITL_BIN="$PWD/target/release/swarm-sitl"
+export MAVLINK20=1
+set +e
+"$venv/bin/python" -m pytest -q tests/py
+rc=$?
+set -e
+if [ "$rc" -eq 5 ]; then
+    echo "no python tests collected"; exit 1
+fi
+exit "$rc"
