@@ -1,1 +1,3 @@
-//! (in progress)
+//! The swarm controller service (in progress).
+pub mod follower;
+pub mod settings;

@@ -1,0 +1,198 @@
+//! The service's sections of a config: `[mission]`, `[safety]`, `[link]`.
+//!
+//! They are carried raw by [`crate::config::RawConfig`] and validated here, with the same rules:
+//! unknown keys are errors, and every error names the file and the field.
+
+use std::path::Path;
+use std::time::Duration;
+
+use serde::Deserialize;
+
+use crate::config::{Config, ConfigError};
+
+/// `[mission]`: how the swarm is brought up and down around the leaders' flight.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Mission {
+    /// Climb from the spawn point to the flight's start point: speed (m/s). Default 1.5.
+    pub takeoff_speed: f64,
+    /// ... and acceleration limit (m/s²). Default 1.5.
+    pub takeoff_accel: f64,
+    /// The leaders start once every vehicle is within this of its start point (m). Default 0.15.
+    pub start_tolerance_m: f64,
+    /// ... or at the latest this long after take-off ends (s). Default 10.
+    pub start_timeout_s: f64,
+    /// How long the leaders fly (s). Default: `[sim] t_end`.
+    pub duration_s: Option<f64>,
+    /// Land at the end (true) or hold until Ctrl-C (false). Default true.
+    pub land: bool,
+    /// Descend to this height above the ground before commanding NAV_LAND (m). Default 0.6.
+    pub land_approach_height_m: f64,
+    /// How long to wait for every vehicle to be landed and disarmed (s). Default 30.
+    pub land_timeout_s: f64,
+}
+
+impl Default for Mission {
+    fn default() -> Self {
+        Mission {
+            takeoff_speed: 1.5,
+            takeoff_accel: 1.5,
+            start_tolerance_m: 0.15,
+            start_timeout_s: 10.0,
+            duration_s: None,
+            land: true,
+            land_approach_height_m: 0.6,
+            land_timeout_s: 30.0,
+        }
+    }
+}
+
+/// `[safety]`: limits the service enforces on top of the law.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Safety {
+    /// ENU box (m) every vehicle must stay in; leaving it lands that vehicle. Default: none.
+    pub geofence_min: Option<[f64; 3]>,
+    pub geofence_max: Option<[f64; 3]>,
+    /// A vehicle silent this long is marked lost (s). Default 0.5.
+    pub link_loss_timeout_s: f64,
+    /// Tilt above which a warning is logged (deg). Default 70.
+    pub warn_tilt_deg: f64,
+    /// Minimum separation the flight must keep (m), reported in the summary. Default: none.
+    pub safety_distance_m: Option<f64>,
+}
+
+impl Default for Safety {
+    fn default() -> Self {
+        Safety {
+            geofence_min: None,
+            geofence_max: None,
+            link_loss_timeout_s: 0.5,
+            warn_tilt_deg: 70.0,
+            safety_distance_m: None,
+        }
+    }
+}
+
+/// `[link]`: MAVLink and the vehicles' inner loops.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Link {
+    /// swarmctl's own system id. Default 250.
+    pub own_sysid: u8,
+    /// swarmctl's own component id on vehicle links. Default 190.
+    pub own_compid: u8,
+    /// Wait this long for each vehicle's first heartbeat (s). Default 5.
+    pub heartbeat_timeout_s: f64,
+    /// Position/attitude telemetry rate requested from every vehicle (Hz). Default 100.
+    pub telemetry_hz: f64,
+    /// Bandwidth of the vehicles' rate loop (rad/s) for the setpoint lead; 0 = rate feed-forward.
+    /// Default 25.
+    pub rate_bandwidth: f64,
+    /// Thrust time constant (s). Default 0.02.
+    pub motor_tau_s: f64,
+    /// Disturbance-observer bandwidth (rad/s); 0 disables it. Default 3.
+    pub observer_bandwidth: f64,
+    /// Known one-way link latency added to every sample's age (s). Default 0.
+    pub latency_s: f64,
+}
+
+impl Default for Link {
+    fn default() -> Self {
+        Link {
+            own_sysid: 250,
+            own_compid: 190,
+            heartbeat_timeout_s: 5.0,
+            telemetry_hz: 100.0,
+            rate_bandwidth: 25.0,
+            motor_tau_s: 0.02,
+            observer_bandwidth: 3.0,
+            latency_s: 0.0,
+        }
+    }
+}
+
+impl Link {
+    pub fn heartbeat_timeout(&self) -> Duration {
+        Duration::from_secs_f64(self.heartbeat_timeout_s)
+    }
+}
+
+/// All service settings of one config.
+#[derive(Debug, Clone, Default)]
+pub struct ServiceSettings {
+    pub mission: Mission,
+    pub safety: Safety,
+    pub link: Link,
+}
+
+fn section<T: for<'de> Deserialize<'de> + Default>(
+    file: &Path,
+    name: &str,
+    v: &Option<toml::Value>,
+) -> Result<T, ConfigError> {
+    match v {
+        None => Ok(T::default()),
+        Some(v) => v
+            .clone()
+            .try_into()
+            .map_err(|e: toml::de::Error| ConfigError::Invalid {
+                file: file.to_path_buf(),
+                field: name.to_string(),
+                message: e.message().to_string(),
+            }),
+    }
+}
+
+impl ServiceSettings {
+    pub fn from_config(c: &Config) -> Result<Self, ConfigError> {
+        let s = ServiceSettings {
+            mission: section(&c.file, "mission", &c.raw.mission)?,
+            safety: section(&c.file, "safety", &c.raw.safety)?,
+            link: section(&c.file, "link", &c.raw.link)?,
+        };
+        let bad = |field: &str, message: String| ConfigError::Invalid {
+            file: c.file.clone(),
+            field: field.into(),
+            message,
+        };
+        let pos = |field: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(bad(field, format!("must be > 0, got {v}")))
+            }
+        };
+        pos("mission.takeoff_speed", s.mission.takeoff_speed)?;
+        pos("mission.takeoff_accel", s.mission.takeoff_accel)?;
+        pos("mission.start_tolerance_m", s.mission.start_tolerance_m)?;
+        pos("mission.land_timeout_s", s.mission.land_timeout_s)?;
+        pos("safety.link_loss_timeout_s", s.safety.link_loss_timeout_s)?;
+        pos("link.heartbeat_timeout_s", s.link.heartbeat_timeout_s)?;
+        pos("link.telemetry_hz", s.link.telemetry_hz)?;
+        if s.link.own_sysid == 0 {
+            return Err(bad("link.own_sysid", "0 is the broadcast id".into()));
+        }
+        if let Some(v) = c.vehicles.iter().find(|v| v.sysid == s.link.own_sysid) {
+            return Err(bad(
+                "link.own_sysid",
+                format!("{} is also vehicle `{}`'s sysid", s.link.own_sysid, v.name),
+            ));
+        }
+        if let (Some(lo), Some(hi)) = (s.safety.geofence_min, s.safety.geofence_max) {
+            if (0..3).any(|a| lo[a] >= hi[a]) {
+                return Err(bad(
+                    "safety.geofence_min",
+                    format!("{lo:?} is not below geofence_max {hi:?}"),
+                ));
+            }
+        }
+        if let Some(v) = c.vehicles.iter().find(|v| v.endpoint.is_none()) {
+            return Err(bad(
+                &format!("vehicle[{}] ({}).endpoint", v.index, v.name),
+                "`swarmctl run` needs an endpoint for every vehicle".into(),
+            ));
+        }
+        Ok(s)
+    }
+}
