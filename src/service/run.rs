@@ -1,0 +1,713 @@
+//! `swarmctl run`: the fixed-rate control loop over every vehicle link.
+//!
+//! Design (after tokio's mini-redis): one [`LinkHandle`] per vehicle owns its socket and tasks and
+//! publishes the latest ENU/FLU snapshot; the control loop never awaits a single vehicle — it reads
+//! snapshots, runs the law for every vehicle under control, and hands each link its newest
+//! setpoint (latest wins). Commands that wait for an ACK (mode, arm, land) run in their own tasks
+//! and report back over a bounded channel. Shutdown is a future passed in (Ctrl-C in the binary);
+//! it makes the swarm land, then a `watch` broadcast stops every link task.
+
+use std::future::Future;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use nalgebra::Vector3;
+use tokio::sync::{mpsc, watch};
+use tokio::time::{Instant, MissedTickBehavior};
+use tracing::{error, info, warn};
+
+use super::follower::{Follower, FollowerSettings, Measurement};
+use super::mission::{Phase, Transfer};
+use super::settings::ServiceSettings;
+use crate::config::{Config, ConfigError, VehicleConfig};
+use crate::leader::{Leader, LeaderState};
+use crate::link::{self, LinkError, LinkHandle, LinkSettings, MavLandedState, Px4Mode, RateSetpoint, Tlog, VehicleTarget};
+use crate::model::quadrotor::tilt;
+use crate::model::{frames, Params};
+use crate::sim::record::{Recorder, Sample};
+use crate::sim::rpy_deg;
+use crate::swarm::{LawSettings, Obstacle, StepStats, SwarmLaw};
+
+#[derive(Debug, thiserror::Error)]
+pub enum ServiceError {
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error("{0}")]
+    Link(#[from] LinkError),
+    #[error("{} vehicle(s) did not answer; nothing was armed:\n  {}", .0.len(), .0.iter().map(|e| e.to_string()).collect::<Vec<_>>().join("\n  "))]
+    NoHeartbeat(Vec<LinkError>),
+    #[error("vehicle `{vehicle}` (sysid {sysid}): no position/attitude telemetry within {timeout:?}")]
+    NoTelemetry { vehicle: String, sysid: u8, timeout: Duration },
+    #[error("bring-up failed, the swarm did not take off: {0}")]
+    BringUp(String),
+    #[error("leader `{0}`: {1}")]
+    Leader(String, String),
+    #[error("tlog {path}: {source}")]
+    Tlog { path: PathBuf, source: std::io::Error },
+}
+
+/// Options of one run.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    /// Record every MAVLink packet to this `.tlog`.
+    pub tlog: Option<PathBuf>,
+    /// Recording rate of the time series (Hz).
+    pub record_hz: f64,
+}
+
+impl Default for RunOptions {
+    fn default() -> Self {
+        RunOptions { tlog: None, record_hz: 50.0 }
+    }
+}
+
+/// What became of one vehicle.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct VehicleOutcome {
+    pub name: String,
+    pub sysid: u8,
+    pub landed: bool,
+    pub disarmed: bool,
+    pub was_lost: bool,
+    pub lost_at_end: bool,
+    pub events: Vec<String>,
+}
+
+/// The result of a run.
+#[derive(Debug, Clone)]
+pub struct RunReport {
+    pub recorder: Recorder,
+    pub leader_of: Vec<usize>,
+    pub outcomes: Vec<VehicleOutcome>,
+    pub interrupted: bool,
+    pub ticks: u64,
+    pub missed_ticks: u64,
+    pub loop_us_p50: f64,
+    pub loop_us_p99: f64,
+}
+
+impl RunReport {
+    /// Every vehicle flew the mission and is down and disarmed, nobody was lost.
+    pub fn success(&self) -> bool {
+        !self.interrupted && self.outcomes.iter().all(|o| !o.was_lost && o.landed && o.disarmed)
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Status {
+    /// Setpoints stream; not yet armed in OFFBOARD.
+    Streaming,
+    /// Armed, OFFBOARD, flown by the law.
+    Controlled,
+    /// NAV_LAND sent (or failsafe); no longer flown by the law.
+    Landing,
+    /// Silent longer than the link-loss timeout, since `since` (s of the run clock).
+    Lost { since: f64 },
+}
+
+struct Vehicle {
+    cfg: VehicleConfig,
+    params: Params,
+    link: LinkHandle,
+    follower: Follower,
+    status: Status,
+    /// Own trajectory (hold, take-off, approach) replacing the configured leader.
+    transfer: Option<Transfer>,
+    last_p: Vector3<f64>,
+    last_v: Vector3<f64>,
+    last_seen_t: f64,
+    outcome: VehicleOutcome,
+    target_now: Option<LeaderState>,
+}
+
+enum Event {
+    BroughtUp(usize, Result<(), LinkError>),
+    LandSent(usize, Result<(), LinkError>),
+}
+
+fn percentile(v: &mut [f64], q: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(|a, b| a.total_cmp(b));
+    v[((v.len() - 1) as f64 * q).round() as usize]
+}
+
+/// Fly the configured swarm. `interrupt` resolving (Ctrl-C) lands every flying vehicle.
+pub async fn run(cfg: &Config, opts: RunOptions, interrupt: impl Future<Output = ()> + Send + 'static) -> Result<RunReport, ServiceError> {
+    let settings = ServiceSettings::from_config(cfg)?;
+    let leaders: Vec<Leader> = cfg
+        .leaders
+        .iter()
+        .map(|l| match l.trajectory {
+            crate::config::Trajectory::Hold => Ok(None),
+            _ => Leader::from_config(l).map(Some).map_err(|e| ServiceError::Leader(l.name.clone(), e.to_string())),
+        })
+        .collect::<Result<Vec<_>, _>>()?
+        .into_iter()
+        .map(|l| l.unwrap_or_else(|| Leader::stationary(Vector3::zeros())))
+        .collect();
+    let hold_leader: Vec<bool> = cfg.leaders.iter().map(|l| matches!(l.trajectory, crate::config::Trajectory::Hold)).collect();
+
+    let tlog = match &opts.tlog {
+        Some(p) => Some(Tlog::create(p).map_err(|source| ServiceError::Tlog { path: p.clone(), source })?),
+        None => None,
+    };
+    let (stop_tx, stop_rx) = watch::channel(false);
+    let link_settings = LinkSettings {
+        own_sysid: settings.link.own_sysid,
+        own_compid: settings.link.own_compid,
+        heartbeat_timeout: settings.link.heartbeat_timeout(),
+        link_loss_timeout: Duration::from_secs_f64(settings.safety.link_loss_timeout_s),
+        telemetry_hz: settings.link.telemetry_hz as f32,
+        ..LinkSettings::default()
+    };
+
+    // Links.
+    let mut vehicles = Vec::with_capacity(cfg.vehicles.len());
+    for v in &cfg.vehicles {
+        let endpoint = v.endpoint.expect("validated by ServiceSettings::from_config");
+        let link = link::spawn(
+            VehicleTarget { name: v.name.clone(), sysid: v.sysid, endpoint },
+            link_settings.clone(),
+            tlog.clone(),
+            stop_rx.clone(),
+        )?;
+        let params = Params::from(&v.physical);
+        let mut fs = FollowerSettings::new(v.physical.max_thrust_n);
+        fs.min_thrust_n = v.physical.min_thrust_n;
+        fs.rate_bandwidth = (settings.link.rate_bandwidth > 0.0).then_some(settings.link.rate_bandwidth);
+        fs.motor_tau = settings.link.motor_tau_s;
+        fs.observer_bandwidth = settings.link.observer_bandwidth;
+        vehicles.push(Vehicle {
+            cfg: v.clone(),
+            params,
+            link,
+            follower: Follower::new(params, fs),
+            status: Status::Streaming,
+            transfer: None,
+            last_p: Vector3::from(v.spawn),
+            last_v: Vector3::zeros(),
+            last_seen_t: 0.0,
+            outcome: VehicleOutcome {
+                name: v.name.clone(),
+                sysid: v.sysid,
+                landed: false,
+                disarmed: false,
+                was_lost: false,
+                lost_at_end: false,
+                events: vec![],
+            },
+            target_now: None,
+        });
+    }
+
+    // Heartbeats, all at once; any silent vehicle stops the start-up before anything is armed.
+    let hb_timeout = settings.link.heartbeat_timeout();
+    let waits = vehicles.iter().map(|v| {
+        let l = v.link.clone();
+        async move { l.wait_heartbeat(hb_timeout).await }
+    });
+    let results = futures_join_all(waits).await;
+    let failures: Vec<LinkError> = results.into_iter().filter_map(|r| r.err()).collect();
+    if !failures.is_empty() {
+        let _ = stop_tx.send(true);
+        return Err(ServiceError::NoHeartbeat(failures));
+    }
+    for v in &vehicles {
+        info!(vehicle = %v.cfg.name, sysid = v.cfg.sysid, "heartbeat received");
+    }
+    // Telemetry rates (an autopilot that refuses keeps its defaults: warn only).
+    let reqs = vehicles.iter().map(|v| {
+        let l = v.link.clone();
+        async move { l.request_telemetry().await }
+    });
+    for (v, r) in vehicles.iter().zip(futures_join_all(reqs).await) {
+        if let Err(e) = r {
+            warn!(vehicle = %v.cfg.name, "telemetry rate request: {e}");
+        }
+    }
+    // First position and attitude of every vehicle.
+    let tel_timeout = hb_timeout;
+    for v in &vehicles {
+        let mut rx = v.link.subscribe();
+        let ok = tokio::time::timeout(tel_timeout, rx.wait_for(|s| s.position.is_some() && s.attitude.is_some())).await;
+        if !matches!(ok, Ok(Ok(_))) {
+            let _ = stop_tx.send(true);
+            return Err(ServiceError::NoTelemetry { vehicle: v.cfg.name.clone(), sysid: v.cfg.sysid, timeout: tel_timeout });
+        }
+    }
+
+    // The loop.
+    let (int_tx, mut int_rx) = watch::channel(false);
+    tokio::spawn(async move {
+        interrupt.await;
+        let _ = int_tx.send(true);
+    });
+    let (ev_tx, mut ev_rx) = mpsc::channel::<Event>(4 * vehicles.len() + 4);
+    let dt = 1.0 / cfg.control.rate_hz;
+    let mut law = SwarmLaw::new(LawSettings::from_config(&cfg.control));
+    let mut recorder = Recorder {
+        name: cfg.name.clone(),
+        n: vehicles.len(),
+        dt: 1.0 / opts.record_hz,
+        mg: vehicles.iter().map(|v| v.params.mass * v.params.g).collect(),
+        r: cfg.control.r,
+        samples: vec![],
+    };
+    let mission = &settings.mission;
+    let duration = mission.duration_s.unwrap_or(cfg.t_end);
+    let mut phase = Phase::BringUp;
+    let mut interrupted = false;
+    let start = Instant::now();
+    let mut ticker = tokio::time::interval(Duration::from_secs_f64(dt));
+    ticker.set_missed_tick_behavior(MissedTickBehavior::Skip);
+    let mut bring_up_started = false;
+    let mut brought_up = 0usize;
+    let mut landing_since: Option<f64> = None;
+    let mut transfers_done_at: Option<f64> = None;
+    let (mut ticks, mut missed) = (0u64, 0u64);
+    let mut loop_us: Vec<f64> = Vec::new();
+    let mut next_record = 0.0;
+    let mut next_status = 2.0;
+    let mut expected_tick = start;
+    let mut stats = StepStats::default();
+    // Reused buffers.
+    let mut kin = Vec::new();
+    let mut params = Vec::new();
+    let mut targets = Vec::new();
+    let mut map = Vec::new();
+    let mut obstacles = Vec::new();
+
+    // Hold every vehicle where it stands until take-off.
+    for v in vehicles.iter_mut() {
+        let s = v.link.snapshot();
+        let p = s.position.unwrap_or(v.last_p);
+        v.last_p = p;
+        v.transfer = Some(Transfer::from_rest(0.0, p, p, 1.0, 1.0));
+    }
+
+    loop {
+        tokio::select! {
+            _ = ticker.tick() => {}
+            _ = int_rx.changed(), if !interrupted => {}
+        }
+        let now = Instant::now();
+        let t = (now - start).as_secs_f64();
+        ticks += 1;
+        if now.saturating_duration_since(expected_tick).as_secs_f64() > dt {
+            missed += 1;
+        }
+        expected_tick = now + Duration::from_secs_f64(dt);
+
+        // Events from command tasks.
+        while let Ok(ev) = ev_rx.try_recv() {
+            match ev {
+                Event::BroughtUp(i, Ok(())) => {
+                    brought_up += 1;
+                    vehicles[i].status = Status::Controlled;
+                    info!(vehicle = %vehicles[i].cfg.name, "OFFBOARD and armed");
+                }
+                Event::BroughtUp(i, Err(e)) => {
+                    error!(vehicle = %vehicles[i].cfg.name, "bring-up failed: {e}");
+                    abort_bring_up(&vehicles).await;
+                    let _ = stop_tx.send(true);
+                    return Err(ServiceError::BringUp(e.to_string()));
+                }
+                Event::LandSent(i, r) => {
+                    if let Err(e) = r {
+                        warn!(vehicle = %vehicles[i].cfg.name, "NAV_LAND: {e}");
+                        vehicles[i].outcome.events.push(format!("NAV_LAND not acknowledged: {e}"));
+                    }
+                }
+            }
+        }
+
+        // Interrupt: land everything that flies (or disarm during bring-up).
+        if *int_rx.borrow() && !interrupted {
+            interrupted = true;
+            warn!("interrupted: landing every flying vehicle");
+            if phase == Phase::BringUp {
+                abort_bring_up(&vehicles).await;
+                phase = Phase::Done;
+            } else {
+                for (i, v) in vehicles.iter_mut().enumerate() {
+                    if matches!(v.status, Status::Controlled | Status::Streaming) {
+                        send_land(i, v, &ev_tx, "interrupt");
+                    }
+                }
+                phase = Phase::Landing;
+                landing_since = Some(t);
+            }
+        }
+
+        // Link health.
+        for v in vehicles.iter_mut() {
+            let s = v.link.snapshot();
+            if let (Some(p), Some(vel)) = (s.position, s.velocity) {
+                if !v.link.is_lost(now) {
+                    v.last_p = p;
+                    v.last_v = vel;
+                    v.last_seen_t = t;
+                }
+            }
+            let lost = v.link.is_lost(now);
+            match v.status {
+                Status::Lost { .. } if !lost => {
+                    let offboard = s.heartbeat.is_some_and(|h| h.offboard && h.armed);
+                    info!(vehicle = %v.cfg.name, offboard, "link back");
+                    v.outcome.events.push(format!("t = {t:.1} s: link back"));
+                    v.status = if offboard && matches!(phase, Phase::Takeoff { .. } | Phase::Mission { .. } | Phase::Approach { .. }) {
+                        v.follower.reset();
+                        Status::Controlled
+                    } else {
+                        Status::Landing
+                    };
+                }
+                Status::Streaming | Status::Controlled if lost => {
+                    warn!(vehicle = %v.cfg.name, sysid = v.cfg.sysid, "link lost: kept clear of as an obstacle");
+                    v.outcome.was_lost = true;
+                    v.outcome.events.push(format!("t = {t:.1} s: link lost"));
+                    v.status = Status::Lost { since: t };
+                }
+                _ => {}
+            }
+            if let Some(h) = s.heartbeat {
+                v.outcome.disarmed = !h.armed;
+            }
+            v.outcome.landed = s.landed_state == Some(MavLandedState::MAV_LANDED_STATE_ON_GROUND);
+        }
+
+        // Phase transitions.
+        match phase {
+            Phase::BringUp => {
+                if !bring_up_started && t > 1.2 {
+                    bring_up_started = true;
+                    for (i, v) in vehicles.iter().enumerate() {
+                        let l = v.link.clone();
+                        let tx = ev_tx.clone();
+                        tokio::spawn(async move {
+                            let r = async {
+                                l.set_mode(Px4Mode::OFFBOARD).await?;
+                                l.arm().await
+                            }
+                            .await;
+                            let _ = tx.send(Event::BroughtUp(i, r)).await;
+                        });
+                    }
+                }
+                if brought_up == vehicles.len() {
+                    info!("all vehicles armed in OFFBOARD: take-off");
+                    for v in vehicles.iter_mut() {
+                        let from = v.transfer.as_ref().map_or(v.last_p, |tr| tr.goal);
+                        v.transfer = Some(Transfer::from_rest(t, from, Vector3::from(v.cfg.position), mission.takeoff_speed, mission.takeoff_accel));
+                    }
+                    phase = Phase::Takeoff { t0: t };
+                }
+            }
+            Phase::Takeoff { t0 } => {
+                let flying: Vec<&Vehicle> = vehicles.iter().filter(|v| v.status == Status::Controlled).collect();
+                let arrived = flying.iter().all(|v| {
+                    let tr = v.transfer.as_ref().expect("take-off sets a transfer");
+                    let tgt = tr.eval(t).p[0];
+                    (tgt - tr.goal).norm() < 1e-3 && (v.last_p - tr.goal).norm() < mission.start_tolerance_m
+                });
+                let all_done = flying.iter().all(|v| {
+                    let tr = v.transfer.as_ref().expect("take-off sets a transfer");
+                    (tr.eval(t).p[0] - tr.goal).norm() < 1e-3
+                });
+                if all_done && transfers_done_at.is_none() {
+                    transfers_done_at = Some(t);
+                }
+                let late = transfers_done_at.is_some_and(|t1| t - t1 > mission.start_timeout_s);
+                if late && !arrived {
+                    warn!(t_s = t, t_takeoff = t - t0, "not every vehicle reached its start point: starting anyway");
+                }
+                if arrived || late {
+                    info!(t_s = t, "at the start points: the leaders start");
+                    for v in vehicles.iter_mut() {
+                        v.transfer = None;
+                        if hold_leader[v.cfg.leader] {
+                            v.transfer = Some(Transfer::from_rest(t, v.last_p, v.last_p, 1.0, 1.0));
+                        }
+                    }
+                    phase = Phase::Mission { t0: t };
+                }
+            }
+            Phase::Mission { t0 } => {
+                if mission.land && t - t0 >= duration {
+                    info!(t_s = t, "mission over: approach");
+                    for v in vehicles.iter_mut() {
+                        let (cur, off) = match &v.transfer {
+                            Some(tr) => (tr.leader.clone(), tr.offset),
+                            None => (leaders[v.cfg.leader].clone(), t0),
+                        };
+                        let here = cur.eval(t - off).p[0];
+                        let goal = Vector3::new(here.x, here.y, v.cfg.spawn[2] + mission.land_approach_height_m);
+                        v.transfer = Some(Transfer::from_leader(&cur, t, off, goal, mission.takeoff_speed, mission.takeoff_accel));
+                    }
+                    phase = Phase::Approach { t0: t };
+                }
+            }
+            Phase::Approach { .. } => {
+                for (i, v) in vehicles.iter_mut().enumerate() {
+                    if v.status != Status::Controlled {
+                        continue;
+                    }
+                    let tr = v.transfer.as_ref().expect("approach sets a transfer");
+                    if (tr.eval(t).p[0] - tr.goal).norm() < 1e-3 && (v.last_p - tr.goal).norm() < 0.3 {
+                        send_land(i, v, &ev_tx, "approach reached");
+                    }
+                }
+                if vehicles.iter().all(|v| v.status != Status::Controlled) {
+                    phase = Phase::Landing;
+                    landing_since = Some(t);
+                }
+            }
+            Phase::Landing => {
+                let down = vehicles.iter().all(|v| matches!(v.status, Status::Lost { .. }) || (v.outcome.landed && v.outcome.disarmed));
+                if down || t - landing_since.unwrap_or(t) > mission.land_timeout_s {
+                    if !down {
+                        warn!("land timeout: not every vehicle reported landed and disarmed");
+                    }
+                    phase = Phase::Done;
+                }
+            }
+            Phase::Done => {}
+        }
+        if phase == Phase::Done {
+            break;
+        }
+
+        // Geofence.
+        if let (Some(lo), Some(hi)) = (settings.safety.geofence_min, settings.safety.geofence_max) {
+            for (i, v) in vehicles.iter_mut().enumerate() {
+                let p = v.last_p;
+                if v.status == Status::Controlled && (0..3).any(|a| p[a] < lo[a] || p[a] > hi[a]) {
+                    error!(vehicle = %v.cfg.name, "left the geofence at {p:?}: landing it");
+                    send_land(i, v, &ev_tx, "geofence");
+                }
+            }
+        }
+
+        // The law over every vehicle that streams or is controlled; the rest are obstacles.
+        let mission_t0 = match phase {
+            Phase::Mission { t0 } => Some(t0),
+            _ => None,
+        };
+        kin.clear();
+        params.clear();
+        targets.clear();
+        map.clear();
+        obstacles.clear();
+        let tick_started = std::time::Instant::now();
+        for (i, v) in vehicles.iter_mut().enumerate() {
+            let s = v.link.snapshot();
+            match v.status {
+                Status::Streaming | Status::Controlled => {
+                    let (Some(p), Some(vel), Some(q)) = (s.position, s.velocity, s.attitude) else { continue };
+                    let age = now.saturating_duration_since(s.position_age_ref).as_secs_f64() + settings.link.latency_s;
+                    let m = Measurement { p, v: vel, q, age };
+                    let target = match (&v.transfer, mission_t0) {
+                        (Some(tr), _) => tr.eval(t),
+                        (None, Some(t0)) => leaders[v.cfg.leader].eval(t - t0),
+                        (None, None) => Leader::stationary(v.last_p).eval(t),
+                    };
+                    v.target_now = Some(target);
+                    if v.status == Status::Streaming {
+                        // Disarmed on the ground: keep the references at hover.
+                        v.follower.reset();
+                    }
+                    kin.push(v.follower.kinematics(&m, dt));
+                    params.push(v.params);
+                    targets.push(target);
+                    map.push(i);
+                }
+                Status::Lost { since } => {
+                    // Propagate with the last velocity for up to 1 s, then hold.
+                    let tau = (t - v.last_seen_t).clamp(0.0, 1.0);
+                    let _ = since;
+                    obstacles.push(Obstacle { p: v.last_p + v.last_v * tau, v: Vector3::zeros() });
+                }
+                Status::Landing => {
+                    if !v.outcome.landed {
+                        obstacles.push(Obstacle { p: v.last_p, v: v.last_v });
+                    }
+                }
+            }
+        }
+        if !kin.is_empty() {
+            match law.step(&kin, &params, &targets, &obstacles) {
+                Ok(u) => {
+                    stats = law.stats();
+                    for (k, &i) in map.iter().enumerate() {
+                        let v = &mut vehicles[i];
+                        let finite = u[k].ftdd.is_finite() && u[k].tau.iter().all(|x| x.is_finite());
+                        let sp = if finite {
+                            v.follower.apply(&u[k], dt)
+                        } else {
+                            warn!(vehicle = %v.cfg.name, "non-finite command: level hover setpoint");
+                            v.follower.reset();
+                            v.follower.hover_setpoint()
+                        };
+                        send_setpoint(v, sp);
+                    }
+                }
+                Err(e) => {
+                    warn!("law failed ({e}): level hover setpoints");
+                    for &i in &map {
+                        let v = &mut vehicles[i];
+                        v.follower.reset();
+                        let sp = v.follower.hover_setpoint();
+                        send_setpoint(v, sp);
+                    }
+                }
+            }
+        }
+        loop_us.push(tick_started.elapsed().as_secs_f64() * 1e6);
+
+        // Record.
+        if t >= next_record {
+            next_record = t + 1.0 / opts.record_hz;
+            recorder.samples.push(sample(t, &vehicles, &leaders, mission_t0, &law, stats, loop_us.last().copied().unwrap_or(0.0)));
+        }
+        if t >= next_status {
+            next_status = t + 2.0;
+            let flying = vehicles.iter().filter(|v| v.status == Status::Controlled).count();
+            let closest = recorder.samples.last().map_or(f64::NAN, |s| s.closest);
+            info!(
+                phase = phase.name(),
+                flying,
+                collision_rows = stats.collision_rows,
+                closest_m = format!("{closest:.2}"),
+                loop_us = format!("{:.0}", loop_us.last().copied().unwrap_or(0.0)),
+                missed,
+                "status"
+            );
+        }
+    }
+
+    // Down: stop the links and flush the log.
+    let _ = stop_tx.send(true);
+    for v in &vehicles {
+        v.link.join().await;
+    }
+    if let Some(t) = &tlog {
+        if let Err(e) = t.close().await {
+            warn!("tlog: {e}");
+        }
+    }
+    let mut outcomes = Vec::new();
+    for v in vehicles.iter_mut() {
+        v.outcome.lost_at_end = matches!(v.status, Status::Lost { .. });
+        outcomes.push(v.outcome.clone());
+    }
+    let loop_us_p50 = percentile(&mut loop_us, 0.5);
+    let loop_us_p99 = percentile(&mut loop_us, 0.99);
+    Ok(RunReport {
+        recorder,
+        leader_of: cfg.vehicles.iter().map(|v| v.leader).collect(),
+        outcomes,
+        interrupted,
+        ticks,
+        missed_ticks: missed,
+        loop_us_p50,
+        loop_us_p99,
+    })
+}
+
+fn send_setpoint(v: &mut Vehicle, sp: super::follower::Setpoint) {
+    let r = frames::flu_to_frd(sp.rates_flu);
+    let out = RateSetpoint { rates_frd: [r.x as f32, r.y as f32, r.z as f32], thrust: sp.thrust as f32 };
+    if let Err(e) = v.link.send_attitude_target(out) {
+        warn!(vehicle = %v.cfg.name, "setpoint not sent: {e}");
+    }
+}
+
+fn send_land(i: usize, v: &mut Vehicle, tx: &mpsc::Sender<Event>, why: &str) {
+    info!(vehicle = %v.cfg.name, why, "NAV_LAND");
+    v.outcome.events.push(format!("land ({why})"));
+    v.status = Status::Landing;
+    let l = v.link.clone();
+    let tx = tx.clone();
+    tokio::spawn(async move {
+        let r = l.land().await;
+        let _ = tx.send(Event::LandSent(i, r)).await;
+    });
+}
+
+async fn abort_bring_up(vehicles: &[Vehicle]) {
+    let all = vehicles.iter().map(|v| {
+        let l = v.link.clone();
+        async move {
+            if l.snapshot().heartbeat.is_some_and(|h| h.armed) {
+                let _ = l.disarm(false).await;
+            }
+        }
+    });
+    futures_join_all(all).await;
+}
+
+/// Await every future concurrently (spawned on the runtime), keeping their order.
+async fn futures_join_all<F, T>(futs: impl IntoIterator<Item = F>) -> Vec<T>
+where
+    F: Future<Output = T> + Send + 'static,
+    T: Send + 'static,
+{
+    let handles: Vec<_> = futs.into_iter().map(tokio::spawn).collect();
+    let mut out = Vec::with_capacity(handles.len());
+    for h in handles {
+        match h.await {
+            Ok(v) => out.push(v),
+            Err(e) => std::panic::resume_unwind(e.into_panic()),
+        }
+    }
+    out
+}
+
+fn sample(t: f64, vehicles: &[Vehicle], leaders: &[Leader], mission_t0: Option<f64>, law: &SwarmLaw, stats: StepStats, loop_us: f64) -> Sample {
+    let snaps: Vec<_> = vehicles.iter().map(|v| v.link.snapshot()).collect();
+    let pos: Vec<Vector3<f64>> = vehicles.iter().map(|v| v.last_p).collect();
+    let mut closest = f64::NAN;
+    let mut closest_dxyz = [f64::NAN; 3];
+    for i in 0..pos.len() {
+        for j in i + 1..pos.len() {
+            let d = pos[i] - pos[j];
+            if !(d.norm() >= closest) {
+                closest = d.norm();
+                closest_dxyz = [d.x.abs(), d.y.abs(), d.z.abs()];
+            }
+        }
+    }
+    let mut active_min = f64::NAN;
+    let mut active_min_dxyz = [f64::NAN; 3];
+    let _ = law;
+    if stats.collision_rows > 0 {
+        active_min = closest;
+        active_min_dxyz = closest_dxyz;
+    }
+    let leader_p: Vec<[f64; 3]> = leaders
+        .iter()
+        .map(|l| {
+            let p = l.eval(mission_t0.map_or(0.0, |t0| t - t0)).p[0];
+            [p.x, p.y, p.z]
+        })
+        .collect();
+    Sample {
+        t,
+        pos: pos.iter().map(|p| [p.x, p.y, p.z]).collect(),
+        vel: vehicles.iter().map(|v| [v.last_v.x, v.last_v.y, v.last_v.z]).collect(),
+        rpy_deg: snaps.iter().map(|s| s.attitude.map_or([f64::NAN; 3], |q| rpy_deg(&q))).collect(),
+        rates: snaps.iter().map(|s| s.rates_flu.map_or([f64::NAN; 3], |w| [w.x, w.y, w.z])).collect(),
+        thrust: vehicles.iter().map(|v| v.follower.ft).collect(),
+        tracking_error: vehicles.iter().map(|v| v.target_now.map_or(f64::NAN, |tg| (v.last_p - tg.p[0]).norm())).collect(),
+        leaders: leader_p,
+        stats,
+        closest,
+        closest_dxyz,
+        active_min,
+        active_min_dxyz,
+        max_tilt_deg: snaps.iter().filter_map(|s| s.attitude).map(|q| tilt(&q).to_degrees()).fold(0.0, f64::max),
+        control_s: loop_us * 1e-6,
+    }
+}
