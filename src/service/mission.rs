@@ -6,7 +6,7 @@
 
 use nalgebra::Vector3;
 
-use crate::leader::{Leader, LeaderState};
+use crate::leader::{Leader, LeaderError, LeaderState};
 
 /// Where the swarm is in its flight.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -48,14 +48,17 @@ pub struct Transfer {
 
 impl Transfer {
     /// From rest at `from` (at time `t`) to rest at `goal`.
-    pub fn from_rest(t: f64, from: Vector3<f64>, goal: Vector3<f64>, speed: f64, accel: f64) -> Transfer {
-        Transfer { leader: Leader::stationary(from).goto(t, goal, speed, accel), goal, offset: 0.0 }
+    pub fn from_rest(t: f64, from: Vector3<f64>, goal: Vector3<f64>, speed: f64, accel: f64) -> Result<Transfer, LeaderError> {
+        if (goal - from).norm() < 1e-9 {
+            return Ok(Transfer { leader: Leader::stationary(goal), goal, offset: 0.0 });
+        }
+        Ok(Transfer { leader: Leader::stationary(from).goto(t, goal, speed, accel)?, goal, offset: 0.0 })
     }
 
     /// From a moving leader (C⁴ join) to rest at `goal`; `offset` is the leader's clock offset
     /// (its time is `t − offset`).
-    pub fn from_leader(now: &Leader, t: f64, offset: f64, goal: Vector3<f64>, speed: f64, accel: f64) -> Transfer {
-        Transfer { leader: now.goto(t - offset, goal, speed, accel), goal, offset }
+    pub fn from_leader(now: &Leader, t: f64, offset: f64, goal: Vector3<f64>, speed: f64, accel: f64) -> Result<Transfer, LeaderError> {
+        Ok(Transfer { leader: now.goto(t - offset, goal, speed, accel)?, goal, offset })
     }
 
     pub fn eval(&self, t: f64) -> LeaderState {

@@ -284,7 +284,7 @@ pub async fn run(cfg: &Config, opts: RunOptions, interrupt: impl Future<Output =
         let s = v.link.snapshot();
         let p = s.position.unwrap_or(v.last_p);
         v.last_p = p;
-        v.transfer = Some(Transfer::from_rest(0.0, p, p, 1.0, 1.0));
+        v.transfer = Some(Transfer::from_rest(0.0, p, p, 1.0, 1.0).map_err(|e| ServiceError::Leader(v.cfg.name.clone(), e.to_string()))?);
     }
 
     loop {
@@ -400,7 +400,7 @@ pub async fn run(cfg: &Config, opts: RunOptions, interrupt: impl Future<Output =
                     info!("all vehicles armed in OFFBOARD: take-off");
                     for v in vehicles.iter_mut() {
                         let from = v.transfer.as_ref().map_or(v.last_p, |tr| tr.goal);
-                        v.transfer = Some(Transfer::from_rest(t, from, Vector3::from(v.cfg.position), mission.takeoff_speed, mission.takeoff_accel));
+                        v.transfer = Some(Transfer::from_rest(t, from, Vector3::from(v.cfg.position), mission.takeoff_speed, mission.takeoff_accel).map_err(|e| ServiceError::Leader(v.cfg.name.clone(), e.to_string()))?);
                     }
                     phase = Phase::Takeoff { t0: t };
                 }
@@ -428,7 +428,7 @@ pub async fn run(cfg: &Config, opts: RunOptions, interrupt: impl Future<Output =
                     for v in vehicles.iter_mut() {
                         v.transfer = None;
                         if hold_leader[v.cfg.leader] {
-                            v.transfer = Some(Transfer::from_rest(t, v.last_p, v.last_p, 1.0, 1.0));
+                            v.transfer = Some(Transfer::from_rest(t, v.last_p, v.last_p, 1.0, 1.0).map_err(|e| ServiceError::Leader(v.cfg.name.clone(), e.to_string()))?);
                         }
                     }
                     phase = Phase::Mission { t0: t };
@@ -444,7 +444,7 @@ pub async fn run(cfg: &Config, opts: RunOptions, interrupt: impl Future<Output =
                         };
                         let here = cur.eval(t - off).p[0];
                         let goal = Vector3::new(here.x, here.y, v.cfg.spawn[2] + mission.land_approach_height_m);
-                        v.transfer = Some(Transfer::from_leader(&cur, t, off, goal, mission.takeoff_speed, mission.takeoff_accel));
+                        v.transfer = Some(Transfer::from_leader(&cur, t, off, goal, mission.takeoff_speed, mission.takeoff_accel).map_err(|e| ServiceError::Leader(v.cfg.name.clone(), e.to_string()))?);
                     }
                     phase = Phase::Approach { t0: t };
                 }
