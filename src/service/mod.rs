@@ -1,3 +1,6 @@
 //! The swarm controller service (in progress).
 pub mod follower;
+pub mod mission;
+pub mod run;
 pub mod settings;
+pub mod truth;

@@ -278,6 +278,7 @@ pub async fn run(cfg: &Config, opts: RunOptions, interrupt: impl Future<Output =
     let mut targets = Vec::new();
     let mut map = Vec::new();
     let mut obstacles = Vec::new();
+    let mut cmds = Vec::new();
 
     // Hold every vehicle where it stands until take-off.
     for v in vehicles.iter_mut() {
@@ -537,8 +538,13 @@ pub async fn run(cfg: &Config, opts: RunOptions, interrupt: impl Future<Output =
             }
         }
         if !kin.is_empty() {
-            match law.step(&kin, &params, &targets, &obstacles) {
-                Ok(u) => {
+            let result = law.step(&kin, &params, &targets, &obstacles).map(|u| {
+                cmds.clear();
+                cmds.extend_from_slice(u);
+            });
+            match result {
+                Ok(()) => {
+                    let u = &cmds;
                     stats = law.stats();
                     for (k, &i) in map.iter().enumerate() {
                         let v = &mut vehicles[i];
