@@ -1,4 +1,5 @@
 //! The swarm controller service (in progress).
+pub mod demo;
 pub mod follower;
 pub mod mission;
 pub mod run;
