@@ -1,1 +1,5 @@
 //! (in progress)
+pub mod baumgarte;
+pub mod kkt;
+pub mod tuning;
+pub use baumgarte::Baumgarte;

@@ -1,0 +1,1132 @@
+//! The regularized GGPLC KKT system (eq. 12) and its fast solution for diagonal `M`.
+//!
+//! Eq. 12 reads
+//!
+//! ```text
+//! [ M   Aᵀ ] [ ẋ ]   [ f_nc ]
+//! [ A  −D  ] [ λ ] = [ b̂    ],      D = diag(α_k)  (the paper has D = α I),
+//! ```
+//!
+//! and the control is `u = −B⁻¹ Aᵀ λ` (§III-E). [`solve_dense`] builds that block matrix literally
+//! and solves it with LU: it is the reference the fast path is tested against.
+//!
+//! [`KktSolver`] is the fast path for a diagonal `M`. The second block row gives
+//! `λ = D⁻¹ (A ẋ − b̂)`; substituted into the first,
+//!
+//! ```text
+//! (M + Aᵀ D⁻¹ A) ẋ = f_nc + Aᵀ D⁻¹ b̂,
+//! ```
+//!
+//! a symmetric positive definite system (M ≻ 0, D ≻ 0) of the size of `ẋ`, whatever the number,
+//! rank or duplication of the rows. Its matrix `H` couples two columns only when some row touches
+//! both, so it is block diagonal over the connected components of the column graph linked by the
+//! rows. The solver
+//!
+//! 1. unites the columns of every row (union–find, O(nnz)),
+//! 2. numbers the components in order of first appearance and counting-sorts columns and rows
+//!    into them (no hashing, no sorting by comparison),
+//! 3. solves each component by the cheapest exact means: a column touched by no row gets
+//!    `ẋ = f/m`; a lone column the scalar closed form; up to [`KktSolver::dense_max`] columns a
+//!    dense Cholesky factorization in a reused buffer; larger components Jacobi-preconditioned
+//!    conjugate gradients, matrix-free (`H p = M p + Aᵀ (D⁻¹ (A p))` over the component's rows),
+//!    to a relative residual of [`KktSolver::cg_tol`] with a true-residual check and restarts,
+//! 4. recovers `λ_k = (a_k · ẋ − b̂_k) / α_k` row by row.
+//!
+//! All buffers live in the solver and only grow, so a steady-state call does not allocate. Every
+//! input is validated (finite, `m > 0`, `α > 0`, columns in range) and failures are values
+//! ([`KktError`]).
+
+use nalgebra::{DMatrix, DVector};
+
+/// Most nonzeros one [`Row`] can hold.
+pub const MAX_ROW_NNZ: usize = 6;
+
+/// One active row `a · ẋ = b̂` of eq. 12 with its own regularization `α` (the `α_k` on the
+/// diagonal of the lower-right block; the paper uses one α for every row).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Row {
+    /// Number of used entries in `col`/`val`.
+    pub len: u8,
+    pub col: [u32; MAX_ROW_NNZ],
+    pub val: [f64; MAX_ROW_NNZ],
+    /// Right-hand side `b̂` (eq. 9: `b` plus the Baumgarte correction).
+    pub b_hat: f64,
+    /// Regularization α_k > 0 of this row (eq. 12).
+    pub alpha: f64,
+}
+
+impl Row {
+    /// A row from `(column, value)` entries; repeated columns are summed. At most
+    /// [`MAX_ROW_NNZ`] distinct columns.
+    pub fn new(entries: &[(usize, f64)], b_hat: f64, alpha: f64) -> Result<Self, KktError> {
+        let mut row = Row {
+            len: 0,
+            col: [0; MAX_ROW_NNZ],
+            val: [0.0; MAX_ROW_NNZ],
+            b_hat,
+            alpha,
+        };
+        for &(c, v) in entries {
+            let c32 = u32::try_from(c).map_err(|_| KktError::ColumnTooLarge { col: c })?;
+            let n = row.len as usize;
+            if let Some(k) = row.col[..n].iter().position(|&x| x == c32) {
+                row.val[k] += v;
+            } else {
+                if n == MAX_ROW_NNZ {
+                    return Err(KktError::TooManyEntries {
+                        max: MAX_ROW_NNZ,
+                        got: entries.len(),
+                    });
+                }
+                row.col[n] = c32;
+                row.val[n] = v;
+                row.len += 1;
+            }
+        }
+        Ok(row)
+    }
+
+    /// `v ẋ_col = b̂`: one column (a tracking row of the swarm).
+    #[inline]
+    pub fn single(col: u32, v: f64, b_hat: f64, alpha: f64) -> Self {
+        let mut r = Row {
+            len: 1,
+            col: [0; MAX_ROW_NNZ],
+            val: [0.0; MAX_ROW_NNZ],
+            b_hat,
+            alpha,
+        };
+        r.col[0] = col;
+        r.val[0] = v;
+        r
+    }
+
+    /// `v ẋ_i − v ẋ_j = b̂`: a pair row (a collision row of the swarm). `i ≠ j` is the caller's
+    /// promise (use [`Row::new`] to merge).
+    #[inline]
+    pub fn pair(i: u32, j: u32, v: f64, b_hat: f64, alpha: f64) -> Self {
+        let mut r = Self::single(i, v, b_hat, alpha);
+        r.len = 2;
+        r.col[1] = j;
+        r.val[1] = -v;
+        r
+    }
+
+    /// The used entries as `(column, value)`.
+    pub fn entries(&self) -> impl Iterator<Item = (usize, f64)> + '_ {
+        let n = (self.len as usize).min(MAX_ROW_NNZ);
+        self.col[..n]
+            .iter()
+            .zip(&self.val[..n])
+            .map(|(&c, &v)| (c as usize, v))
+    }
+
+    /// `a · x` (columns must be in range of `x`).
+    #[inline]
+    fn dot(&self, x: &[f64]) -> f64 {
+        let n = self.len as usize;
+        let mut s = 0.0;
+        for k in 0..n {
+            s += self.val[k] * x[self.col[k] as usize];
+        }
+        s
+    }
+}
+
+/// What can go wrong in a KKT solve.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum KktError {
+    #[error("a row has more than {max} distinct columns ({got} entries given)")]
+    TooManyEntries { max: usize, got: usize },
+    #[error("column {col} does not fit in u32")]
+    ColumnTooLarge { col: usize },
+    #[error("`{what}` has length {got}, expected {expected}")]
+    Dimension {
+        what: &'static str,
+        expected: usize,
+        got: usize,
+    },
+    #[error("row {row}: column {col} out of range (n = {n})")]
+    ColumnOutOfRange { row: usize, col: usize, n: usize },
+    #[error("row {row}: len {len} > {MAX_ROW_NNZ}")]
+    BadRowLen { row: usize, len: usize },
+    #[error("column {col}: mass {value} must be finite and > 0")]
+    BadMass { col: usize, value: f64 },
+    #[error("row {row}: alpha {value} must be finite and > 0")]
+    BadAlpha { row: usize, value: f64 },
+    #[error("non-finite value in `{what}` at index {index}")]
+    NonFinite { what: &'static str, index: usize },
+    #[error("component {component}: Cholesky pivot {pivot} not positive (ill-conditioned rows)")]
+    NotPositiveDefinite { component: usize, pivot: f64 },
+    #[error("component {component}: CG stopped at relative residual {residual:e} after {iterations} iterations")]
+    NotConverged {
+        component: usize,
+        iterations: usize,
+        residual: f64,
+    },
+}
+
+/// Counters of one [`KktSolver::solve`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct SolveStats {
+    /// Connected components that carry at least one row.
+    pub components: usize,
+    /// Columns of the largest such component.
+    pub largest_component: usize,
+    /// Columns touched by no row (`ẋ = f/m`).
+    pub free_columns: usize,
+    /// Components solved by dense Cholesky (2 ≤ size ≤ dense_max).
+    pub dense_components: usize,
+    /// Components solved by CG.
+    pub cg_components: usize,
+    /// CG iterations summed over the CG components.
+    pub cg_iterations: usize,
+}
+
+/// Solution of eq. 12.
+#[derive(Clone, Debug, PartialEq)]
+pub struct KktSolution {
+    pub xdot: DVector<f64>,
+    pub lambda: DVector<f64>,
+}
+
+const NONE: u32 = u32::MAX;
+
+/// Reusable workspace of the fast diagonal-M solve. See the module doc.
+#[derive(Clone, Debug)]
+pub struct KktSolver {
+    /// Largest component solved by dense Cholesky; larger ones use CG.
+    pub dense_max: usize,
+    /// Relative residual `‖f − H ẋ‖ / ‖f‖` at which CG stops.
+    pub cg_tol: f64,
+    /// CG gives up after `cg_max_iter_factor · size + 100` iterations.
+    pub cg_max_iter_factor: usize,
+    parent: Vec<u32>,
+    root_comp: Vec<u32>,
+    comp_of_col: Vec<u32>,
+    local: Vec<u32>,
+    col_start: Vec<u32>,
+    cols: Vec<u32>,
+    row_start: Vec<u32>,
+    rows_sorted: Vec<u32>,
+    row_comp: Vec<u32>,
+    cursor: Vec<u32>,
+    dense: Vec<f64>,
+    dense_rhs: Vec<f64>,
+    cg_r: Vec<f64>,
+    cg_z: Vec<f64>,
+    cg_p: Vec<f64>,
+    cg_q: Vec<f64>,
+    cg_diag: Vec<f64>,
+    cg_rhs: Vec<f64>,
+}
+
+impl Default for KktSolver {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl KktSolver {
+    pub fn new() -> Self {
+        Self {
+            dense_max: 48,
+            cg_tol: 1e-13,
+            cg_max_iter_factor: 20,
+            parent: Vec::new(),
+            root_comp: Vec::new(),
+            comp_of_col: Vec::new(),
+            local: Vec::new(),
+            col_start: Vec::new(),
+            cols: Vec::new(),
+            row_start: Vec::new(),
+            rows_sorted: Vec::new(),
+            row_comp: Vec::new(),
+            cursor: Vec::new(),
+            dense: Vec::new(),
+            dense_rhs: Vec::new(),
+            cg_r: Vec::new(),
+            cg_z: Vec::new(),
+            cg_p: Vec::new(),
+            cg_q: Vec::new(),
+            cg_diag: Vec::new(),
+            cg_rhs: Vec::new(),
+        }
+    }
+
+    /// Same solver with another dense/CG threshold (tests force the CG path with it).
+    pub fn with_dense_max(mut self, dense_max: usize) -> Self {
+        self.dense_max = dense_max.max(1);
+        self
+    }
+
+    fn find(parent: &mut [u32], mut x: u32) -> u32 {
+        // Path halving.
+        while parent[x as usize] != x {
+            let g = parent[parent[x as usize] as usize];
+            parent[x as usize] = g;
+            x = g;
+        }
+        x
+    }
+
+    /// Solves eq. 12 for diagonal `M = diag(m_diag)`: writes `ẋ` (length n = `m_diag.len()`) and
+    /// `λ` (one per row).
+    pub fn solve(
+        &mut self,
+        m_diag: &[f64],
+        f_nc: &[f64],
+        rows: &[Row],
+        xdot: &mut [f64],
+        lambda: &mut [f64],
+    ) -> Result<SolveStats, KktError> {
+        let n = m_diag.len();
+        validate(m_diag, f_nc, rows, xdot, lambda)?;
+        let mut stats = SolveStats::default();
+
+        // 1. Union–find over the columns of every row.
+        self.parent.clear();
+        self.parent.extend(0..n as u32);
+        for r in rows {
+            let len = r.len as usize;
+            if len < 2 {
+                continue;
+            }
+            let mut a = Self::find(&mut self.parent, r.col[0]);
+            for k in 1..len {
+                let b = Self::find(&mut self.parent, r.col[k]);
+                if a != b {
+                    // Link the larger index under the smaller one (deterministic).
+                    let (lo, hi) = if a < b { (a, b) } else { (b, a) };
+                    self.parent[hi as usize] = lo;
+                    a = lo;
+                }
+            }
+        }
+
+        // 2. Number components in order of first appearance in the rows; count rows.
+        self.root_comp.clear();
+        self.root_comp.resize(n, NONE);
+        self.row_start.clear();
+        self.row_start.push(0);
+        let mut ncomp = 0usize;
+        self.row_comp.clear();
+        self.row_comp.resize(rows.len(), NONE);
+        for (k, r) in rows.iter().enumerate() {
+            if r.len == 0 {
+                continue; // 0 · ẋ = b̂: touches nothing, λ = −b̂/α
+            }
+            let root = Self::find(&mut self.parent, r.col[0]) as usize;
+            if self.root_comp[root] == NONE {
+                self.root_comp[root] = ncomp as u32;
+                ncomp += 1;
+                self.row_start.push(0);
+            }
+            let c = self.root_comp[root];
+            self.row_comp[k] = c;
+            self.row_start[c as usize + 1] += 1;
+        }
+        // Columns: component of each, counts.
+        self.comp_of_col.clear();
+        self.comp_of_col.resize(n, NONE);
+        self.col_start.clear();
+        self.col_start.resize(ncomp + 1, 0);
+        for c in 0..n {
+            let root = Self::find(&mut self.parent, c as u32) as usize;
+            let comp = self.root_comp[root];
+            self.comp_of_col[c] = comp;
+            if comp == NONE {
+                // 3a. Free column (eq. 12 with no row): ẋ = f / m.
+                xdot[c] = f_nc[c] / m_diag[c];
+                stats.free_columns += 1;
+            } else {
+                self.col_start[comp as usize + 1] += 1;
+            }
+        }
+        for k in 0..ncomp {
+            self.col_start[k + 1] += self.col_start[k];
+            self.row_start[k + 1] += self.row_start[k];
+        }
+        // Counting sort of columns.
+        self.cursor.clear();
+        self.cursor.extend_from_slice(&self.col_start[..ncomp]);
+        self.cols.clear();
+        self.cols.resize(n - stats.free_columns, 0);
+        self.local.clear();
+        self.local.resize(n, 0);
+        for c in 0..n {
+            let comp = self.comp_of_col[c];
+            if comp != NONE {
+                let pos = self.cursor[comp as usize];
+                self.cols[pos as usize] = c as u32;
+                self.local[c] = pos - self.col_start[comp as usize];
+                self.cursor[comp as usize] = pos + 1;
+            }
+        }
+        // Counting sort of rows by component tag.
+        self.cursor.clear();
+        self.cursor.extend_from_slice(&self.row_start[..ncomp]);
+        self.rows_sorted.clear();
+        self.rows_sorted.resize(self.row_start[ncomp] as usize, 0);
+        for (k, &comp) in self.row_comp.iter().enumerate() {
+            if comp != NONE {
+                let pos = self.cursor[comp as usize];
+                self.rows_sorted[pos as usize] = k as u32;
+                self.cursor[comp as usize] = pos + 1;
+            }
+        }
+
+        // 3. Per component.
+        stats.components = ncomp;
+        for comp in 0..ncomp {
+            let c0 = self.col_start[comp] as usize;
+            let c1 = self.col_start[comp + 1] as usize;
+            let r0 = self.row_start[comp] as usize;
+            let r1 = self.row_start[comp + 1] as usize;
+            let nc = c1 - c0;
+            stats.largest_component = stats.largest_component.max(nc);
+            if nc == 1 {
+                // 3b. Lone column: (m + Σ a²/α) ẋ = f + Σ a b̂/α.
+                let c = self.cols[c0] as usize;
+                let (mut h, mut rhs) = (m_diag[c], f_nc[c]);
+                for &k in &self.rows_sorted[r0..r1] {
+                    let r = &rows[k as usize];
+                    for e in 0..r.len as usize {
+                        let w = r.val[e] / r.alpha;
+                        h += w * r.val[e];
+                        rhs += w * r.b_hat;
+                    }
+                }
+                xdot[c] = rhs / h;
+            } else if nc <= self.dense_max {
+                stats.dense_components += 1;
+                self.solve_dense_component(comp, m_diag, f_nc, rows, xdot)?;
+            } else {
+                stats.cg_components += 1;
+                stats.cg_iterations += self.solve_cg_component(comp, m_diag, f_nc, rows, xdot)?;
+            }
+        }
+
+        // 4. λ = D⁻¹ (A ẋ − b̂)  (second block row of eq. 12).
+        for (k, r) in rows.iter().enumerate() {
+            lambda[k] = (r.dot(xdot) - r.b_hat) / r.alpha;
+        }
+        Ok(stats)
+    }
+
+    /// Dense Cholesky of one component's `H = M + Aᵀ D⁻¹ A` (lower triangle, row-major).
+    fn solve_dense_component(
+        &mut self,
+        comp: usize,
+        m_diag: &[f64],
+        f_nc: &[f64],
+        rows: &[Row],
+        xdot: &mut [f64],
+    ) -> Result<(), KktError> {
+        let c0 = self.col_start[comp] as usize;
+        let c1 = self.col_start[comp + 1] as usize;
+        let nc = c1 - c0;
+        let h = &mut self.dense;
+        h.clear();
+        h.resize(nc * nc, 0.0);
+        let rhs = &mut self.dense_rhs;
+        rhs.clear();
+        rhs.resize(nc, 0.0);
+        for (i, &c) in self.cols[c0..c1].iter().enumerate() {
+            h[i * nc + i] = m_diag[c as usize];
+            rhs[i] = f_nc[c as usize];
+        }
+        let r0 = self.row_start[comp] as usize;
+        let r1 = self.row_start[comp + 1] as usize;
+        for &k in &self.rows_sorted[r0..r1] {
+            let r = &rows[k as usize];
+            let len = r.len as usize;
+            let inv = 1.0 / r.alpha;
+            for p in 0..len {
+                let li = self.local[r.col[p] as usize] as usize;
+                let wp = r.val[p] * inv;
+                rhs[li] += wp * r.b_hat;
+                for q in 0..len {
+                    let lj = self.local[r.col[q] as usize] as usize;
+                    if lj <= li {
+                        h[li * nc + lj] += wp * r.val[q];
+                    }
+                }
+            }
+        }
+        // In-place Cholesky H = L Lᵀ (row-oriented).
+        for i in 0..nc {
+            for j in 0..=i {
+                let mut s = h[i * nc + j];
+                for k in 0..j {
+                    s -= h[i * nc + k] * h[j * nc + k];
+                }
+                if i == j {
+                    if !(s > 0.0) {
+                        return Err(KktError::NotPositiveDefinite {
+                            component: comp,
+                            pivot: s,
+                        });
+                    }
+                    h[i * nc + i] = s.sqrt();
+                } else {
+                    h[i * nc + j] = s / h[j * nc + j];
+                }
+            }
+        }
+        // L y = rhs, Lᵀ x = y.
+        for i in 0..nc {
+            let mut s = rhs[i];
+            for k in 0..i {
+                s -= h[i * nc + k] * rhs[k];
+            }
+            rhs[i] = s / h[i * nc + i];
+        }
+        for i in (0..nc).rev() {
+            let mut s = rhs[i];
+            for k in i + 1..nc {
+                s -= h[k * nc + i] * rhs[k];
+            }
+            rhs[i] = s / h[i * nc + i];
+        }
+        for (i, &c) in self.cols[c0..c1].iter().enumerate() {
+            xdot[c as usize] = rhs[i];
+        }
+        Ok(())
+    }
+
+    /// Jacobi-preconditioned CG on one component, matrix-free; returns the iteration count.
+    fn solve_cg_component(
+        &mut self,
+        comp: usize,
+        m_diag: &[f64],
+        f_nc: &[f64],
+        rows: &[Row],
+        xdot: &mut [f64],
+    ) -> Result<usize, KktError> {
+        let n = m_diag.len();
+        for v in [
+            &mut self.cg_r,
+            &mut self.cg_z,
+            &mut self.cg_p,
+            &mut self.cg_q,
+            &mut self.cg_diag,
+            &mut self.cg_rhs,
+        ] {
+            if v.len() < n {
+                v.resize(n, 0.0);
+            }
+        }
+        let c0 = self.col_start[comp] as usize;
+        let c1 = self.col_start[comp + 1] as usize;
+        let r0 = self.row_start[comp] as usize;
+        let r1 = self.row_start[comp + 1] as usize;
+        let cols = &self.cols[c0..c1];
+        let crows = &self.rows_sorted[r0..r1];
+        let (diag, rhs) = (&mut self.cg_diag, &mut self.cg_rhs);
+        for &c in cols {
+            let c = c as usize;
+            diag[c] = m_diag[c];
+            rhs[c] = f_nc[c];
+        }
+        for &k in crows {
+            let r = &rows[k as usize];
+            let inv = 1.0 / r.alpha;
+            for e in 0..r.len as usize {
+                let c = r.col[e] as usize;
+                let w = r.val[e] * inv;
+                diag[c] += w * r.val[e];
+                rhs[c] += w * r.b_hat;
+            }
+        }
+        let mut bnorm2 = 0.0;
+        for &c in cols {
+            let c = c as usize;
+            bnorm2 += rhs[c] * rhs[c];
+            xdot[c] = rhs[c] / diag[c]; // Jacobi start
+        }
+        if bnorm2 == 0.0 {
+            for &c in cols {
+                xdot[c as usize] = 0.0;
+            }
+            return Ok(0);
+        }
+        let tol2 = self.cg_tol * self.cg_tol * bnorm2;
+        let max_iter = self.cg_max_iter_factor * cols.len() + 100;
+        let (r, z, p, q) = (
+            &mut self.cg_r,
+            &mut self.cg_z,
+            &mut self.cg_p,
+            &mut self.cg_q,
+        );
+        let matvec = |x: &[f64], out: &mut [f64]| {
+            for &c in cols {
+                let c = c as usize;
+                out[c] = m_diag[c] * x[c];
+            }
+            for &k in crows {
+                let row = &rows[k as usize];
+                let t = row.dot(x) / row.alpha;
+                for e in 0..row.len as usize {
+                    out[row.col[e] as usize] += row.val[e] * t;
+                }
+            }
+        };
+        let mut iters = 0usize;
+        let mut rr = f64::INFINITY;
+        for _restart in 0..4 {
+            // True residual r = b − H x.
+            matvec(xdot, q);
+            rr = 0.0;
+            let mut rz = 0.0;
+            for &c in cols {
+                let c = c as usize;
+                r[c] = rhs[c] - q[c];
+                z[c] = r[c] / diag[c];
+                p[c] = z[c];
+                rr += r[c] * r[c];
+                rz += r[c] * z[c];
+            }
+            if rr <= tol2 {
+                return Ok(iters);
+            }
+            while iters < max_iter {
+                iters += 1;
+                matvec(p, q);
+                let mut pq = 0.0;
+                for &c in cols {
+                    let c = c as usize;
+                    pq += p[c] * q[c];
+                }
+                let a = rz / pq;
+                let mut rz_new = 0.0;
+                rr = 0.0;
+                for &c in cols {
+                    let c = c as usize;
+                    xdot[c] += a * p[c];
+                    r[c] -= a * q[c];
+                    z[c] = r[c] / diag[c];
+                    rz_new += r[c] * z[c];
+                    rr += r[c] * r[c];
+                }
+                if rr <= tol2 {
+                    break;
+                }
+                let beta = rz_new / rz;
+                rz = rz_new;
+                for &c in cols {
+                    let c = c as usize;
+                    p[c] = z[c] + beta * p[c];
+                }
+            }
+            if iters >= max_iter {
+                break;
+            }
+        }
+        // Final true-residual check.
+        matvec(xdot, q);
+        let mut true_rr = 0.0;
+        for &c in cols {
+            let c = c as usize;
+            let d = rhs[c] - q[c];
+            true_rr += d * d;
+        }
+        if true_rr <= 100.0 * tol2 {
+            Ok(iters)
+        } else {
+            Err(KktError::NotConverged {
+                component: comp,
+                iterations: iters,
+                residual: (true_rr.min(rr) / bnorm2).sqrt(),
+            })
+        }
+    }
+}
+
+fn validate(
+    m_diag: &[f64],
+    f_nc: &[f64],
+    rows: &[Row],
+    xdot: &[f64],
+    lambda: &[f64],
+) -> Result<(), KktError> {
+    let n = m_diag.len();
+    let dim = |what, expected, got| {
+        if expected == got {
+            Ok(())
+        } else {
+            Err(KktError::Dimension {
+                what,
+                expected,
+                got,
+            })
+        }
+    };
+    dim("f_nc", n, f_nc.len())?;
+    dim("xdot", n, xdot.len())?;
+    dim("lambda", rows.len(), lambda.len())?;
+    if n >= NONE as usize {
+        return Err(KktError::ColumnTooLarge { col: n });
+    }
+    for (c, &m) in m_diag.iter().enumerate() {
+        if !(m.is_finite() && m > 0.0) {
+            return Err(KktError::BadMass { col: c, value: m });
+        }
+    }
+    if let Some(i) = f_nc.iter().position(|v| !v.is_finite()) {
+        return Err(KktError::NonFinite {
+            what: "f_nc",
+            index: i,
+        });
+    }
+    for (k, r) in rows.iter().enumerate() {
+        let len = r.len as usize;
+        if len > MAX_ROW_NNZ {
+            return Err(KktError::BadRowLen { row: k, len });
+        }
+        if !(r.alpha.is_finite() && r.alpha > 0.0) {
+            return Err(KktError::BadAlpha {
+                row: k,
+                value: r.alpha,
+            });
+        }
+        if !r.b_hat.is_finite() {
+            return Err(KktError::NonFinite {
+                what: "b_hat",
+                index: k,
+            });
+        }
+        for e in 0..len {
+            if r.col[e] as usize >= n {
+                return Err(KktError::ColumnOutOfRange {
+                    row: k,
+                    col: r.col[e] as usize,
+                    n,
+                });
+            }
+            if !r.val[e].is_finite() {
+                return Err(KktError::NonFinite {
+                    what: "row value",
+                    index: k,
+                });
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The generalized control force `f_c = −Aᵀ λ` (eq. 6) accumulated into `out` (length n).
+pub fn constraint_force(rows: &[Row], lambda: &[f64], out: &mut [f64]) -> Result<(), KktError> {
+    if lambda.len() != rows.len() {
+        return Err(KktError::Dimension {
+            what: "lambda",
+            expected: rows.len(),
+            got: lambda.len(),
+        });
+    }
+    out.iter_mut().for_each(|v| *v = 0.0);
+    for (k, r) in rows.iter().enumerate() {
+        for (c, v) in r.entries() {
+            let slot = out.get_mut(c).ok_or(KktError::ColumnOutOfRange {
+                row: k,
+                col: c,
+                n: lambda.len(),
+            })?;
+            *slot -= v * lambda[k];
+        }
+    }
+    Ok(())
+}
+
+// ------------------------------------------------------------------------------------------------
+// Dense literal reference
+// ------------------------------------------------------------------------------------------------
+
+/// The rows as dense `A` (C × n_cols), `b̂` and `α`.
+pub fn rows_to_dense(
+    n_cols: usize,
+    rows: &[Row],
+) -> Result<(DMatrix<f64>, DVector<f64>, DVector<f64>), KktError> {
+    let mut a = DMatrix::zeros(rows.len(), n_cols);
+    let mut b = DVector::zeros(rows.len());
+    let mut al = DVector::zeros(rows.len());
+    for (k, r) in rows.iter().enumerate() {
+        for (c, v) in r.entries() {
+            if c >= n_cols {
+                return Err(KktError::ColumnOutOfRange {
+                    row: k,
+                    col: c,
+                    n: n_cols,
+                });
+            }
+            a[(k, c)] += v;
+        }
+        b[k] = r.b_hat;
+        al[k] = r.alpha;
+    }
+    Ok((a, b, al))
+}
+
+/// Literal eq. 12: builds `[[M, Aᵀ], [A, −diag(α)]]` and solves it by LU. `None` on mismatched
+/// dimensions or a singular matrix.
+pub fn solve_dense(
+    m: &DMatrix<f64>,
+    f_nc: &DVector<f64>,
+    a: &DMatrix<f64>,
+    b_hat: &DVector<f64>,
+    alpha: &DVector<f64>,
+) -> Option<KktSolution> {
+    let n = m.nrows();
+    let c = a.nrows();
+    if m.ncols() != n || f_nc.len() != n || a.ncols() != n || b_hat.len() != c || alpha.len() != c
+    {
+        return None;
+    }
+    let mut k = DMatrix::zeros(n + c, n + c);
+    k.view_mut((0, 0), (n, n)).copy_from(m);
+    k.view_mut((0, n), (n, c)).copy_from(&a.transpose());
+    k.view_mut((n, 0), (c, n)).copy_from(a);
+    for i in 0..c {
+        k[(n + i, n + i)] = -alpha[i];
+    }
+    let mut rhs = DVector::zeros(n + c);
+    rhs.rows_mut(0, n).copy_from(f_nc);
+    rhs.rows_mut(n, c).copy_from(b_hat);
+    let sol = k.lu().solve(&rhs)?;
+    if !sol.iter().all(|v| v.is_finite()) {
+        return None;
+    }
+    Some(KktSolution {
+        xdot: sol.rows(0, n).into_owned(),
+        lambda: sol.rows(n, c).into_owned(),
+    })
+}
+
+/// `u = −B⁻¹ Aᵀ λ` (§III-E) by LU of `B`; `None` if `B` is singular or dimensions differ.
+pub fn control_dense(
+    b: &DMatrix<f64>,
+    a: &DMatrix<f64>,
+    lambda: &DVector<f64>,
+) -> Option<DVector<f64>> {
+    if !b.is_square() || b.nrows() != a.ncols() || a.nrows() != lambda.len() {
+        return None;
+    }
+    let rhs = -(a.transpose() * lambda);
+    let u = b.clone().lu().solve(&rhs)?;
+    u.iter().all(|v| v.is_finite()).then_some(u)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{seq::SliceRandom, Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    struct System {
+        m: Vec<f64>,
+        f: Vec<f64>,
+        rows: Vec<Row>,
+    }
+
+    fn rel(a: &[f64], b: &[f64]) -> f64 {
+        let d: f64 = a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>();
+        let n: f64 = b.iter().map(|y| y * y).sum::<f64>();
+        (d / n.max(1e-300)).sqrt()
+    }
+
+    /// Columns shuffled and split into blocks of the given sizes (plus `free` untouched columns);
+    /// each block gets random rows inside it (connected through a chain so it is one component),
+    /// with duplicates, collinear copies and mixed α.
+    fn block_system(rng: &mut ChaCha8Rng, sizes: &[usize], free: usize, extra: f64) -> System {
+        let n: usize = sizes.iter().sum::<usize>() + free;
+        let mut perm: Vec<usize> = (0..n).collect();
+        perm.shuffle(rng);
+        let m: Vec<f64> = (0..n).map(|_| rng.gen_range(0.5..6.0)).collect();
+        let f: Vec<f64> = (0..n).map(|_| rng.gen_range(-50.0..50.0)).collect();
+        let mean_m = m.iter().sum::<f64>() / n as f64;
+        let mut rows = Vec::new();
+        let mut at = 0;
+        for &s in sizes {
+            let cols = &perm[at..at + s];
+            at += s;
+            let alpha = |rng: &mut ChaCha8Rng| mean_m * [1e-4, 3e-4, 1e-3][rng.gen_range(0..3)];
+            // Chain so the block is connected; lone columns get a single row.
+            if s == 1 {
+                rows.push(Row::single(cols[0] as u32, 1.0, rng.gen_range(-9.0..9.0), alpha(rng)));
+            }
+            for w in cols.windows(2) {
+                let (a, b) = (rng.gen_range(0.5..2.0), rng.gen_range(-2.0..-0.5));
+                let r = Row::new(&[(w[0], a), (w[1], b)], rng.gen_range(-9.0..9.0), alpha(rng));
+                rows.push(r.unwrap());
+            }
+            let k = (extra * s as f64).round() as usize;
+            for _ in 0..k {
+                let len = rng.gen_range(1..=s.min(MAX_ROW_NNZ));
+                let entries: Vec<(usize, f64)> = cols
+                    .choose_multiple(rng, len)
+                    .map(|&c| (c, rng.gen_range(-2.0..2.0)))
+                    .collect();
+                let r = Row::new(&entries, rng.gen_range(-9.0..9.0), alpha(rng)).unwrap();
+                rows.push(r);
+                match rng.gen_range(0..4) {
+                    0 => rows.push(r), // exact duplicate
+                    1 => {
+                        // collinear copy, different b̂ and α (inconsistent: regularization decides)
+                        let mut c = r;
+                        let s = rng.gen_range(-3.0..3.0);
+                        c.val.iter_mut().for_each(|v| *v *= s);
+                        c.b_hat = rng.gen_range(-9.0..9.0);
+                        c.alpha = alpha(rng);
+                        rows.push(c);
+                    }
+                    _ => {}
+                }
+            }
+        }
+        rows.shuffle(rng);
+        System { m, f, rows }
+    }
+
+    fn dense_ref(s: &System) -> KktSolution {
+        let n = s.m.len();
+        let (a, b, al) = rows_to_dense(n, &s.rows).unwrap();
+        let m = DMatrix::from_diagonal(&DVector::from_vec(s.m.clone()));
+        solve_dense(&m, &DVector::from_vec(s.f.clone()), &a, &b, &al).unwrap()
+    }
+
+    fn fast(solver: &mut KktSolver, s: &System) -> (Vec<f64>, Vec<f64>, SolveStats) {
+        let mut x = vec![f64::NAN; s.m.len()];
+        let mut l = vec![f64::NAN; s.rows.len()];
+        let st = solver.solve(&s.m, &s.f, &s.rows, &mut x, &mut l).unwrap();
+        (x, l, st)
+    }
+
+    fn assert_equal(s: &System, solver: &mut KktSolver, tag: &str) -> SolveStats {
+        let r = dense_ref(s);
+        let (x, l, st) = fast(solver, s);
+        let (ex, el) = (rel(&x, r.xdot.as_slice()), rel(&l, r.lambda.as_slice()));
+        if std::env::var("KKT_VERBOSE").is_ok() {
+            println!("{tag}: rel err xdot {ex:e}, lambda {el:e}, {st:?}");
+        }
+        assert!(ex < 1e-9 && el < 1e-9, "{tag}: rel err xdot {ex:e}, lambda {el:e}, {st:?}");
+        st
+    }
+
+    #[test]
+    fn fast_equals_dense_on_random_block_systems() {
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let mut solver = KktSolver::new();
+        let (mut saw_dense, mut saw_cg, mut saw_lone) = (false, false, false);
+        for case in 0..40 {
+            let mut sizes: Vec<usize> = (0..rng.gen_range(1..8))
+                .map(|_| match rng.gen_range(0..4) {
+                    0 => 1,
+                    1 => rng.gen_range(2..6),
+                    2 => rng.gen_range(6..40),
+                    _ => rng.gen_range(49..90), // > dense_max: CG
+                })
+                .collect();
+            sizes.shuffle(&mut rng);
+            let free = rng.gen_range(0..5);
+            let extra = rng.gen_range(0.0..2.5);
+            let s = block_system(&mut rng, &sizes, free, extra);
+            let st = assert_equal(&s, &mut solver, &format!("case {case} sizes {sizes:?}"));
+            assert_eq!(st.components, sizes.len());
+            assert_eq!(st.free_columns, free);
+            assert_eq!(st.largest_component, *sizes.iter().max().unwrap());
+            saw_dense |= st.dense_components > 0;
+            saw_cg |= st.cg_components > 0;
+            saw_lone |= sizes.contains(&1);
+        }
+        assert!(saw_dense && saw_cg && saw_lone);
+    }
+
+    #[test]
+    fn tall_rank_deficient_rows_both_paths() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        for dense_max in [48, 1] {
+            let mut solver = KktSolver::new().with_dense_max(dense_max);
+            for case in 0..10 {
+                // 3-5 columns, ~6 rows per column with duplicates and collinear copies.
+                let sz = rng.gen_range(3..6);
+                let s = block_system(&mut rng, &[sz], 0, 6.0);
+                let n = s.m.len();
+                assert!(s.rows.len() > 2 * n, "tall: {} rows, {n} cols", s.rows.len());
+                let st = assert_equal(&s, &mut solver, &format!("dm {dense_max} case {case}"));
+                assert_eq!(st.cg_components > 0, dense_max == 1);
+            }
+        }
+    }
+
+    #[test]
+    fn cg_path_equals_dense() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let mut solver = KktSolver::new().with_dense_max(1);
+        for case in 0..15 {
+            let sizes = [rng.gen_range(2..30), rng.gen_range(2..120), 1];
+            let extra = rng.gen_range(0.0..3.0);
+            let s = block_system(&mut rng, &sizes, 2, extra);
+            let st = assert_equal(&s, &mut solver, &format!("case {case}"));
+            assert_eq!(st.cg_components, 2);
+            assert!(st.cg_iterations > 0);
+        }
+    }
+
+    /// Per axis: N drones, each a tracking row on its column, and pair rows `±(ẋ_i − ẋ_j)`
+    /// between near neighbours (positions on a line so components can be long).
+    fn swarm_axis(rng: &mut ChaCha8Rng, n: usize, pair_prob: f64) -> System {
+        let m = vec![1.0; n];
+        let alpha = 1.0 / 1e4;
+        let f: Vec<f64> = (0..n).map(|_| rng.gen_range(-10.0..10.0)).collect();
+        let mut rows: Vec<Row> = (0..n)
+            .map(|i| Row::single(i as u32, 1.0, rng.gen_range(-20.0..20.0), alpha))
+            .collect();
+        for i in 0..n {
+            for j in i + 1..(i + 4).min(n) {
+                if rng.gen_bool(pair_prob) {
+                    let v = if rng.gen_bool(0.5) { 1.0 } else { -1.0 };
+                    rows.push(Row::pair(i as u32, j as u32, v, rng.gen_range(-30.0..30.0), alpha));
+                }
+            }
+        }
+        System { m, f, rows }
+    }
+
+    #[test]
+    fn swarm_like_axis_all_paths() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        for (n, p) in [(80, 0.2), (200, 0.5), (300, 0.9)] {
+            let s = swarm_axis(&mut rng, n, p);
+            let st = assert_equal(&s, &mut KktSolver::new(), &format!("n {n}"));
+            assert_equal(&s, &mut KktSolver::new().with_dense_max(1), &format!("cg n {n}"));
+            assert_equal(&s, &mut KktSolver::new().with_dense_max(400), &format!("dn n {n}"));
+            println!("swarm axis n={n} p={p}: {st:?}");
+        }
+    }
+
+    #[test]
+    fn rows_met_as_alpha_goes_to_zero() {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let mut solver = KktSolver::new();
+        for case in 0..10 {
+            let n = 12;
+            let x_star: Vec<f64> = (0..n).map(|_| rng.gen_range(-5.0..5.0)).collect();
+            let m: Vec<f64> = (0..n).map(|_| rng.gen_range(0.5..6.0)).collect();
+            let f: Vec<f64> = (0..n).map(|_| rng.gen_range(-50.0..50.0)).collect();
+            // Consistent rows, tall and with duplicates: b̂ = a · x*.
+            let mut rows = Vec::new();
+            for _ in 0..20 {
+                let len = rng.gen_range(1..=4);
+                let e: Vec<(usize, f64)> =
+                    (0..len).map(|_| (rng.gen_range(0..n), rng.gen_range(-2.0..2.0))).collect();
+                let mut r = Row::new(&e, 0.0, 1e-11).unwrap();
+                r.b_hat = r.dot(&x_star);
+                rows.push(r);
+                if rng.gen_bool(0.3) {
+                    rows.push(r);
+                }
+            }
+            let mut x = vec![0.0; n];
+            let mut l = vec![0.0; rows.len()];
+            solver.solve(&m, &f, &rows, &mut x, &mut l).unwrap();
+            let bn = rows.iter().map(|r| r.b_hat.abs()).fold(1.0, f64::max);
+            for (k, r) in rows.iter().enumerate() {
+                let v = r.dot(&x) - r.b_hat;
+                assert!(v.abs() < 1e-7 * bn, "case {case} row {k}: residual {v}");
+            }
+            // With small α the KKT solution is the constrained minimizer: the force on the free
+            // part vanishes (M ẋ − f = −Aᵀλ lies in the row space), checked via the dense path.
+            let s = System { m, f, rows };
+            let r = dense_ref(&s);
+            assert!(rel(&x, r.xdot.as_slice()) < 1e-6);
+        }
+    }
+
+    #[test]
+    fn control_from_fast_lambda_equals_dense_control() {
+        let mut rng = ChaCha8Rng::seed_from_u64(13);
+        let s = block_system(&mut rng, &[1, 3, 7, 60], 3, 1.5);
+        let n = s.m.len();
+        let mut b = DMatrix::<f64>::from_fn(n, n, |_, _| rng.gen_range(-1.0..1.0));
+        for i in 0..n {
+            b[(i, i)] += 4.0; // diagonally dominant: invertible
+        }
+        let r = dense_ref(&s);
+        let (a, _, _) = rows_to_dense(n, &s.rows).unwrap();
+        let u_ref = control_dense(&b, &a, &r.lambda).unwrap();
+        let (_, l, _) = fast(&mut KktSolver::new(), &s);
+        let mut fc = vec![0.0; n];
+        constraint_force(&s.rows, &l, &mut fc).unwrap();
+        let u = b.clone().lu().solve(&DVector::from_vec(fc)).unwrap();
+        assert!(rel(u.as_slice(), u_ref.as_slice()) < 1e-9);
+        // B u = −Aᵀλ holds for the reference itself.
+        let res = &b * &u_ref + a.transpose() * &r.lambda;
+        assert!(res.norm() < 1e-9 * u_ref.norm());
+        assert!(control_dense(&DMatrix::zeros(n, n), &a, &r.lambda).is_none());
+    }
+
+    #[test]
+    fn steady_state_does_not_grow_buffers() {
+        let mut rng = ChaCha8Rng::seed_from_u64(17);
+        let s = block_system(&mut rng, &[1, 2, 5, 70, 30], 4, 1.0);
+        let mut solver = KktSolver::new();
+        let _ = fast(&mut solver, &s);
+        let caps = |v: &KktSolver| {
+            [
+                v.parent.as_ptr() as usize,
+                v.rows_sorted.as_ptr() as usize,
+                v.cols.as_ptr() as usize,
+                v.dense.as_ptr() as usize,
+                v.cg_p.as_ptr() as usize,
+                v.local.as_ptr() as usize,
+            ]
+        };
+        let before = caps(&solver);
+        for _ in 0..3 {
+            let _ = fast(&mut solver, &s);
+        }
+        assert_eq!(before, caps(&solver));
+    }
+
+    #[test]
+    fn bad_input_is_an_error() {
+        let mut solver = KktSolver::new();
+        let m = [1.0, 2.0];
+        let f = [0.0, 1.0];
+        let mut x = [0.0; 2];
+        let mut l = [0.0; 1];
+        let ok = Row::pair(0, 1, 1.0, 0.5, 1e-3);
+        assert!(solver.solve(&m, &f, &[ok], &mut x, &mut l).is_ok());
+        let bad = Row::single(2, 1.0, 0.0, 1e-3);
+        assert!(matches!(
+            solver.solve(&m, &f, &[bad], &mut x, &mut l),
+            Err(KktError::ColumnOutOfRange { row: 0, col: 2, n: 2 })
+        ));
+        let bad = Row::single(0, 1.0, 0.0, 0.0);
+        assert!(matches!(
+            solver.solve(&m, &f, &[bad], &mut x, &mut l),
+            Err(KktError::BadAlpha { row: 0, .. })
+        ));
+        assert!(matches!(
+            solver.solve(&[1.0, -1.0], &f, &[ok], &mut x, &mut l),
+            Err(KktError::BadMass { col: 1, .. })
+        ));
+        assert!(matches!(
+            solver.solve(&m, &f, &[ok, ok], &mut x, &mut l),
+            Err(KktError::Dimension { what: "lambda", .. })
+        ));
+        assert!(matches!(
+            solver.solve(&m, &[f64::NAN, 0.0], &[ok], &mut x, &mut l),
+            Err(KktError::NonFinite { what: "f_nc", .. })
+        ));
+        let seven: Vec<(usize, f64)> = (0..7).map(|c| (c, 1.0)).collect();
+        assert!(Row::new(&seven, 0.0, 1.0).is_err());
+        // Repeated columns merge; an empty row is allowed (λ = −b̂/α).
+        let r = Row::new(&[(3, 1.0), (3, 2.0), (1, 1.0)], 0.0, 1.0).unwrap();
+        assert_eq!((r.len, r.col[0], r.val[0]), (2, 3, 3.0));
+        let empty = Row::new(&[], 2.0, 0.5).unwrap();
+        solver.solve(&m, &f, &[empty], &mut x, &mut l).unwrap();
+        assert_eq!(l[0], -4.0);
+        assert_eq!(x, [0.0, 0.5]);
+    }
+}
