@@ -206,7 +206,7 @@ fn polish(beta: &[f64; 4], a1: &mut f64, b1: &mut f64, a2: &mut f64, b2: &mut f6
         let (na1, nb1, na2, nb2) = (*a1 - d[0], *b1 - d[1], *a2 - d[2], *b2 - d[3]);
         let nr = resid(na1, nb1, na2, nb2);
         let nn = norm(&nr);
-        if !(nn < n) {
+        if nn.is_nan() || nn >= n {
             break;
         }
         (*a1, *b1, *a2, *b2) = (na1, nb1, na2, nb2);
@@ -241,7 +241,10 @@ mod tests {
             assert!(b.is_hurwitz(), "{name}");
             let (w, z) = b.pairs().unwrap_or_else(|| panic!("{name}: no pairs"));
             let back = Baumgarte::from_pairs(w, z);
-            println!("{name}: omega = {w:?}, zeta = {z:?}, back = {:?}", back.beta);
+            println!(
+                "{name}: omega = {w:?}, zeta = {z:?}, back = {:?}",
+                back.beta
+            );
             assert!(rel(&back.beta, &beta) < 1e-12, "{name}: {:?}", back.beta);
             assert!(w[0] > 0.0 && w[0] <= w[1] && z[0] > 0.0 && z[1] > 0.0);
         }
@@ -295,14 +298,20 @@ mod tests {
             let b = Baumgarte::from_pairs(w, z);
             let (fw, fz) = b.pairs().unwrap();
             let back = Baumgarte::from_pairs(fw, fz);
-            assert!(rel(&back.beta, &b.beta) < 1e-10, "{w:?} {z:?}: {back:?} vs {b:?}");
+            assert!(
+                rel(&back.beta, &b.beta) < 1e-10,
+                "{w:?} {z:?}: {back:?} vs {b:?}"
+            );
             // The factors themselves come back when the split is unambiguous.
             let all_real = z.iter().all(|z| *z >= 1.0);
             if !all_real {
                 let mut want: Vec<(f64, f64)> = vec![(w[0], z[0]), (w[1], z[1])];
                 want.sort_by(|a, b| a.0.total_cmp(&b.0));
                 for i in 0..2 {
-                    assert!((fw[i] - want[i].0).abs() < 1e-6 * want[i].0, "{fw:?} {want:?}");
+                    assert!(
+                        (fw[i] - want[i].0).abs() < 1e-6 * want[i].0,
+                        "{fw:?} {want:?}"
+                    );
                     assert!((fz[i] - want[i].1).abs() < 1e-6, "{fz:?} {want:?}");
                 }
             }
@@ -336,17 +345,21 @@ mod tests {
             p = q;
         }
         let b = Baumgarte::from_pairs(w, z);
-        for i in 0..4 {
-            assert!((p[i].0 - b.beta[i]).abs() < 1e-12 * b.beta[i].abs().max(1.0));
-            assert!(p[i].1.abs() < 1e-12);
+        for (pi, bi) in p.iter().zip(b.beta) {
+            assert!((pi.0 - bi).abs() < 1e-12 * bi.abs().max(1.0));
+            assert!(pi.1.abs() < 1e-12);
         }
     }
 
     #[test]
     fn non_hurwitz_has_no_pairs() {
         assert!(Baumgarte::from_beta([1.0, 0.0, 2.0, 0.0]).pairs().is_none());
-        assert!(Baumgarte::from_beta([1.0, 1.0, 1.0, -1.0]).pairs().is_none());
-        assert!(Baumgarte::from_beta([f64::NAN, 1.0, 1.0, 1.0]).pairs().is_none());
+        assert!(Baumgarte::from_beta([1.0, 1.0, 1.0, -1.0])
+            .pairs()
+            .is_none());
+        assert!(Baumgarte::from_beta([f64::NAN, 1.0, 1.0, 1.0])
+            .pairs()
+            .is_none());
         // s⁴ + s³ + s² + s + 1 has roots on the right half plane.
         assert!(Baumgarte::from_beta([1.0; 4]).pairs().is_none());
     }

@@ -26,10 +26,12 @@
 //! 2. numbers the components in order of first appearance and counting-sorts columns and rows
 //!    into them (no hashing, no sorting by comparison),
 //! 3. solves each component by the cheapest exact means: a column touched by no row gets
-//!    `ẋ = f/m`; a lone column the scalar closed form; up to [`KktSolver::dense_max`] columns a
-//!    dense Cholesky factorization in a reused buffer; larger components Jacobi-preconditioned
-//!    conjugate gradients, matrix-free (`H p = M p + Aᵀ (D⁻¹ (A p))` over the component's rows),
-//!    to a relative residual of [`KktSolver::cg_tol`] with a true-residual check and restarts,
+//!    `ẋ = f/m`; a lone column the scalar closed form; up to [`KktSolver::dense_max`] (≤ 64)
+//!    columns a direct sparse LDLᵀ whose pattern is one `u64` bitmask per column, pivoting in
+//!    minimum-degree order (cost Σ deg² on the tree-like graphs of a swarm, not n³); larger
+//!    components Jacobi-preconditioned conjugate gradients, matrix-free
+//!    (`H p = M p + Aᵀ (D⁻¹ (A p))` over the component's rows), to a relative residual of
+//!    [`KktSolver::cg_tol`] with a true-residual check and restarts,
 //! 4. recovers `λ_k = (a_k · ẋ − b̂_k) / α_k` row by row.
 //!
 //! All buffers live in the solver and only grow, so a steady-state call does not allocate. Every
@@ -175,7 +177,7 @@ pub struct SolveStats {
     pub largest_component: usize,
     /// Columns touched by no row (`ẋ = f/m`).
     pub free_columns: usize,
-    /// Components solved by dense Cholesky (2 ≤ size ≤ dense_max).
+    /// Components solved by the direct small-component LDLᵀ (2 ≤ size ≤ dense_max).
     pub dense_components: usize,
     /// Components solved by CG.
     pub cg_components: usize,
@@ -195,7 +197,8 @@ const NONE: u32 = u32::MAX;
 /// Reusable workspace of the fast diagonal-M solve. See the module doc.
 #[derive(Clone, Debug)]
 pub struct KktSolver {
-    /// Largest component solved by dense Cholesky; larger ones use CG.
+    /// Largest component solved by the direct sparse LDLᵀ (at most 64, the bitmask width);
+    /// larger ones use CG.
     pub dense_max: usize,
     /// Relative residual `‖f − H ẋ‖ / ‖f‖` at which CG stops.
     pub cg_tol: f64,
@@ -213,6 +216,10 @@ pub struct KktSolver {
     cursor: Vec<u32>,
     dense: Vec<f64>,
     dense_rhs: Vec<f64>,
+    adj: Vec<u64>,
+    order: Vec<u8>,
+    lmask: Vec<u64>,
+    piv: Vec<f64>,
     cg_r: Vec<f64>,
     cg_z: Vec<f64>,
     cg_p: Vec<f64>,
@@ -230,7 +237,7 @@ impl Default for KktSolver {
 impl KktSolver {
     pub fn new() -> Self {
         Self {
-            dense_max: 48,
+            dense_max: 64,
             cg_tol: 1e-13,
             cg_max_iter_factor: 20,
             parent: Vec::new(),
@@ -245,6 +252,10 @@ impl KktSolver {
             cursor: Vec::new(),
             dense: Vec::new(),
             dense_rhs: Vec::new(),
+            adj: Vec::new(),
+            order: Vec::new(),
+            lmask: Vec::new(),
+            piv: Vec::new(),
             cg_r: Vec::new(),
             cg_z: Vec::new(),
             cg_p: Vec::new(),
@@ -254,9 +265,10 @@ impl KktSolver {
         }
     }
 
-    /// Same solver with another dense/CG threshold (tests force the CG path with it).
+    /// Same solver with another direct/CG threshold, clamped to `1..=64` (tests force the CG path
+    /// with 1).
     pub fn with_dense_max(mut self, dense_max: usize) -> Self {
-        self.dense_max = dense_max.max(1);
+        self.dense_max = dense_max.clamp(1, 64);
         self
     }
 
@@ -398,9 +410,9 @@ impl KktSolver {
                     }
                 }
                 xdot[c] = rhs / h;
-            } else if nc <= self.dense_max {
+            } else if nc <= self.dense_max.min(64) {
                 stats.dense_components += 1;
-                self.solve_dense_component(comp, m_diag, f_nc, rows, xdot)?;
+                self.solve_small_component(comp, m_diag, f_nc, rows, xdot)?;
             } else {
                 stats.cg_components += 1;
                 stats.cg_iterations += self.solve_cg_component(comp, m_diag, f_nc, rows, xdot)?;
@@ -414,8 +426,11 @@ impl KktSolver {
         Ok(stats)
     }
 
-    /// Dense Cholesky of one component's `H = M + Aᵀ D⁻¹ A` (lower triangle, row-major).
-    fn solve_dense_component(
+    /// Sparse LDLᵀ of one small component's `H = M + Aᵀ D⁻¹ A` (at most 64 columns): the
+    /// pattern is held as one `u64` bitmask per column, the pivot order is minimum degree (chosen
+    /// on the fly, fill included), values sit in a dense `nc × nc` buffer of which only the
+    /// pattern is touched. On the tree-like graphs of a swarm the cost is Σ deg², not nc³.
+    fn solve_small_component(
         &mut self,
         comp: usize,
         m_diag: &[f64],
@@ -426,12 +441,16 @@ impl KktSolver {
         let c0 = self.col_start[comp] as usize;
         let c1 = self.col_start[comp + 1] as usize;
         let nc = c1 - c0;
+        debug_assert!(nc <= 64);
         let h = &mut self.dense;
         h.clear();
         h.resize(nc * nc, 0.0);
         let rhs = &mut self.dense_rhs;
         rhs.clear();
         rhs.resize(nc, 0.0);
+        let adj = &mut self.adj;
+        adj.clear();
+        adj.resize(nc, 0);
         for (i, &c) in self.cols[c0..c1].iter().enumerate() {
             h[i * nc + i] = m_diag[c as usize];
             rhs[i] = f_nc[c as usize];
@@ -442,52 +461,105 @@ impl KktSolver {
             let r = &rows[k as usize];
             let len = r.len as usize;
             let inv = 1.0 / r.alpha;
+            let mut mask = 0u64;
             for p in 0..len {
                 let li = self.local[r.col[p] as usize] as usize;
+                mask |= 1u64 << li;
                 let wp = r.val[p] * inv;
                 rhs[li] += wp * r.b_hat;
                 for q in 0..len {
                     let lj = self.local[r.col[q] as usize] as usize;
-                    if lj <= li {
-                        h[li * nc + lj] += wp * r.val[q];
+                    h[li * nc + lj] += wp * r.val[q];
+                }
+            }
+            for p in 0..len {
+                let li = self.local[r.col[p] as usize] as usize;
+                adj[li] |= mask & !(1u64 << li);
+            }
+        }
+        // Right-looking LDLᵀ in minimum-degree order. L's column k is stored in H[i][k] (i in
+        // the neighbour mask of step s), D in `piv`.
+        let order = &mut self.order;
+        order.clear();
+        let lmask = &mut self.lmask;
+        lmask.clear();
+        let piv = &mut self.piv;
+        piv.clear();
+        let mut remaining: u64 = if nc == 64 { u64::MAX } else { (1u64 << nc) - 1 };
+        for _ in 0..nc {
+            // Minimum degree among the remaining columns.
+            let (mut best, mut best_deg) = (0usize, u32::MAX);
+            let mut it = remaining;
+            while it != 0 {
+                let i = it.trailing_zeros() as usize;
+                it &= it - 1;
+                let d = (adj[i] & remaining).count_ones();
+                if d < best_deg {
+                    best = i;
+                    best_deg = d;
+                    if d <= 1 {
+                        break;
                     }
                 }
             }
-        }
-        // In-place Cholesky H = L Lᵀ (row-oriented).
-        for i in 0..nc {
-            for j in 0..=i {
-                let mut s = h[i * nc + j];
-                for k in 0..j {
-                    s -= h[i * nc + k] * h[j * nc + k];
+            let k = best;
+            remaining &= !(1u64 << k);
+            let nb = adj[k] & remaining;
+            let d = h[k * nc + k];
+            if d.is_nan() || d <= 0.0 {
+                return Err(KktError::NotPositiveDefinite {
+                    component: comp,
+                    pivot: d,
+                });
+            }
+            let inv_d = 1.0 / d;
+            // Schur complement update on the neighbours, then L = H[., k] / d.
+            let mut it = nb;
+            while it != 0 {
+                let i = it.trailing_zeros() as usize;
+                it &= it - 1;
+                let hik = h[i * nc + k];
+                let lik = hik * inv_d;
+                let mut jt = nb;
+                while jt != 0 {
+                    let j = jt.trailing_zeros() as usize;
+                    jt &= jt - 1;
+                    h[i * nc + j] -= lik * h[j * nc + k];
                 }
-                if i == j {
-                    if !(s > 0.0) {
-                        return Err(KktError::NotPositiveDefinite {
-                            component: comp,
-                            pivot: s,
-                        });
-                    }
-                    h[i * nc + i] = s.sqrt();
-                } else {
-                    h[i * nc + j] = s / h[j * nc + j];
-                }
+                adj[i] |= nb & !(1u64 << i);
             }
+            let mut it = nb;
+            while it != 0 {
+                let i = it.trailing_zeros() as usize;
+                it &= it - 1;
+                h[i * nc + k] *= inv_d;
+            }
+            order.push(k as u8);
+            lmask.push(nb);
+            piv.push(d);
         }
-        // L y = rhs, Lᵀ x = y.
-        for i in 0..nc {
-            let mut s = rhs[i];
-            for k in 0..i {
-                s -= h[i * nc + k] * rhs[k];
+        // L y = rhs; y /= D; Lᵀ x = y (in elimination order).
+        for s in 0..nc {
+            let k = order[s] as usize;
+            let yk = rhs[k];
+            let mut it = lmask[s];
+            while it != 0 {
+                let i = it.trailing_zeros() as usize;
+                it &= it - 1;
+                rhs[i] -= h[i * nc + k] * yk;
             }
-            rhs[i] = s / h[i * nc + i];
+            rhs[k] = yk / piv[s];
         }
-        for i in (0..nc).rev() {
-            let mut s = rhs[i];
-            for k in i + 1..nc {
-                s -= h[k * nc + i] * rhs[k];
+        for s in (0..nc).rev() {
+            let k = order[s] as usize;
+            let mut xk = rhs[k];
+            let mut it = lmask[s];
+            while it != 0 {
+                let i = it.trailing_zeros() as usize;
+                it &= it - 1;
+                xk -= h[i * nc + k] * rhs[i];
             }
-            rhs[i] = s / h[i * nc + i];
+            rhs[k] = xk;
         }
         for (i, &c) in self.cols[c0..c1].iter().enumerate() {
             xdot[c as usize] = rhs[i];
@@ -742,11 +814,11 @@ pub fn constraint_force(rows: &[Row], lambda: &[f64], out: &mut [f64]) -> Result
 // Dense literal reference
 // ------------------------------------------------------------------------------------------------
 
+/// Dense `(A, b̂, α)` of a row set.
+pub type DenseRows = (DMatrix<f64>, DVector<f64>, DVector<f64>);
+
 /// The rows as dense `A` (C × n_cols), `b̂` and `α`.
-pub fn rows_to_dense(
-    n_cols: usize,
-    rows: &[Row],
-) -> Result<(DMatrix<f64>, DVector<f64>, DVector<f64>), KktError> {
+pub fn rows_to_dense(n_cols: usize, rows: &[Row]) -> Result<DenseRows, KktError> {
     let mut a = DMatrix::zeros(rows.len(), n_cols);
     let mut b = DVector::zeros(rows.len());
     let mut al = DVector::zeros(rows.len());
@@ -778,8 +850,7 @@ pub fn solve_dense(
 ) -> Option<KktSolution> {
     let n = m.nrows();
     let c = a.nrows();
-    if m.ncols() != n || f_nc.len() != n || a.ncols() != n || b_hat.len() != c || alpha.len() != c
-    {
+    if m.ncols() != n || f_nc.len() != n || a.ncols() != n || b_hat.len() != c || alpha.len() != c {
         return None;
     }
     let mut k = DMatrix::zeros(n + c, n + c);
@@ -852,11 +923,20 @@ mod tests {
             let alpha = |rng: &mut ChaCha8Rng| mean_m * [1e-4, 3e-4, 1e-3][rng.gen_range(0..3)];
             // Chain so the block is connected; lone columns get a single row.
             if s == 1 {
-                rows.push(Row::single(cols[0] as u32, 1.0, rng.gen_range(-9.0..9.0), alpha(rng)));
+                rows.push(Row::single(
+                    cols[0] as u32,
+                    1.0,
+                    rng.gen_range(-9.0..9.0),
+                    alpha(rng),
+                ));
             }
             for w in cols.windows(2) {
                 let (a, b) = (rng.gen_range(0.5..2.0), rng.gen_range(-2.0..-0.5));
-                let r = Row::new(&[(w[0], a), (w[1], b)], rng.gen_range(-9.0..9.0), alpha(rng));
+                let r = Row::new(
+                    &[(w[0], a), (w[1], b)],
+                    rng.gen_range(-9.0..9.0),
+                    alpha(rng),
+                );
                 rows.push(r.unwrap());
             }
             let k = (extra * s as f64).round() as usize;
@@ -908,7 +988,10 @@ mod tests {
         if std::env::var("KKT_VERBOSE").is_ok() {
             println!("{tag}: rel err xdot {ex:e}, lambda {el:e}, {st:?}");
         }
-        assert!(ex < 1e-9 && el < 1e-9, "{tag}: rel err xdot {ex:e}, lambda {el:e}, {st:?}");
+        assert!(
+            ex < 1e-9 && el < 1e-9,
+            "{tag}: rel err xdot {ex:e}, lambda {el:e}, {st:?}"
+        );
         st
     }
 
@@ -951,7 +1034,11 @@ mod tests {
                 let sz = rng.gen_range(3..6);
                 let s = block_system(&mut rng, &[sz], 0, 6.0);
                 let n = s.m.len();
-                assert!(s.rows.len() > 2 * n, "tall: {} rows, {n} cols", s.rows.len());
+                assert!(
+                    s.rows.len() > 2 * n,
+                    "tall: {} rows, {n} cols",
+                    s.rows.len()
+                );
                 let st = assert_equal(&s, &mut solver, &format!("dm {dense_max} case {case}"));
                 assert_eq!(st.cg_components > 0, dense_max == 1);
             }
@@ -985,7 +1072,13 @@ mod tests {
             for j in i + 1..(i + 4).min(n) {
                 if rng.gen_bool(pair_prob) {
                     let v = if rng.gen_bool(0.5) { 1.0 } else { -1.0 };
-                    rows.push(Row::pair(i as u32, j as u32, v, rng.gen_range(-30.0..30.0), alpha));
+                    rows.push(Row::pair(
+                        i as u32,
+                        j as u32,
+                        v,
+                        rng.gen_range(-30.0..30.0),
+                        alpha,
+                    ));
                 }
             }
         }
@@ -998,8 +1091,16 @@ mod tests {
         for (n, p) in [(80, 0.2), (200, 0.5), (300, 0.9)] {
             let s = swarm_axis(&mut rng, n, p);
             let st = assert_equal(&s, &mut KktSolver::new(), &format!("n {n}"));
-            assert_equal(&s, &mut KktSolver::new().with_dense_max(1), &format!("cg n {n}"));
-            assert_equal(&s, &mut KktSolver::new().with_dense_max(400), &format!("dn n {n}"));
+            assert_equal(
+                &s,
+                &mut KktSolver::new().with_dense_max(1),
+                &format!("cg n {n}"),
+            );
+            assert_equal(
+                &s,
+                &mut KktSolver::new().with_dense_max(64),
+                &format!("dn n {n}"),
+            );
             println!("swarm axis n={n} p={p}: {st:?}");
         }
     }
@@ -1017,8 +1118,9 @@ mod tests {
             let mut rows = Vec::new();
             for _ in 0..20 {
                 let len = rng.gen_range(1..=4);
-                let e: Vec<(usize, f64)> =
-                    (0..len).map(|_| (rng.gen_range(0..n), rng.gen_range(-2.0..2.0))).collect();
+                let e: Vec<(usize, f64)> = (0..len)
+                    .map(|_| (rng.gen_range(0..n), rng.gen_range(-2.0..2.0)))
+                    .collect();
                 let mut r = Row::new(&e, 0.0, 1e-11).unwrap();
                 r.b_hat = r.dot(&x_star);
                 rows.push(r);
@@ -1100,7 +1202,11 @@ mod tests {
         let bad = Row::single(2, 1.0, 0.0, 1e-3);
         assert!(matches!(
             solver.solve(&m, &f, &[bad], &mut x, &mut l),
-            Err(KktError::ColumnOutOfRange { row: 0, col: 2, n: 2 })
+            Err(KktError::ColumnOutOfRange {
+                row: 0,
+                col: 2,
+                n: 2
+            })
         ));
         let bad = Row::single(0, 1.0, 0.0, 0.0);
         assert!(matches!(

@@ -58,12 +58,12 @@ impl TuningBounds {
     fn validate(&self) -> Result<(), TuningError> {
         let ok = |(lo, hi): (f64, f64)| lo.is_finite() && hi.is_finite() && lo > 0.0 && lo <= hi;
         let names = [("omega[0]", "zeta[0]"), ("omega[1]", "zeta[1]")];
-        for i in 0..2 {
+        for (i, (wn, zn)) in names.into_iter().enumerate() {
             if !ok(self.omega[i]) {
-                return Err(TuningError::BadBound(names[i].0));
+                return Err(TuningError::BadBound(wn));
             }
             if !ok(self.zeta[i]) {
-                return Err(TuningError::BadBound(names[i].1));
+                return Err(TuningError::BadBound(zn));
             }
         }
         if !(self.horizon_s.is_finite() && self.horizon_s > 0.0) {
@@ -92,7 +92,7 @@ pub fn peak(b: &Baumgarte, horizon: f64) -> f64 {
 /// [`peak`] from an arbitrary initial state `[g − c, ġ, g̈, g⃛]`.
 pub fn peak_from(b: &Baumgarte, horizon: f64, x0: [f64; 4]) -> f64 {
     let x0 = Vector4::from(x0);
-    if !(horizon.is_finite() && horizon > 0.0) || !b.beta.iter().all(|v| v.is_finite()) {
+    if !horizon.is_finite() || horizon <= 0.0 || !b.beta.iter().all(|v| v.is_finite()) {
         return x0[0];
     }
     let c = b.companion();
@@ -221,8 +221,8 @@ fn nelder_mead(
         }
         let mut centroid = [0.0; 4];
         for p in simplex.iter().take(4) {
-            for i in 0..4 {
-                centroid[i] += p.1[i] / 4.0;
+            for (c, v) in centroid.iter_mut().zip(p.1) {
+                *c += v / 4.0;
             }
         }
         let worst = simplex[4];
@@ -235,7 +235,11 @@ fn nelder_mead(
         } else if fr < simplex[3].0 {
             simplex[4] = (fr, refl);
         } else {
-            let (t, fref) = if fr < worst.0 { (-0.5, fr) } else { (0.5, worst.0) };
+            let (t, fref) = if fr < worst.0 {
+                (-0.5, fr)
+            } else {
+                (0.5, worst.0)
+            };
             let con = lin(&centroid, &worst.1, t);
             let fc = f(&con);
             if fc < fref {
@@ -414,7 +418,11 @@ mod tests {
         }
         assert_eq!(r.omega, [2.0, 5.0]);
         assert!(r.peak <= brute + 1e-9, "{} vs brute {brute}", r.peak);
-        assert!(r.peak >= brute - 1e-3 * brute, "{} vs brute {brute}", r.peak);
+        assert!(
+            r.peak >= brute - 1e-3 * brute,
+            "{} vs brute {brute}",
+            r.peak
+        );
     }
 
     #[test]

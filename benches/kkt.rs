@@ -1,0 +1,123 @@
+//! Criterion bench of the KKT fast path (`ggplc::kkt::KktSolver`) on synthetic swarm-like
+//! systems: N drones, 4 columns each (x, y, z snap and yaw acceleration; M = diag(m, m, m, Iz)),
+//! three tracking rows per drone and, for every pair of drones whose positions lie within the
+//! cuboid |Δp| < r in all three components, three pair rows (one per axis). Positions are uniform
+//! in a cube sized so that a drone has on average ~2.5 cuboid neighbours (a crowded swarm).
+
+use criterion::{black_box, criterion_group, criterion_main, BenchmarkId, Criterion};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use swarmctl::ggplc::kkt::{KktSolver, Row};
+
+struct Snapshot {
+    m: Vec<f64>,
+    f: Vec<f64>,
+    rows: Vec<Row>,
+}
+
+fn snapshot(n: usize, seed: u64) -> Snapshot {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let (mass, iz, r) = (1.0, 0.2, 1.0);
+    let alpha = mass / 1e4;
+    let edge = (n as f64 * 8.0 * r * r * r / 2.5).cbrt();
+    let p: Vec<[f64; 3]> = (0..n)
+        .map(|_| [0, 1, 2].map(|_| rng.gen_range(0.0..edge)))
+        .collect();
+    let mut m = Vec::with_capacity(4 * n);
+    for _ in 0..n {
+        m.extend_from_slice(&[mass, mass, mass, iz]);
+    }
+    let f: Vec<f64> = (0..4 * n).map(|_| rng.gen_range(-5.0..5.0)).collect();
+    let mut rows = Vec::new();
+    for i in 0..n {
+        for a in 0..3 {
+            rows.push(Row::single(
+                (4 * i + a) as u32,
+                1.0,
+                rng.gen_range(-50.0..50.0),
+                alpha,
+            ));
+        }
+    }
+    // Uniform grid of cell r for the neighbour search (setup only, not timed).
+    let cells = (edge / r).ceil().max(1.0) as usize;
+    let cell = |x: f64| ((x / r) as usize).min(cells - 1);
+    let mut grid: Vec<Vec<usize>> = vec![Vec::new(); cells * cells * cells];
+    let key = |c: [usize; 3]| (c[0] * cells + c[1]) * cells + c[2];
+    for (i, q) in p.iter().enumerate() {
+        grid[key(q.map(cell))].push(i);
+    }
+    for (i, q) in p.iter().enumerate() {
+        let c = q.map(cell);
+        for dx in -1i64..=1 {
+            for dy in -1i64..=1 {
+                for dz in -1i64..=1 {
+                    let nc = [c[0] as i64 + dx, c[1] as i64 + dy, c[2] as i64 + dz];
+                    if nc.iter().any(|&v| v < 0 || v >= cells as i64) {
+                        continue;
+                    }
+                    for &j in &grid[key(nc.map(|v| v as usize))] {
+                        if j <= i {
+                            continue;
+                        }
+                        let d = [0, 1, 2].map(|a| q[a] - p[j][a]);
+                        if d.iter().all(|v| v.abs() < r) {
+                            for (a, da) in d.iter().enumerate() {
+                                let s = if *da >= 0.0 { 1.0 } else { -1.0 };
+                                let bh = rng.gen_range(-80.0..80.0);
+                                rows.push(Row::pair(
+                                    (4 * i + a) as u32,
+                                    (4 * j + a) as u32,
+                                    s,
+                                    bh,
+                                    alpha,
+                                ));
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+    Snapshot { m, f, rows }
+}
+
+fn bench_kkt(c: &mut Criterion) {
+    let mut group = c.benchmark_group("kkt_solve");
+    for n in [80usize, 1000, 10000] {
+        let s = snapshot(n, 42 + n as u64);
+        let mut solver = KktSolver::new();
+        if let Ok(v) = std::env::var("KKT_DENSE_MAX") {
+            solver.dense_max = v.parse().expect("KKT_DENSE_MAX");
+        }
+        let mut x = vec![0.0; s.m.len()];
+        let mut l = vec![0.0; s.rows.len()];
+        let st = solver
+            .solve(&s.m, &s.f, &s.rows, &mut x, &mut l)
+            .expect("solve");
+        eprintln!(
+            "N={n}: {} columns, {} rows ({} pair rows), {st:?}",
+            s.m.len(),
+            s.rows.len(),
+            s.rows.len() - 3 * n
+        );
+        group.bench_with_input(BenchmarkId::from_parameter(n), &n, |b, _| {
+            b.iter(|| {
+                let st = solver
+                    .solve(
+                        black_box(&s.m),
+                        black_box(&s.f),
+                        black_box(&s.rows),
+                        &mut x,
+                        &mut l,
+                    )
+                    .expect("solve");
+                black_box(st)
+            })
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, bench_kkt);
+criterion_main!(benches);
