@@ -1,96 +1,36 @@
-//! TEMPORARY stand-in with the agreed API (replaced by the real module on merge).
-use crate::config::Gains;
-use nalgebra::{DMatrix, DVector};
+//! The generic GGPLC law (paper §II), independent of quadrotors.
+//!
+//! A controlled higher-order system `M ẋ = f_nc + B u` (each ODE linear in its highest derivative,
+//! collected in `ẋ`) must obey a time-varying set of active constraints `g = c`. Each active row
+//! is differentiated κ = 4 times until it is linear in `ẋ`, `A ẋ = b` (eq. 7), and stabilized by
+//! fourth-order Baumgarte dynamics (eq. 8), which turns `b` into `b̂` (eq. 9). Gauss's principle
+//! (eq. 5) then gives `ẋ` and the multipliers `λ` from one regularized KKT system (eq. 12)
+//!
+//! ```text
+//! [ M   Aᵀ      ] [ ẋ ]   [ f_nc ]
+//! [ A  −diag(α) ] [ λ ] = [ b̂    ]
+//! ```
+//!
+//! and the control from `B u = −Aᵀ λ` (§III-E). The regularization `α > 0` (here per row, the
+//! paper's single α being the special case) keeps the matrix regular when `A` is tall or its rows
+//! are dependent, as happens whenever collision rows pile up.
+//!
+//! * [`baumgarte`]: the coefficients β0..β3 from β or from two (ω, ζ) pairs, built as the product
+//!   of the two monic quadratics (regular at ζ = 1, unlike eq. 10's Vandermonde form), the
+//!   inverse factorization, and the eq. 9 correction of one row.
+//! * [`tuning`]: eq. 27, the choice of (ω, ζ) within bounds minimizing the peak of `g − c` from
+//!   `ġ = 1, g̈ = 2, g⃛ = 3`, with an exact (matrix-exponential) peak evaluation.
+//! * [`kkt`]: the literal dense solve of eq. 12 (reference) and the fast solver for diagonal `M`
+//!   used in the control loop: λ eliminated to the SPD system `(M + Aᵀ D⁻¹ A) ẋ = f + Aᵀ D⁻¹ b̂`,
+//!   split into the connected components of the column graph (union–find + counting sort), each
+//!   solved in closed form, by a bitmask sparse LDLᵀ (≤ 64 columns) or by Jacobi-PCG, with reused
+//!   buffers so the steady state does not allocate. For the swarm (M = diag(m, m, m, I_z) per
+//!   drone, rows touching one axis) the components are automatically per axis.
 
-#[derive(Clone, Copy, Debug)]
-pub struct Row {
-    pub len: u8,
-    pub col: [u32; 6],
-    pub val: [f64; 6],
-    pub b_hat: f64,
-    pub alpha: f64,
-}
-impl Row {
-    pub fn new(entries: &[(usize, f64)], b_hat: f64, alpha: f64) -> Row {
-        let mut r = Row {
-            len: entries.len() as u8,
-            col: [0; 6],
-            val: [0.0; 6],
-            b_hat,
-            alpha,
-        };
-        for (k, (c, v)) in entries.iter().enumerate() {
-            r.col[k] = *c as u32;
-            r.val[k] = *v;
-        }
-        r
-    }
-}
-pub mod baumgarte {
-    use super::Gains;
-    #[derive(Clone, Copy, Debug, PartialEq)]
-    pub struct Baumgarte {
-        pub beta: [f64; 4],
-    }
-    impl Baumgarte {
-        pub fn from_beta(beta: [f64; 4]) -> Self {
-            Baumgarte { beta }
-        }
-        pub fn from_pairs(omega: [f64; 2], zeta: [f64; 2]) -> Self {
-            let (a1, a0) = (2.0 * zeta[0] * omega[0], omega[0] * omega[0]);
-            let (b1, b0) = (2.0 * zeta[1] * omega[1], omega[1] * omega[1]);
-            Baumgarte {
-                beta: [a0 * b0, a1 * b0 + a0 * b1, a0 + b0 + a1 * b1, a1 + b1],
-            }
-        }
-        pub fn from_gains(g: &Gains) -> Self {
-            match g {
-                Gains::Beta(b) => Self::from_beta(*b),
-                Gains::Pairs { omega, zeta } => Self::from_pairs(*omega, *zeta),
-            }
-        }
-        pub fn stabilized(&self, g: [f64; 4], c: f64) -> f64 {
-            let b = self.beta;
-            -b[3] * g[3] - b[2] * g[2] - b[1] * g[1] - b[0] * (g[0] - c)
-        }
-    }
-}
+pub mod baumgarte;
+pub mod kkt;
+pub mod tuning;
+
 pub use baumgarte::Baumgarte;
-#[derive(Debug)]
-pub struct KktError;
-#[derive(Default)]
-pub struct KktSolver;
-impl KktSolver {
-    pub fn new() -> Self {
-        KktSolver
-    }
-    pub fn solve(
-        &mut self,
-        m_diag: &[f64],
-        f_nc: &[f64],
-        rows: &[Row],
-        xdot: &mut [f64],
-        lambda: &mut [f64],
-    ) -> Result<(), KktError> {
-        let n = m_diag.len();
-        let mut h = DMatrix::from_diagonal(&DVector::from_column_slice(m_diag));
-        let mut rhs = DVector::from_column_slice(f_nc);
-        for r in rows {
-            for a in 0..r.len as usize {
-                rhs[r.col[a] as usize] += r.val[a] * r.b_hat / r.alpha;
-                for b in 0..r.len as usize {
-                    h[(r.col[a] as usize, r.col[b] as usize)] += r.val[a] * r.val[b] / r.alpha;
-                }
-            }
-        }
-        let x = h.cholesky().ok_or(KktError)?.solve(&rhs);
-        xdot[..n].copy_from_slice(x.as_slice());
-        for (k, r) in rows.iter().enumerate() {
-            let ax: f64 = (0..r.len as usize)
-                .map(|a| r.val[a] * x[r.col[a] as usize])
-                .sum();
-            lambda[k] = (ax - r.b_hat) / r.alpha;
-        }
-        Ok(())
-    }
-}
+pub use kkt::{KktError, KktSolution, KktSolver, Row, SolveStats};
+pub use tuning::{peak, tune, TuningBounds, TuningError, TuningResult};

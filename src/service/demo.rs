@@ -19,7 +19,10 @@ use crate::config::{Config, Endpoint};
 #[derive(Debug, thiserror::Error)]
 pub enum DemoError {
     #[error("cannot start swarm-sitl `{bin}`: {source} (build it with `cargo build --release --workspace`, or pass --sitl PATH)")]
-    Spawn { bin: PathBuf, source: std::io::Error },
+    Spawn {
+        bin: PathBuf,
+        source: std::io::Error,
+    },
     #[error("swarm-sitl did not report its ports within {0:?}: {1}")]
     NotReady(Duration, String),
     #[error("swarm-sitl reported no port for vehicle `{0}` (sysid {1})")]
@@ -49,17 +52,33 @@ pub struct SitlProcess {
 
 impl SitlProcess {
     /// Start `bin --config FILE --any-port [--truth FILE] [extra...]` and wait for its READY lines.
-    pub async fn start(bin: &Path, config: &Path, truth: Option<&Path>, extra: &[String], log: &Path) -> Result<SitlProcess, DemoError> {
+    pub async fn start(
+        bin: &Path,
+        config: &Path,
+        truth: Option<&Path>,
+        extra: &[String],
+        log: &Path,
+    ) -> Result<SitlProcess, DemoError> {
         let mut cmd = Command::new(bin);
         cmd.arg("--config").arg(config).arg("--any-port");
         if let Some(t) = truth {
             cmd.arg("--truth").arg(t);
         }
         cmd.args(extra);
-        let log_file = std::fs::File::create(log).map_err(|e| DemoError::Output(format!("{}: {e}", log.display())))?;
-        cmd.stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::from(log_file)).kill_on_drop(true);
-        let mut child = cmd.spawn().map_err(|source| DemoError::Spawn { bin: bin.to_path_buf(), source })?;
-        let stdout = child.stdout.take().ok_or_else(|| DemoError::NotReady(Duration::ZERO, "no stdout".into()))?;
+        let log_file = std::fs::File::create(log)
+            .map_err(|e| DemoError::Output(format!("{}: {e}", log.display())))?;
+        cmd.stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::from(log_file))
+            .kill_on_drop(true);
+        let mut child = cmd.spawn().map_err(|source| DemoError::Spawn {
+            bin: bin.to_path_buf(),
+            source,
+        })?;
+        let stdout = child
+            .stdout
+            .take()
+            .ok_or_else(|| DemoError::NotReady(Duration::ZERO, "no stdout".into()))?;
         let mut lines = BufReader::new(stdout).lines();
         let mut addrs = BTreeMap::new();
         let wait = Duration::from_secs(30);
@@ -90,7 +109,12 @@ impl SitlProcess {
         match ready {
             Ok(Ok(())) => {}
             Ok(Err(m)) => return Err(DemoError::NotReady(wait, format!("{m}: {}", log.display()))),
-            Err(_) => return Err(DemoError::NotReady(wait, format!("timed out; log in {}", log.display()))),
+            Err(_) => {
+                return Err(DemoError::NotReady(
+                    wait,
+                    format!("timed out; log in {}", log.display()),
+                ))
+            }
         }
         // Keep draining stdout so the child never blocks on a full pipe.
         tokio::spawn(async move { while let Ok(Some(_)) = lines.next_line().await {} });
@@ -100,7 +124,10 @@ impl SitlProcess {
     /// Point every vehicle of `cfg` at the SITL's port for its sysid.
     pub fn wire(&self, cfg: &mut Config) -> Result<(), DemoError> {
         for v in cfg.vehicles.iter_mut() {
-            let a = self.addrs.get(&v.sysid).ok_or_else(|| DemoError::MissingVehicle(v.name.clone(), v.sysid))?;
+            let a = self
+                .addrs
+                .get(&v.sysid)
+                .ok_or_else(|| DemoError::MissingVehicle(v.name.clone(), v.sysid))?;
             v.endpoint = Some(Endpoint::UdpOut(*a));
         }
         Ok(())
@@ -109,9 +136,16 @@ impl SitlProcess {
     /// Ask the child to stop (SIGINT, so it flushes its truth file), then wait for it (bounded).
     pub async fn stop(mut self) {
         if let Some(pid) = self.child.id() {
-            let _ = Command::new("kill").arg("-INT").arg(pid.to_string()).status().await;
+            let _ = Command::new("kill")
+                .arg("-INT")
+                .arg(pid.to_string())
+                .status()
+                .await;
         }
-        if tokio::time::timeout(Duration::from_secs(10), self.child.wait()).await.is_err() {
+        if tokio::time::timeout(Duration::from_secs(10), self.child.wait())
+            .await
+            .is_err()
+        {
             let _ = self.child.kill().await;
         }
     }
@@ -153,11 +187,27 @@ pub async fn demo(
     sitl_extra: &[String],
     interrupt: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> Result<DemoReport, DemoError> {
-    std::fs::create_dir_all(out).map_err(|e| DemoError::Output(format!("{}: {e}", out.display())))?;
+    std::fs::create_dir_all(out)
+        .map_err(|e| DemoError::Output(format!("{}: {e}", out.display())))?;
     let truth_path = out.join("truth.csv");
-    let sitl = SitlProcess::start(sitl_bin, &cfg.file, Some(&truth_path), sitl_extra, &out.join("sitl.log")).await?;
+    let sitl = SitlProcess::start(
+        sitl_bin,
+        &cfg.file,
+        Some(&truth_path),
+        sitl_extra,
+        &out.join("sitl.log"),
+    )
+    .await?;
     sitl.wire(&mut cfg)?;
-    let report = run(&cfg, RunOptions { tlog: Some(out.join("flight.tlog")), ..RunOptions::default() }, interrupt).await;
+    let report = run(
+        &cfg,
+        RunOptions {
+            tlog: Some(out.join("flight.tlog")),
+            ..RunOptions::default()
+        },
+        interrupt,
+    )
+    .await;
     sitl.stop().await;
     let report = report?;
 
@@ -166,18 +216,31 @@ pub async fn demo(
         .ok()
         .and_then(|sc| {
             let lo = sc.leader_of.clone();
-            crate::sim::run(sc, crate::sim::RunOptions::default()).ok().map(|r| r.summary(&lo))
+            crate::sim::run(sc, crate::sim::RunOptions::default())
+                .ok()
+                .map(|r| r.summary(&lo))
         })
         .and_then(|s| s.min_pair_distance_m);
 
     let tracks = truth::read(&truth_path).map_err(|e| DemoError::Output(e.to_string()))?;
-    let min_h = cfg.vehicles.iter().map(|v| v.spawn[2]).fold(f64::NEG_INFINITY, f64::max) + 0.5;
+    let min_h = cfg
+        .vehicles
+        .iter()
+        .map(|v| v.spawn[2])
+        .fold(f64::NEG_INFINITY, f64::max)
+        + 0.5;
     let ts = truth::summarize(&tracks, min_h);
     let mut goal_err = BTreeMap::new();
     for v in &cfg.vehicles {
-        if let (Some(tr), Ok(l)) = (tracks.get(&v.sysid), crate::leader::Leader::from_config(&cfg.leaders[v.leader])) {
+        if let (Some(tr), Ok(l)) = (
+            tracks.get(&v.sysid),
+            crate::leader::Leader::from_config(&cfg.leaders[v.leader]),
+        ) {
             let goal = l.eval(1e9).p[0];
-            let e = tr.iter().map(|(_, p)| (p - goal).norm()).fold(f64::INFINITY, f64::min);
+            let e = tr
+                .iter()
+                .map(|(_, p)| (p - goal).norm())
+                .fold(f64::INFINITY, f64::min);
             goal_err.insert(v.sysid, e);
         }
     }
@@ -195,12 +258,20 @@ pub async fn demo(
         outcomes: report.outcomes.clone(),
     };
     write_outputs(&report, &summary, &tracks, out)?;
-    Ok(DemoReport { run: report, summary })
+    Ok(DemoReport {
+        run: report,
+        summary,
+    })
 }
 
 /// summary.json, timeseries.csv, plots (from telemetry); truth_summary.json and
 /// truth_trajectories.png (from the ground truth).
-pub fn write_outputs(report: &RunReport, summary: &DemoSummary, tracks: &BTreeMap<u8, truth::Track>, out: &Path) -> Result<(), DemoError> {
+pub fn write_outputs(
+    report: &RunReport,
+    summary: &DemoSummary,
+    tracks: &BTreeMap<u8, truth::Track>,
+    out: &Path,
+) -> Result<(), DemoError> {
     let e = |x: String| DemoError::Output(x);
     if !report.recorder.samples.is_empty() {
         let s = report.recorder.summary(&report.leader_of);
@@ -208,9 +279,17 @@ pub fn write_outputs(report: &RunReport, summary: &DemoSummary, tracks: &BTreeMa
     }
     let text = serde_json::to_string_pretty(summary).map_err(|x| e(x.to_string()))?;
     std::fs::write(out.join("truth_summary.json"), text + "\n").map_err(|x| e(x.to_string()))?;
-    let drones: Vec<Vec<[f64; 3]>> = tracks.values().map(|tr| tr.iter().map(|(_, p)| [p.x, p.y, p.z]).collect()).collect();
-    crate::sim::plot::trajectories_png(&out.join("truth_trajectories.png"), &format!("{}: ground truth", summary.scenario), &drones, &[])
-        .map_err(|x| e(x.to_string()))?;
+    let drones: Vec<Vec<[f64; 3]>> = tracks
+        .values()
+        .map(|tr| tr.iter().map(|(_, p)| [p.x, p.y, p.z]).collect())
+        .collect();
+    crate::sim::plot::trajectories_png(
+        &out.join("truth_trajectories.png"),
+        &format!("{}: ground truth", summary.scenario),
+        &drones,
+        &[],
+    )
+    .map_err(|x| e(x.to_string()))?;
     Ok(())
 }
 
@@ -229,7 +308,10 @@ pub fn human(s: &DemoSummary) -> String {
         s.loop_us_p99,
     );
     for o in &s.outcomes {
-        let goal = s.truth_goal_error_m.get(&o.sysid).map_or("n/a".into(), |e| format!("{:.3} m", e));
+        let goal = s
+            .truth_goal_error_m
+            .get(&o.sysid)
+            .map_or("n/a".into(), |e| format!("{:.3} m", e));
         out.push_str(&format!(
             "  {:<10} sysid {:>3}: closest to goal {goal}, landed {}, disarmed {}{}\n",
             o.name,

@@ -14,11 +14,17 @@ pub enum Phase {
     /// Streaming setpoints, switching to OFFBOARD and arming.
     BringUp,
     /// Climbing to the start points since `t0`.
-    Takeoff { t0: f64 },
+    Takeoff {
+        t0: f64,
+    },
     /// The leaders fly; their clock started at `t0`.
-    Mission { t0: f64 },
+    Mission {
+        t0: f64,
+    },
     /// Descending to the landing approach points since `t0`.
-    Approach { t0: f64 },
+    Approach {
+        t0: f64,
+    },
     /// NAV_LAND sent; waiting for landed + disarmed.
     Landing,
     Done,
@@ -48,17 +54,42 @@ pub struct Transfer {
 
 impl Transfer {
     /// From rest at `from` (at time `t`) to rest at `goal`.
-    pub fn from_rest(t: f64, from: Vector3<f64>, goal: Vector3<f64>, speed: f64, accel: f64) -> Result<Transfer, LeaderError> {
+    pub fn from_rest(
+        t: f64,
+        from: Vector3<f64>,
+        goal: Vector3<f64>,
+        speed: f64,
+        accel: f64,
+    ) -> Result<Transfer, LeaderError> {
         if (goal - from).norm() < 1e-9 {
-            return Ok(Transfer { leader: Leader::stationary(goal), goal, offset: 0.0 });
+            return Ok(Transfer {
+                leader: Leader::stationary(goal),
+                goal,
+                offset: 0.0,
+            });
         }
-        Ok(Transfer { leader: Leader::stationary(from).goto(t, goal, speed, accel)?, goal, offset: 0.0 })
+        Ok(Transfer {
+            leader: Leader::stationary(from).goto(t, goal, speed, accel)?,
+            goal,
+            offset: 0.0,
+        })
     }
 
     /// From a moving leader (C⁴ join) to rest at `goal`; `offset` is the leader's clock offset
     /// (its time is `t − offset`).
-    pub fn from_leader(now: &Leader, t: f64, offset: f64, goal: Vector3<f64>, speed: f64, accel: f64) -> Result<Transfer, LeaderError> {
-        Ok(Transfer { leader: now.goto(t - offset, goal, speed, accel)?, goal, offset })
+    pub fn from_leader(
+        now: &Leader,
+        t: f64,
+        offset: f64,
+        goal: Vector3<f64>,
+        speed: f64,
+        accel: f64,
+    ) -> Result<Transfer, LeaderError> {
+        Ok(Transfer {
+            leader: now.goto(t - offset, goal, speed, accel)?,
+            goal,
+            offset,
+        })
     }
 
     pub fn eval(&self, t: f64) -> LeaderState {

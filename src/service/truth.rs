@@ -23,21 +23,37 @@ pub enum TruthError {
 
 /// Tracks by sysid.
 pub fn read(path: &Path) -> Result<BTreeMap<u8, Track>, TruthError> {
-    let bad = |message: String| TruthError::Bad { file: path.display().to_string(), message };
+    let bad = |message: String| TruthError::Bad {
+        file: path.display().to_string(),
+        message,
+    };
     let text = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
     let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().ok_or_else(|| bad("empty file".into()))?.split(',').collect();
-    let col = |name: &str| header.iter().position(|h| h.trim() == name).ok_or_else(|| bad(format!("no column `{name}`")));
+    let header: Vec<&str> = lines
+        .next()
+        .ok_or_else(|| bad("empty file".into()))?
+        .split(',')
+        .collect();
+    let col = |name: &str| {
+        header
+            .iter()
+            .position(|h| h.trim() == name)
+            .ok_or_else(|| bad(format!("no column `{name}`")))
+    };
     let (ct, cs, cx, cy, cz) = (col("t")?, col("sysid")?, col("x")?, col("y")?, col("z")?);
     let mut out: BTreeMap<u8, Track> = BTreeMap::new();
     for (k, line) in lines.enumerate() {
         let f: Vec<&str> = line.split(',').collect();
         let num = |c: usize| -> Result<f64, TruthError> {
-            f.get(c).and_then(|s| s.trim().parse().ok()).ok_or_else(|| bad(format!("line {}: bad field {c}", k + 2)))
+            f.get(c)
+                .and_then(|s| s.trim().parse().ok())
+                .ok_or_else(|| bad(format!("line {}: bad field {c}", k + 2)))
         };
         let sysid = num(cs)? as u8;
         let ned = Vector3::new(num(cx)?, num(cy)?, num(cz)?);
-        out.entry(sysid).or_default().push((num(ct)?, frames::ned_to_enu(ned)));
+        out.entry(sysid)
+            .or_default()
+            .push((num(ct)?, frames::ned_to_enu(ned)));
     }
     Ok(out)
 }
@@ -83,7 +99,13 @@ pub fn summarize(tracks: &BTreeMap<u8, Track>, min_height_m: f64) -> TruthSummar
         min_pair_distance_m: best.map(|b| b.0),
         t_min_pair_distance_s: best.map(|b| b.1),
         pair: best.map(|b| b.2),
-        max_height_m: tracks.iter().map(|(k, tr)| (*k, tr.iter().map(|x| x.1.z).fold(f64::MIN, f64::max))).collect(),
-        final_position: tracks.iter().filter_map(|(k, tr)| tr.last().map(|x| (*k, [x.1.x, x.1.y, x.1.z]))).collect(),
+        max_height_m: tracks
+            .iter()
+            .map(|(k, tr)| (*k, tr.iter().map(|x| x.1.z).fold(f64::MIN, f64::max)))
+            .collect(),
+        final_position: tracks
+            .iter()
+            .filter_map(|(k, tr)| tr.last().map(|x| (*k, [x.1.x, x.1.y, x.1.z])))
+            .collect(),
     }
 }

@@ -153,11 +153,11 @@ impl SwarmLaw {
                     + s.tracking
                         .stabilized([e[0][a], e[1][a], e[2][a], e[3][a]], 0.0);
                 self.rows
-                    .push(Row::new(&[(4 * i + a, 1.0)], b_hat, s.alpha));
+                    .push(Row::single((4 * i + a) as u32, 1.0, b_hat, s.alpha));
             }
             if let Some(kr) = s.yaw_damping {
                 self.rows
-                    .push(Row::new(&[(4 * i + 3, 1.0)], -kr * k.w.z, s.alpha));
+                    .push(Row::single((4 * i + 3) as u32, 1.0, -kr * k.w.z, s.alpha));
             }
         }
         let tracking_rows = self.rows.len();
@@ -178,8 +178,10 @@ impl SwarmLaw {
             for a in 0..3 {
                 let c = active_set::branch_target(dp[a], s.r[a]);
                 let b_hat = s.collision.stabilized([dp[a], dv[a], da[a], dj3[a]], c);
-                self.rows.push(Row::new(
-                    &[(4 * i as usize + a, 1.0), (4 * j as usize + a, -1.0)],
+                self.rows.push(Row::pair(
+                    4 * i + a as u32,
+                    4 * j + a as u32,
+                    1.0,
                     b_hat,
                     s.alpha,
                 ));
@@ -199,7 +201,7 @@ impl SwarmLaw {
                     let c = active_set::branch_target(dp[a], s.r[a]);
                     let b_hat = s.collision.stabilized([dp[a], dv[a], k.a[a], k.j[a]], c);
                     self.rows
-                        .push(Row::new(&[(4 * i + a, 1.0)], b_hat, s.alpha));
+                        .push(Row::single((4 * i + a) as u32, 1.0, b_hat, s.alpha));
                 }
             }
         }
