@@ -6,7 +6,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 use clap::{Parser, Subcommand};
 
-use swarmctl::sim;
+use swarmctl::{service, sim};
 
 #[derive(Parser)]
 #[command(
@@ -34,6 +34,29 @@ enum Cmd {
         /// Skip the PNG plots.
         #[arg(long)]
         no_plots: bool,
+    },
+    /// Fly the configured swarm over MAVLink (PX4 offboard): take off, fly the leaders, land.
+    Run {
+        /// Service file (configs/*-sitl.toml or your own).
+        config: PathBuf,
+        /// Output folder for summary, time series, plots and the .tlog.
+        #[arg(long, default_value = "runs/run")]
+        out: PathBuf,
+    },
+    /// Start the bundled SITL on loopback and fly a mission against it over real UDP.
+    Demo {
+        /// Mission to fly.
+        #[arg(long, default_value = "configs/swap8-sitl.toml")]
+        config: PathBuf,
+        /// Output folder.
+        #[arg(long, default_value = "runs/demo")]
+        out: PathBuf,
+        /// swarm-sitl binary (default: $SWARM_SITL_BIN, else next to swarmctl).
+        #[arg(long)]
+        sitl: Option<PathBuf>,
+        /// Extra arguments for swarm-sitl (repeatable), e.g. --sitl-arg=--stats --sitl-arg=5.
+        #[arg(long = "sitl-arg", allow_hyphen_values = true)]
+        sitl_args: Vec<String>,
     },
 }
 
@@ -79,5 +102,60 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             println!("outputs in {}", out.display());
             Ok(ExitCode::SUCCESS)
         }
+        Cmd::Run { config, out } => {
+            let cfg = swarmctl::config::load(&config)?;
+            std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+            let rt = tokio::runtime::Runtime::new()?;
+            let report = rt.block_on(service::run::run(
+                &cfg,
+                service::run::RunOptions { tlog: Some(out.join("flight.tlog")), ..Default::default() },
+                ctrl_c(),
+            ))?;
+            if !report.recorder.samples.is_empty() {
+                let s = report.recorder.summary(&report.leader_of);
+                sim::output::write_all(&report.recorder, &s, &out)?;
+            }
+            print_outcomes(&report);
+            println!("outputs in {}", out.display());
+            Ok(if report.success() { ExitCode::SUCCESS } else { ExitCode::from(1) })
+        }
+        Cmd::Demo { config, out, sitl, sitl_args } => {
+            let cfg = swarmctl::config::load(&config)?;
+            let bin = sitl.unwrap_or_else(service::demo::default_sitl_bin);
+            let rt = tokio::runtime::Runtime::new()?;
+            let report = rt.block_on(service::demo::demo(cfg, &out, &bin, &sitl_args, ctrl_c()))?;
+            print!("{}", service::demo::human(&report.summary));
+            println!("outputs in {} (summary.json, timeseries.csv, *.png, truth.csv, truth_summary.json, flight.tlog)", out.display());
+            Ok(if report.summary.success { ExitCode::SUCCESS } else { ExitCode::from(1) })
+        }
+    }
+}
+
+/// Resolves on Ctrl-C (SIGINT); never if the handler cannot be installed.
+async fn ctrl_c() {
+    if tokio::signal::ctrl_c().await.is_err() {
+        std::future::pending::<()>().await;
+    }
+}
+
+fn print_outcomes(r: &service::run::RunReport) {
+    println!(
+        "control loop: {} ticks, {} missed deadlines, p50 {:.0} µs, p99 {:.0} µs{}",
+        r.ticks,
+        r.missed_ticks,
+        r.loop_us_p50,
+        r.loop_us_p99,
+        if r.interrupted { " (interrupted)" } else { "" }
+    );
+    for o in &r.outcomes {
+        println!(
+            "  {:<10} sysid {:>3}: landed {}, disarmed {}{}{}",
+            o.name,
+            o.sysid,
+            o.landed,
+            o.disarmed,
+            if o.was_lost { ", LINK LOST" } else { "" },
+            if o.events.is_empty() { String::new() } else { format!(" [{}]", o.events.join("; ")) }
+        );
     }
 }
