@@ -205,7 +205,10 @@ impl SitlParams {
         pos("land_speed_mps", self.land_speed_mps)?;
         for (k, v) in self.wind.iter().enumerate() {
             if !v.is_finite() {
-                return Err(err(&format!("wind[{k}]"), format!("must be finite, got {v}")));
+                return Err(err(
+                    &format!("wind[{k}]"),
+                    format!("must be finite, got {v}"),
+                ));
             }
         }
         if let Some(g) = self.gust {
@@ -349,7 +352,7 @@ impl Options {
                 "--sysid-start {sysid_start} with --count {count} leaves 1..=255"
             )));
         }
-        if !(radius.is_finite() && radius >= 0.0) || !(altitude.is_finite() && altitude > 0.0) {
+        if !(radius.is_finite() && radius >= 0.0 && altitude.is_finite() && altitude > 0.0) {
             return Err(bad("circle radius must be >= 0 and altitude > 0".into()));
         }
         if !any_port && base_port as usize + count - 1 > 65535 {

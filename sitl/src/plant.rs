@@ -303,7 +303,11 @@ mod tests {
         }
         assert!((pl.state.q.quaternion().norm() - 1.0).abs() < 1e-12);
         // No gyroscopic compensation (as PX4): a small steady error remains at 3+ rad/s.
-        assert!((pl.state.w - cmd.rates).norm() < 0.15, "w = {:?}", pl.state.w);
+        assert!(
+            (pl.state.w - cmd.rates).norm() < 0.15,
+            "w = {:?}",
+            pl.state.w
+        );
     }
 
     #[test]

@@ -280,8 +280,7 @@ impl SimLoop {
                 continue;
             }
             if self.latency_s > 0.0 {
-                tx.queue
-                    .push_back((t + self.latency_s, k, tx.buf.clone()));
+                tx.queue.push_back((t + self.latency_s, k, tx.buf.clone()));
             } else {
                 let bytes = std::mem::take(&mut tx.buf);
                 self.send_now(tx, k, &bytes);
@@ -352,7 +351,7 @@ impl SimLoop {
                         self.send_now(&tx, k, &bytes);
                     }
                 }
-                if steps % truth_every == 0 {
+                if steps.is_multiple_of(truth_every) {
                     if let Some((_, w)) = self.truth.as_mut() {
                         for v in &self.vehicles {
                             line.clear();

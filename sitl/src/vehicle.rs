@@ -98,7 +98,9 @@ impl Mode {
 pub enum Failsafe {
     None,
     /// Position hold until `until`.
-    Hold { until: f64 },
+    Hold {
+        until: f64,
+    },
     /// Landing, then disarm.
     Land,
 }
@@ -170,13 +172,7 @@ const THR_MIN: f64 = 0.08;
 impl PosCtl {
     /// Thrust vector control towards `target` (or descending at `land_vz`), PX4 cascade:
     /// P on position → PI on velocity → tilt-limited thrust vector → quaternion attitude P → rates.
-    fn run(
-        &mut self,
-        pl: &Plant,
-        nominal: &Physics,
-        land_vz: Option<f64>,
-        dt: f64,
-    ) -> Command {
+    fn run(&mut self, pl: &Plant, nominal: &Physics, land_vz: Option<f64>, dt: f64) -> Command {
         let s = &pl.state;
         let e3 = Vector3::z();
         let mut v_sp = Vector3::zeros();
@@ -281,10 +277,7 @@ impl Vehicle {
             .unwrap_or_else(|| default_max_torque(ph.max_thrust_n));
         let (plant, armed) = match params.spawn {
             SpawnKind::Ground => (Plant::on_ground(pp, spec.spawn_ned), false),
-            SpawnKind::Airborne => (
-                Plant::airborne(pp, spec.start_ned, spec.spawn_ned.z),
-                true,
-            ),
+            SpawnKind::Airborne => (Plant::airborne(pp, spec.start_ned, spec.spawn_ned.z), true),
         };
         let telem = 1.0 / params.telemetry_hz;
         let streams = STREAM_IDS
@@ -477,9 +470,12 @@ impl Vehicle {
                 Mode::Posctl | Mode::Loiter | Mode::Takeoff => {
                     self.pc.run(&self.plant, &self.nominal, None, dt)
                 }
-                Mode::Land => self
-                    .pc
-                    .run(&self.plant, &self.nominal, Some(self.params.land_speed_mps), dt),
+                Mode::Land => self.pc.run(
+                    &self.plant,
+                    &self.nominal,
+                    Some(self.params.land_speed_mps),
+                    dt,
+                ),
             }
         };
         // Wind and gusts (force, NED).
@@ -506,13 +502,27 @@ impl Vehicle {
                 let p = [
                     c.param1, c.param2, c.param3, c.param4, c.param5, c.param6, c.param7,
                 ];
-                self.on_command(t, c.command, p, c.target_system, c.target_component, &mut out);
+                self.on_command(
+                    t,
+                    c.command,
+                    p,
+                    c.target_system,
+                    c.target_component,
+                    &mut out,
+                );
             }
             MavMessage::COMMAND_INT(c) => {
                 let p = [
                     c.param1, c.param2, c.param3, c.param4, c.x as f32, c.y as f32, c.z,
                 ];
-                self.on_command(t, c.command, p, c.target_system, c.target_component, &mut out);
+                self.on_command(
+                    t,
+                    c.command,
+                    p,
+                    c.target_system,
+                    c.target_component,
+                    &mut out,
+                );
             }
             MavMessage::SET_MODE(m) => {
                 if m.target_system != self.sysid {
@@ -618,7 +628,10 @@ impl Vehicle {
 
     fn ack(&mut self, command: MavCmd, result: MavResult, out: &mut Vec<MavMessage>) {
         self.counters.commands += 1;
-        out.push(MavMessage::COMMAND_ACK(COMMAND_ACK_DATA { command, result }));
+        out.push(MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+            command,
+            result,
+        }));
     }
 
     #[allow(deprecated)]
@@ -650,8 +663,10 @@ impl Vehicle {
             MavCmd::MAV_CMD_DO_SET_MODE => {
                 let main = p[1];
                 let sub = p[2];
-                if !(main.is_finite() && (0.0..=255.0).contains(&main))
-                    || !(sub.is_finite() && (0.0..=255.0).contains(&sub))
+                if !(main.is_finite()
+                    && (0.0..=255.0).contains(&main)
+                    && sub.is_finite()
+                    && (0.0..=255.0).contains(&sub))
                 {
                     self.counters.bad_values += 1;
                     MavResult::MAV_RESULT_DENIED
@@ -835,7 +850,6 @@ impl Vehicle {
                     errors_count3: sat(c.wrong_target),
                     errors_count4: sat(c.clamped),
                     battery_remaining: 100,
-                    ..Default::default()
                 })
             }
             30 | 31 => {
@@ -867,7 +881,6 @@ impl Vehicle {
                         rollspeed: w.x as f32,
                         pitchspeed: w.y as f32,
                         yawspeed: w.z as f32,
-                        ..Default::default()
                     })
                 }
             }

@@ -135,9 +135,22 @@ fn yaw_gyroscopic_coupling_conserves_momentum_without_torque() {
     let j = Vector3::new(0.3, 0.5, 0.9);
     let h0 = j.component_mul(&pl.state.w).norm();
     let e0 = pl.state.w.dot(&j.component_mul(&pl.state.w));
-    run(&mut pl, Command { rates: Vector3::zeros(), thrust: 0.5 }, 2.0);
+    run(
+        &mut pl,
+        Command {
+            rates: Vector3::zeros(),
+            thrust: 0.5,
+        },
+        2.0,
+    );
     let h1 = j.component_mul(&pl.state.w).norm();
     let e1 = pl.state.w.dot(&j.component_mul(&pl.state.w));
-    assert!((h1 - h0).abs() < 1e-6 && (e1 - e0).abs() < 1e-6, "{h0} {h1} {e0} {e1}");
-    assert!((pl.state.w - Vector3::new(0.3, 1.0, 0.2)).norm() > 0.01, "ω must precess");
+    assert!(
+        (h1 - h0).abs() < 1e-6 && (e1 - e0).abs() < 1e-6,
+        "{h0} {h1} {e0} {e1}"
+    );
+    assert!(
+        (pl.state.w - Vector3::new(0.3, 1.0, 0.2)).norm() > 0.01,
+        "ω must precess"
+    );
 }

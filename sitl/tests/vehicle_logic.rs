@@ -142,7 +142,9 @@ fn offboard_needs_a_one_second_stream_over_2_hz() {
     );
     let hb = heartbeat(&v);
     assert_eq!(hb.custom_mode, 6 << 16);
-    assert!(hb.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED));
+    assert!(hb
+        .base_mode
+        .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED));
 }
 
 #[test]
@@ -152,7 +154,10 @@ fn offboard_loss_holds_then_lands_then_disarms() {
         p.offboard_loss_timeout_s = 0.7;
     });
     let t = fly(&mut v, 0.0, 1.2, Some(([0.0; 3], 0.5)), 50.0);
-    assert_eq!(set_mode(&mut v, t, px4::MAIN_OFFBOARD, 0), Some(MavResult::MAV_RESULT_ACCEPTED));
+    assert_eq!(
+        set_mode(&mut v, t, px4::MAIN_OFFBOARD, 0),
+        Some(MavResult::MAV_RESULT_ACCEPTED)
+    );
     let t = fly(&mut v, t, 1.0, Some(([0.0; 3], 0.5)), 50.0);
     let last_sp = t - 0.02;
     let p_stop = v.plant.state.p;
@@ -162,9 +167,16 @@ fn offboard_loss_holds_then_lands_then_disarms() {
     while t < last_sp + 0.7 + 0.1 && v.mode() == Mode::Offboard {
         t = fly(&mut v, t, 0.001, None, 1.0);
     }
-    assert_eq!(v.mode(), Mode::Posctl, "left offboard within timeout + 0.1 s");
+    assert_eq!(
+        v.mode(),
+        Mode::Posctl,
+        "left offboard within timeout + 0.1 s"
+    );
     assert!(matches!(v.failsafe(), Failsafe::Hold { .. }));
-    assert_eq!(arm(&mut v, t, true, false), Some(MavResult::MAV_RESULT_ACCEPTED)); // already armed
+    assert_eq!(
+        arm(&mut v, t, true, false),
+        Some(MavResult::MAV_RESULT_ACCEPTED)
+    ); // already armed
     let mut worst: f64 = 0.0;
     while v.mode() == Mode::Posctl && t < 10.0 {
         t = fly(&mut v, t, 0.01, None, 1.0);
@@ -179,7 +191,9 @@ fn offboard_loss_holds_then_lands_then_disarms() {
     assert!(!v.armed(), "disarmed after landing");
     assert!(v.plant.is_on_ground());
     assert!((v.plant.state.p.z - 0.0).abs() < 1e-9);
-    assert!(!heartbeat(&v).base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED));
+    assert!(!heartbeat(&v)
+        .base_mode
+        .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED));
     let ess = v.telemetry(t + 1.0).into_iter().find_map(|m| match m {
         MavMessage::EXTENDED_SYS_STATE(e) => Some(e.landed_state),
         _ => None,
@@ -191,12 +205,25 @@ fn offboard_loss_holds_then_lands_then_disarms() {
 fn arming_refused_in_offboard_without_signal() {
     let mut v = vehicle(SpawnKind::Ground, |_| {});
     let t = fly(&mut v, 0.0, 1.2, Some(([0.0; 3], 0.0)), 20.0);
-    assert_eq!(set_mode(&mut v, t, px4::MAIN_OFFBOARD, 0), Some(MavResult::MAV_RESULT_ACCEPTED));
+    assert_eq!(
+        set_mode(&mut v, t, px4::MAIN_OFFBOARD, 0),
+        Some(MavResult::MAV_RESULT_ACCEPTED)
+    );
     let t = fly(&mut v, t, 1.5, None, 1.0);
-    assert_eq!(v.mode(), Mode::Offboard, "disarmed vehicles do not failsafe");
-    assert_eq!(arm(&mut v, t, true, false), Some(MavResult::MAV_RESULT_TEMPORARILY_REJECTED));
+    assert_eq!(
+        v.mode(),
+        Mode::Offboard,
+        "disarmed vehicles do not failsafe"
+    );
+    assert_eq!(
+        arm(&mut v, t, true, false),
+        Some(MavResult::MAV_RESULT_TEMPORARILY_REJECTED)
+    );
     let t = fly(&mut v, t, 1.2, Some(([0.0; 3], 0.0)), 20.0);
-    assert_eq!(arm(&mut v, t, true, false), Some(MavResult::MAV_RESULT_ACCEPTED));
+    assert_eq!(
+        arm(&mut v, t, true, false),
+        Some(MavResult::MAV_RESULT_ACCEPTED)
+    );
     assert!(v.armed());
 }
 
@@ -245,36 +272,77 @@ fn bad_values_are_ignored_counted_and_rates_clamp() {
 fn command_acks_like_px4() {
     let mut v = vehicle(SpawnKind::Airborne, |_| {});
     // Disarm in the air: refused; forced: accepted.
-    assert_eq!(arm(&mut v, 0.0, false, false), Some(MavResult::MAV_RESULT_TEMPORARILY_REJECTED));
+    assert_eq!(
+        arm(&mut v, 0.0, false, false),
+        Some(MavResult::MAV_RESULT_TEMPORARILY_REJECTED)
+    );
     assert!(v.armed());
     assert_eq!(
-        ack_of(&v.handle(0.0, &cmd(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [2.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]))),
+        ack_of(&v.handle(
+            0.0,
+            &cmd(
+                MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                [2.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+            )
+        )),
         Some(MavResult::MAV_RESULT_DENIED)
     );
     assert_eq!(
         ack_of(&v.handle(0.0, &cmd(MavCmd::MAV_CMD_DO_SET_SERVO, [1.0; 7]))),
         Some(MavResult::MAV_RESULT_UNSUPPORTED)
     );
-    assert_eq!(set_mode(&mut v, 0.0, 1, 0), Some(MavResult::MAV_RESULT_UNSUPPORTED)); // MANUAL
-    let out = v.handle(0.0, &cmd(MavCmd::MAV_CMD_REQUEST_MESSAGE, [148.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]));
+    assert_eq!(
+        set_mode(&mut v, 0.0, 1, 0),
+        Some(MavResult::MAV_RESULT_UNSUPPORTED)
+    ); // MANUAL
+    let out = v.handle(
+        0.0,
+        &cmd(
+            MavCmd::MAV_CMD_REQUEST_MESSAGE,
+            [148.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        ),
+    );
     assert_eq!(ack_of(&out), Some(MavResult::MAV_RESULT_ACCEPTED));
-    assert!(out.iter().any(|m| matches!(m, MavMessage::AUTOPILOT_VERSION(_))));
-    let out = v.handle(0.0, &cmd(MavCmd::MAV_CMD_REQUEST_MESSAGE, [242.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]));
+    assert!(out
+        .iter()
+        .any(|m| matches!(m, MavMessage::AUTOPILOT_VERSION(_))));
+    let out = v.handle(
+        0.0,
+        &cmd(
+            MavCmd::MAV_CMD_REQUEST_MESSAGE,
+            [242.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        ),
+    );
     let home = out.iter().find_map(|m| match m {
         MavMessage::HOME_POSITION(h) => Some((h.x, h.y, h.z)),
         _ => None,
     });
     assert_eq!(home, Some((1.0, -2.0, 0.0)));
-    assert_eq!(arm(&mut v, 0.0, false, true), Some(MavResult::MAV_RESULT_ACCEPTED));
+    assert_eq!(
+        arm(&mut v, 0.0, false, true),
+        Some(MavResult::MAV_RESULT_ACCEPTED)
+    );
     assert!(!v.armed());
 }
 
 #[test]
 fn message_interval_changes_stream_rate() {
     let mut v = vehicle(SpawnKind::Airborne, |_| {});
-    let r = ack_of(&v.handle(0.0, &cmd(MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, [30.0, 100_000.0, 0.0, 0.0, 0.0, 0.0, 0.0])));
+    let r = ack_of(&v.handle(
+        0.0,
+        &cmd(
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+            [30.0, 100_000.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        ),
+    ));
     assert_eq!(r, Some(MavResult::MAV_RESULT_ACCEPTED));
-    let r = ack_of(&v.handle(0.0, &cmd(MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, [32.0, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0])));
+    let r = ack_of(&v.handle(
+        0.0,
+        &cmd(
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+            [32.0, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        ),
+    ));
     assert_eq!(r, Some(MavResult::MAV_RESULT_ACCEPTED));
     let (mut att, mut lpos, mut attq) = (0, 0, 0);
     let mut t = 0.0;
@@ -291,26 +359,47 @@ fn message_interval_changes_stream_rate() {
     }
     assert!((19..=21).contains(&att), "ATTITUDE {att} in 2 s at 10 Hz");
     assert_eq!(lpos, 0);
-    assert!((99..=101).contains(&attq), "ATTITUDE_QUATERNION {attq} in 2 s at 50 Hz");
+    assert!(
+        (99..=101).contains(&attq),
+        "ATTITUDE_QUATERNION {attq} in 2 s at 50 Hz"
+    );
 }
 
 #[test]
 fn takeoff_then_land_from_the_ground() {
     let mut v = vehicle(SpawnKind::Ground, |p| p.land_speed_mps = 1.0);
     assert_eq!(
-        ack_of(&v.handle(0.0, &cmd(MavCmd::MAV_CMD_NAV_TAKEOFF, [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 2.0]))),
+        ack_of(&v.handle(
+            0.0,
+            &cmd(
+                MavCmd::MAV_CMD_NAV_TAKEOFF,
+                [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 2.0]
+            )
+        )),
         Some(MavResult::MAV_RESULT_TEMPORARILY_REJECTED),
         "disarmed"
     );
-    assert_eq!(arm(&mut v, 0.0, true, false), Some(MavResult::MAV_RESULT_ACCEPTED));
     assert_eq!(
-        ack_of(&v.handle(0.0, &cmd(MavCmd::MAV_CMD_NAV_TAKEOFF, [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 2.0]))),
+        arm(&mut v, 0.0, true, false),
+        Some(MavResult::MAV_RESULT_ACCEPTED)
+    );
+    assert_eq!(
+        ack_of(&v.handle(
+            0.0,
+            &cmd(
+                MavCmd::MAV_CMD_NAV_TAKEOFF,
+                [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 2.0]
+            )
+        )),
         Some(MavResult::MAV_RESULT_ACCEPTED)
     );
     let t = fly(&mut v, 0.0, 8.0, None, 1.0);
     assert_eq!(v.mode(), Mode::Loiter);
     let p = v.plant.state.p;
-    assert!((p.z + 2.0).abs() < 0.2 && (p.xy() - Vector3::new(1.0, -2.0, 0.0).xy()).norm() < 0.2, "{p:?}");
+    assert!(
+        (p.z + 2.0).abs() < 0.2 && (p.xy() - Vector3::new(1.0, -2.0, 0.0).xy()).norm() < 0.2,
+        "{p:?}"
+    );
     assert_eq!(
         ack_of(&v.handle(t, &cmd(MavCmd::MAV_CMD_NAV_LAND, [0.0; 7]))),
         Some(MavResult::MAV_RESULT_ACCEPTED)
@@ -324,7 +413,10 @@ fn hold_compensates_mass_mismatch_and_wind() {
     let mut v = vehicle(SpawnKind::Airborne, |p| {
         p.mass_scale = 1.2;
         p.wind = [2.0, -1.0, 0.0];
-        p.gust = Some(swarm_sitl::options::Gust { std_n: 0.5, tau_s: 1.0 });
+        p.gust = Some(swarm_sitl::options::Gust {
+            std_n: 0.5,
+            tau_s: 1.0,
+        });
     });
     let p0 = v.plant.state.p;
     fly(&mut v, 0.0, 15.0, None, 1.0);
