@@ -35,6 +35,22 @@ enum Cmd {
         #[arg(long)]
         no_plots: bool,
     },
+    /// Monte Carlo validation of a flight: N seeded runs with random start offsets (and random
+    /// starts where the config asks for them), in parallel; prints the distributions and writes
+    /// sweep.json and histograms.
+    Sweep {
+        /// Scenario file (configs/*.toml).
+        config: PathBuf,
+        /// Number of runs (seeds 0..N-1).
+        #[arg(long, default_value_t = 20)]
+        seeds: usize,
+        /// Uniform start offset per axis, in [-M, M] metres.
+        #[arg(long, default_value_t = 0.0)]
+        offset: f64,
+        /// Output folder.
+        #[arg(long, default_value = "runs/sweep")]
+        out: PathBuf,
+    },
 }
 
 fn main() -> ExitCode {
@@ -76,6 +92,32 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 sim::output::write_plots(&rec, &out)?;
             }
             println!("{}", sim::output::human(&summary));
+            println!("outputs in {}", out.display());
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Sweep {
+            config,
+            seeds,
+            offset,
+            out,
+        } => {
+            if !(offset.is_finite() && offset >= 0.0) {
+                anyhow::bail!("--offset must be a finite number >= 0, got {offset}");
+            }
+            if seeds == 0 {
+                anyhow::bail!("--seeds must be at least 1");
+            }
+            let cfg = swarmctl::config::load(&config)?;
+            // Validate once up front so a bad config fails before N runs do.
+            sim::Scenario::from_config(&cfg)?;
+            eprintln!(
+                "sweep: {seeds} runs of {} on {} threads",
+                cfg.name,
+                rayon::current_num_threads()
+            );
+            let report = sim::sweep::sweep(&cfg, sim::sweep::SweepOptions { seeds, offset });
+            sim::sweep::write(&report, &out)?;
+            print!("{}", sim::sweep::table(&report.summary));
             println!("outputs in {}", out.display());
             Ok(ExitCode::SUCCESS)
         }

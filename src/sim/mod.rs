@@ -9,6 +9,7 @@
 pub mod output;
 pub mod plot;
 pub mod record;
+pub mod sweep;
 
 use std::time::Instant;
 
@@ -34,6 +35,8 @@ pub enum SimError {
     Diverged { t: f64, drone: usize },
     #[error("writing outputs: {0}")]
     Output(String),
+    #[error(transparent)]
+    Safe(#[from] crate::swarm::safe::SafeConfigError),
 }
 
 /// A scenario ready to integrate: parameters, leaders and initial states of every drone.
@@ -81,7 +84,7 @@ impl Scenario {
             name: c.name.clone(),
             dt: c.dt,
             t_end: c.t_end,
-            law: LawSettings::from_config(&c.control),
+            law: LawSettings::from_full_config(c)?,
             params,
             leaders,
             leader_of: c.vehicles.iter().map(|v| v.leader).collect(),
@@ -116,7 +119,8 @@ pub struct Simulation {
 
 impl Simulation {
     pub fn new(scenario: Scenario) -> Self {
-        let law = SwarmLaw::new(scenario.law.clone());
+        let mut law = SwarmLaw::new(scenario.law.clone());
+        law.set_leader_groups(&scenario.leader_of);
         let states = scenario.initial.clone();
         let n = states.len();
         Simulation {

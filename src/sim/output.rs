@@ -12,7 +12,10 @@ fn io(e: impl std::fmt::Display, what: &Path) -> SimError {
 
 /// `timeseries.csv`: t, then per drone (suffix `_<index>`) position, velocity, roll/pitch/yaw in
 /// degrees, body rates, thrust and tracking error; then the active collision rows and the closest
-/// pair's distance and |Δx|, |Δy|, |Δz|, and the same minima over active pairs only.
+/// pair's distance and |Δx|, |Δy|, |Δz|, and the same minima over active pairs only; then (safe
+/// mode, issue 7) the active envelope rows in total and per class (thrust, tilt, rate), the rows
+/// switched on/off since the last tick, and the smallest envelope margins over the drones
+/// (thrust in m g, tilt in degrees, roll/pitch rate in rad/s; NaN without `[envelope]`).
 pub fn write_timeseries(rec: &Recorder, path: &Path) -> Result<(), SimError> {
     let f = std::fs::File::create(path).map_err(|e| io(e, path))?;
     let mut w = std::io::BufWriter::new(f);
@@ -47,6 +50,14 @@ pub fn write_timeseries(rec: &Recorder, path: &Path) -> Result<(), SimError> {
         "active_min_dx_m",
         "active_min_dy_m",
         "active_min_dz_m",
+        "active_envelope_rows",
+        "active_thrust_rows",
+        "active_tilt_rows",
+        "active_rate_rows",
+        "active_set_changes",
+        "min_thrust_margin_mg",
+        "min_tilt_margin_deg",
+        "min_rate_margin_rad_s",
     ] {
         header.push(c.into());
     }
@@ -78,6 +89,15 @@ pub fn write_timeseries(rec: &Recorder, path: &Path) -> Result<(), SimError> {
         .iter()
         .chain(&s.active_min_dxyz)
         {
+            let _ = write!(line, ",{v:.6}");
+        }
+        let st = &s.stats;
+        let _ = write!(
+            line,
+            ",{},{},{},{},{}",
+            st.envelope_rows, st.thrust_rows, st.tilt_rows, st.rate_rows, st.set_changes
+        );
+        for v in s.margins {
             let _ = write!(line, ",{v:.6}");
         }
         writeln!(w, "{line}").map_err(|e| io(e, path))?;
@@ -149,7 +169,7 @@ pub fn human(summary: &Summary) -> String {
          collision rows        last active {last}, peak {peak}, mean {mean:.1}\n\
          tracking settled 1 cm {settled}; centroid error {cerr:.2e} m\n\
          max tilt {tilt:.1}°, thrust range [{fmin:.2}, {fmax:.2}] N, final thrust error ≤ {ferr:.2e} N\n\
-         control step          {us:.1} µs mean",
+         control step          {us:.1} µs mean{safe}",
         name = summary.scenario,
         n = summary.n,
         steps = summary.steps,
@@ -167,5 +187,21 @@ pub fn human(summary: &Summary) -> String {
         fmax = summary.max_thrust_n,
         ferr = summary.max_final_thrust_error_n,
         us = summary.control_us_per_step,
+        safe = if summary.safe_mode {
+            format!(
+                "\nsafe mode             closest after 1 s {c1}; thrust [{a:.2}, {b:.2}] m g; \
+                 max |p|,|q| {pq:.2} rad/s; envelope rows peak {pe}, mean {me:.2}; \
+                 set changes in last 5 s {ch}",
+                c1 = f(summary.closest_after_1s_m, "m"),
+                a = summary.min_thrust_mg,
+                b = summary.max_thrust_mg,
+                pq = summary.max_roll_pitch_rate_rad_s,
+                pe = summary.max_envelope_rows,
+                me = summary.mean_envelope_rows,
+                ch = summary.active_set_changes_last_5s,
+            )
+        } else {
+            String::new()
+        },
     )
 }

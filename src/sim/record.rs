@@ -5,6 +5,8 @@ use serde::Serialize;
 
 use super::{rpy_deg, Scenario, Simulation};
 use crate::model::quadrotor::tilt;
+use crate::model::{Kinematics, Params};
+use crate::swarm::envelope::{self, EnvelopeSettings};
 use crate::swarm::StepStats;
 
 /// One recorded instant.
@@ -30,6 +32,11 @@ pub struct Sample {
     pub active_min_dxyz: [f64; 3],
     pub max_tilt_deg: f64,
     pub control_s: f64,
+    /// Largest |p| or |q| over the drones (rad/s).
+    pub max_pq_rad_s: f64,
+    /// Smallest envelope margins over the drones: thrust (units of m g, to the nearer limit),
+    /// tilt (deg), roll/pitch rate (rad/s); NaN without an `[envelope]` or for a limit that is off.
+    pub margins: [f64; 3],
 }
 
 /// Everything a run produced.
@@ -41,6 +48,10 @@ pub struct Recorder {
     pub mg: Vec<f64>,
     pub r: [f64; 3],
     pub samples: Vec<Sample>,
+    /// Safe mode is on (`[collision] model = "sphere"` or an `[envelope]`).
+    pub safe_mode: bool,
+    pub envelope: Option<EnvelopeSettings>,
+    params: Vec<Params>,
 }
 
 /// The fixed keys of `summary.json` (issue 2), plus a few more.
@@ -69,6 +80,66 @@ pub struct Summary {
     pub max_final_thrust_error_n: f64,
     pub max_tilt_after_12s_deg: Option<f64>,
     pub max_body_rate_rad_s: f64,
+    // Safe mode (issue 7).
+    pub safe_mode: bool,
+    /// Closest pair after the first second (start transients excluded).
+    pub closest_after_1s_m: Option<f64>,
+    /// Thrust range over all drones and samples in units of m g.
+    pub min_thrust_mg: f64,
+    pub max_thrust_mg: f64,
+    /// Largest |p| or |q| (the rates the envelope limits), rad/s.
+    pub max_roll_pitch_rate_rad_s: f64,
+    pub max_envelope_rows: usize,
+    pub mean_envelope_rows: f64,
+    /// Mean active rows per class: tracking, collision (separation or cuboid), thrust, tilt, rate.
+    pub mean_rows_by_class: RowsByClass,
+    pub max_rows_by_class: RowsByClass,
+    /// Rows switched on/off during the last 5 s (0 = the active set has come to rest).
+    pub active_set_changes_last_5s: usize,
+    /// Smallest envelope margins over the run (null without that limit); negative = exceeded.
+    pub min_thrust_margin_mg: Option<f64>,
+    pub min_tilt_margin_deg: Option<f64>,
+    pub min_rate_margin_rad_s: Option<f64>,
+}
+
+/// Row counts per priority class.
+#[derive(Debug, Clone, Copy, Default, Serialize, PartialEq)]
+pub struct RowsByClass {
+    pub tracking: f64,
+    pub collision: f64,
+    pub thrust: f64,
+    pub tilt: f64,
+    pub rate: f64,
+}
+
+impl RowsByClass {
+    fn of(s: &StepStats) -> Self {
+        RowsByClass {
+            tracking: s.tracking_rows as f64,
+            collision: s.collision_rows as f64,
+            thrust: s.thrust_rows as f64,
+            tilt: s.tilt_rows as f64,
+            rate: s.rate_rows as f64,
+        }
+    }
+    fn max(self, o: Self) -> Self {
+        RowsByClass {
+            tracking: self.tracking.max(o.tracking),
+            collision: self.collision.max(o.collision),
+            thrust: self.thrust.max(o.thrust),
+            tilt: self.tilt.max(o.tilt),
+            rate: self.rate.max(o.rate),
+        }
+    }
+    fn add(self, o: Self, w: f64) -> Self {
+        RowsByClass {
+            tracking: self.tracking + w * o.tracking,
+            collision: self.collision + w * o.collision,
+            thrust: self.thrust + w * o.thrust,
+            tilt: self.tilt + w * o.tilt,
+            rate: self.rate + w * o.rate,
+        }
+    }
 }
 
 fn closest_pair(p: &[Vector3<f64>]) -> (f64, [f64; 3]) {
@@ -97,6 +168,9 @@ impl Recorder {
             mg: sc.params.iter().map(|p| p.mass * p.g).collect(),
             r: [sc.law.r.x, sc.law.r.y, sc.law.r.z],
             samples: Vec::with_capacity(sc.steps() + 1),
+            safe_mode: sc.law.safe.is_some(),
+            envelope: sc.law.safe.as_ref().and_then(|s| s.envelope.clone()),
+            params: sc.params.clone(),
         }
     }
 
@@ -147,6 +221,25 @@ impl Recorder {
                 .map(|s| tilt(&s.q).to_degrees())
                 .fold(0.0, f64::max),
             control_s: sim.last_control_s,
+            max_pq_rad_s: sim
+                .states
+                .iter()
+                .map(|s| s.w.x.abs().max(s.w.y.abs()))
+                .fold(0.0, f64::max),
+            margins: match &self.envelope {
+                None => [f64::NAN; 3],
+                Some(e) => {
+                    let mut m = [f64::INFINITY; 3];
+                    for (s, par) in sim.states.iter().zip(&self.params) {
+                        let k = Kinematics::from_state(s, par, Vector3::zeros());
+                        let x = envelope::margins(&k, par, e);
+                        m[0] = m[0].min(x[0] / (par.mass * par.g));
+                        m[1] = m[1].min(x[1].to_degrees());
+                        m[2] = m[2].min(x[2]);
+                    }
+                    m.map(|v| if v.is_finite() { v } else { f64::NAN })
+                }
+            },
         };
         self.samples.push(sample);
     }
@@ -164,7 +257,35 @@ impl Recorder {
             (0.0f64, f64::INFINITY, 0.0f64, 0, 0usize, 0.0f64);
         let mut max_tilt_12: Option<f64> = None;
         let mut control = 0.0;
+        let mut closest_1s: Option<f64> = None;
+        let (mut min_mg, mut max_mg, mut max_pq) = (f64::INFINITY, 0.0f64, 0.0f64);
+        let (mut max_env, mut sum_env) = (0usize, 0usize);
+        let (mut mean_cls, mut max_cls) = (RowsByClass::default(), RowsByClass::default());
+        let mut changes_5 = 0usize;
+        let mut margin: [Option<f64>; 3] = [None; 3];
+        let w = 1.0 / s.len() as f64;
         for x in s {
+            if x.t >= 1.0 && x.closest.is_finite() {
+                closest_1s = Some(closest_1s.map_or(x.closest, |d: f64| d.min(x.closest)));
+            }
+            for (f, mg) in x.thrust.iter().zip(&self.mg) {
+                min_mg = min_mg.min(f / mg);
+                max_mg = max_mg.max(f / mg);
+            }
+            max_pq = max_pq.max(x.max_pq_rad_s);
+            max_env = max_env.max(x.stats.envelope_rows);
+            sum_env += x.stats.envelope_rows;
+            let c = RowsByClass::of(&x.stats);
+            mean_cls = mean_cls.add(c, w);
+            max_cls = max_cls.max(c);
+            if x.t > last.t - 5.0 {
+                changes_5 += x.stats.set_changes;
+            }
+            for (m, v) in margin.iter_mut().zip(x.margins) {
+                if v.is_finite() {
+                    *m = Some(m.map_or(v, |o: f64| o.min(v)));
+                }
+            }
             if x.closest.is_finite() && min_d.is_none_or(|(d, _)| x.closest < d) {
                 min_d = Some((x.closest, x.t));
             }
@@ -232,6 +353,19 @@ impl Recorder {
             max_final_thrust_error_n,
             max_tilt_after_12s_deg: max_tilt_12,
             max_body_rate_rad_s: max_rate,
+            safe_mode: self.safe_mode,
+            closest_after_1s_m: closest_1s,
+            min_thrust_mg: min_mg,
+            max_thrust_mg: max_mg,
+            max_roll_pitch_rate_rad_s: max_pq,
+            max_envelope_rows: max_env,
+            mean_envelope_rows: sum_env as f64 * w,
+            mean_rows_by_class: mean_cls,
+            max_rows_by_class: max_cls,
+            active_set_changes_last_5s: changes_5,
+            min_thrust_margin_mg: margin[0],
+            min_tilt_margin_deg: margin[1],
+            min_rate_margin_rad_s: margin[2],
         }
     }
 }

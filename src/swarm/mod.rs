@@ -10,13 +10,23 @@
 //! 4. returns `u = −B⁻¹Aᵀλ` per drone (closed-form `B⁻¹`, [`crate::model::quadrotor`]).
 //!
 //! The active set is recomputed from scratch every tick; nothing assumes it is fixed.
+//!
+//! **Safe mode** (issue 7, [`safe`]): with a `[collision] model = "sphere"` or an `[envelope]`
+//! section the tick takes another path: Euclidean separation rows with one-sided activation
+//! ([`collision`]), a keep-right [`sidestep`] against deadlock, flight-envelope rows
+//! ([`envelope`]) and per-row priorities (envelope > separation > tracking). Without those
+//! sections the paper path below runs unchanged.
 
 pub mod active_set;
+pub mod collision;
+pub mod envelope;
 pub mod neighbors;
+pub mod safe;
+pub mod sidestep;
 
 use nalgebra::Vector3;
 
-use crate::config::ControlConfig;
+use crate::config::{Config, ControlConfig};
 use crate::ggplc::{Baumgarte, KktSolver, Row};
 use crate::leader::LeaderState;
 use crate::model::quadrotor::{f_nc, input_from_control_force};
@@ -35,6 +45,8 @@ pub struct LawSettings {
     pub r: Vector3<f64>,
     /// Optional first-order yaw-rate row `ṙ = −k r` (the paper leaves yaw free).
     pub yaw_damping: Option<f64>,
+    /// Safe mode (`[collision]`, `[envelope]`); `None` = paper mode.
+    pub safe: Option<safe::SafeSettings>,
 }
 
 impl LawSettings {
@@ -45,7 +57,16 @@ impl LawSettings {
             collision: Baumgarte::from_gains(&c.collision),
             r: Vector3::from(c.r),
             yaw_damping: c.yaw_damping,
+            safe: None,
         }
+    }
+
+    /// The settings of a whole config: `[control]` plus safe mode from `[collision]` and
+    /// `[envelope]` (validated; errors name the file and field).
+    pub fn from_full_config(c: &Config) -> Result<Self, safe::SafeConfigError> {
+        let mut s = Self::from_config(&c.control);
+        s.safe = safe::SafeSettings::from_config(c)?;
+        Ok(s)
     }
 }
 
@@ -63,6 +84,13 @@ pub struct StepStats {
     pub collision_rows: usize,
     pub obstacle_rows: usize,
     pub active_pairs: usize,
+    /// Safe mode: envelope rows on (thrust + tilt + rate).
+    pub envelope_rows: usize,
+    pub thrust_rows: usize,
+    pub tilt_rows: usize,
+    pub rate_rows: usize,
+    /// Safe mode: rows switched on or off since the previous tick (chatter measure).
+    pub set_changes: usize,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -96,6 +124,7 @@ pub struct SwarmLaw {
     inputs: Vec<Input>,
     solver: KktSolver,
     stats: StepStats,
+    safe: safe::SafeState,
 }
 
 impl SwarmLaw {
@@ -135,6 +164,10 @@ impl SwarmLaw {
             return Err(LawError::ZeroThrust(i, d.ft));
         }
         let s = self.settings().clone();
+        if let Some(safe) = &s.safe {
+            self.step_safe(drones, params, targets, obstacles, &s, safe)?;
+            return Ok(&self.inputs);
+        }
         self.rows.clear();
         self.m_diag.clear();
         self.f_nc.clear();
@@ -235,6 +268,7 @@ impl SwarmLaw {
             collision_rows,
             obstacle_rows,
             active_pairs: self.pairs.len(),
+            ..Default::default()
         };
         Ok(&self.inputs)
     }

@@ -1,0 +1,381 @@
+//! `swarmctl sweep`: Monte Carlo validation of a flight before it flies (issue 7).
+//!
+//! Run `k` (k = 0 .. N−1, the *seed*) flies the config with
+//! * every drone's start displaced by an independent uniform offset in `[−offset, offset]` per
+//!   axis (ChaCha8 seeded with `k`; `offset = 0` leaves the starts as written), and
+//! * where the config asks for random starts (`[swarm] random_cube = { seed = s, … }`), the cube
+//!   drawn with seed `s + k` (so run 0 is the config as written).
+//!
+//! The runs are independent and go in parallel on all cores (rayon). Each yields the figures of
+//! [`SweepRun`]; [`SweepReport::summary`] gives their distributions, and [`write`] writes
+//! `sweep.json` (`{"runs": […], "summary": {…}}`) plus histograms of closest approach and tilt.
+//!
+//! **Settled / deadlock.** A drone with a leader of its own is settled when it stays within 5 cm of
+//! that leader; drones sharing a leader (a formation) cannot all reach it, so each must stay within
+//! 5 cm of its *formation place* (where it is at the end) and the group's centroid must end within
+//! 5 cm of the leader. `settle_5cm_s` is the first time after which that holds to the end; a run
+//! that never settles is a deadlock (or a divergence, reported separately).
+
+use std::path::Path;
+
+use nalgebra::Vector3;
+use rand::{Rng, SeedableRng};
+use rayon::prelude::*;
+use serde::Serialize;
+
+use super::record::Recorder;
+use super::{run, RunOptions, Scenario, SimError};
+use crate::config::{random_cube, Config};
+
+/// Tolerance of "settled" (m).
+pub const SETTLE_TOL_M: f64 = 0.05;
+
+/// What one seeded run gave. Thrust in units of m g.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct SweepRun {
+    pub seed: u64,
+    pub closest_m: Option<f64>,
+    pub closest_after_1s_m: Option<f64>,
+    pub settled: bool,
+    pub settle_5cm_s: Option<f64>,
+    pub max_tilt_deg: f64,
+    pub min_thrust_mg: f64,
+    pub max_thrust_mg: f64,
+    /// Largest |p| or |q| (rad/s).
+    pub max_rate_rad_s: f64,
+    /// Rows switched on or off during the last 5 s (0: the active set has come to rest).
+    pub chatter: usize,
+    /// The simulator's error if the run diverged.
+    pub error: Option<String>,
+}
+
+/// Order statistics of one figure over the runs that have it.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct Distribution {
+    pub n: usize,
+    pub min: f64,
+    pub p5: f64,
+    pub median: f64,
+    pub p95: f64,
+    pub max: f64,
+    pub mean: f64,
+}
+
+impl Distribution {
+    pub fn of(values: impl IntoIterator<Item = f64>) -> Option<Distribution> {
+        let mut v: Vec<f64> = values.into_iter().filter(|x| x.is_finite()).collect();
+        if v.is_empty() {
+            return None;
+        }
+        v.sort_by(f64::total_cmp);
+        let q = |p: f64| v[((p * (v.len() - 1) as f64).round() as usize).min(v.len() - 1)];
+        Some(Distribution {
+            n: v.len(),
+            min: v[0],
+            p5: q(0.05),
+            median: q(0.5),
+            p95: q(0.95),
+            max: v[v.len() - 1],
+            mean: v.iter().sum::<f64>() / v.len() as f64,
+        })
+    }
+}
+
+/// The distributions and counts of a sweep.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct SweepSummary {
+    pub config: String,
+    pub seeds: usize,
+    pub offset_m: f64,
+    pub random_starts: bool,
+    pub diverged: usize,
+    /// Runs that did not settle (and did not diverge).
+    pub deadlocks: usize,
+    /// Runs whose active set still changed in the last 5 s.
+    pub chatter_runs: usize,
+    pub closest_m: Option<Distribution>,
+    pub closest_after_1s_m: Option<Distribution>,
+    pub settle_5cm_s: Option<Distribution>,
+    pub max_tilt_deg: Option<Distribution>,
+    pub min_thrust_mg: Option<Distribution>,
+    pub max_thrust_mg: Option<Distribution>,
+    pub max_rate_rad_s: Option<Distribution>,
+    pub chatter: Option<Distribution>,
+}
+
+/// `sweep.json`.
+#[derive(Debug, Clone, Serialize)]
+pub struct SweepReport {
+    pub runs: Vec<SweepRun>,
+    pub summary: SweepSummary,
+}
+
+/// The scenario of run `seed`: random starts re-drawn (if the config has them), offsets added.
+pub fn scenario_for_seed(cfg: &Config, seed: u64, offset: f64) -> Result<Scenario, SimError> {
+    let mut cfg = cfg.clone();
+    if let Some(sw) = &cfg.raw.swarm {
+        let rc = &sw.random_cube;
+        let c = rc.center.unwrap_or([0.0; 3]);
+        let pts = random_cube(sw.count, rc.edge, rc.seed.wrapping_add(seed));
+        for (v, p) in cfg.vehicles.iter_mut().zip(pts) {
+            v.position = [p[0] + c[0], p[1] + c[1], p[2] + c[2]];
+        }
+    }
+    let mut sc = Scenario::from_config(&cfg)?;
+    if offset > 0.0 {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        for s in &mut sc.initial {
+            let d = Vector3::from_fn(|_, _| rng.gen_range(-offset..=offset));
+            s.p += d;
+        }
+    }
+    Ok(sc)
+}
+
+/// First time after which every drone stays settled (module docs), and whether the end state
+/// passes the formation checks.
+pub fn settle_time(rec: &Recorder, leader_of: &[usize]) -> (Option<f64>, bool) {
+    let Some(last) = rec.samples.last() else {
+        return (None, false);
+    };
+    let n_leaders = last.leaders.len();
+    let mut count = vec![0usize; n_leaders];
+    for &k in leader_of {
+        count[k] += 1;
+    }
+    // Formation groups end at rest with the centroid on the leader.
+    let mut ok = true;
+    for (k, &c) in count.iter().enumerate() {
+        if c < 2 {
+            continue;
+        }
+        let mut cen = Vector3::zeros();
+        for (i, _) in leader_of.iter().enumerate().filter(|(_, &l)| l == k) {
+            cen += Vector3::from(last.pos[i]) / c as f64;
+        }
+        if (cen - Vector3::from(last.leaders[k])).norm() > SETTLE_TOL_M {
+            ok = false;
+        }
+    }
+    let err = |x: &super::record::Sample, i: usize| {
+        let k = leader_of[i];
+        let target = if count[k] >= 2 {
+            last.pos[i]
+        } else {
+            x.leaders[k]
+        };
+        (Vector3::from(x.pos[i]) - Vector3::from(target)).norm()
+    };
+    let mut last_bad = None;
+    for x in &rec.samples {
+        if (0..rec.n).any(|i| err(x, i) > SETTLE_TOL_M) {
+            last_bad = Some(x.t);
+        }
+    }
+    let t = match last_bad {
+        None => Some(0.0),
+        Some(t) if t < last.t => Some(t + rec.dt),
+        Some(_) => None,
+    };
+    (t, ok && t.is_some())
+}
+
+/// Fly one seeded run and measure it.
+pub fn run_one(cfg: &Config, seed: u64, offset: f64) -> SweepRun {
+    let failed = |e: String| SweepRun {
+        seed,
+        closest_m: None,
+        closest_after_1s_m: None,
+        settled: false,
+        settle_5cm_s: None,
+        max_tilt_deg: f64::NAN,
+        min_thrust_mg: f64::NAN,
+        max_thrust_mg: f64::NAN,
+        max_rate_rad_s: f64::NAN,
+        chatter: 0,
+        error: Some(e),
+    };
+    let sc = match scenario_for_seed(cfg, seed, offset) {
+        Ok(s) => s,
+        Err(e) => return failed(e.to_string()),
+    };
+    let leader_of = sc.leader_of.clone();
+    let rec = match run(sc, RunOptions::default()) {
+        Ok(r) => r,
+        Err(e) => return failed(e.to_string()),
+    };
+    let s = rec.summary(&leader_of);
+    let (settle, settled) = settle_time(&rec, &leader_of);
+    SweepRun {
+        seed,
+        closest_m: s.min_pair_distance_m,
+        closest_after_1s_m: s.closest_after_1s_m,
+        settled,
+        settle_5cm_s: settle,
+        max_tilt_deg: s.max_tilt_deg,
+        min_thrust_mg: s.min_thrust_mg,
+        max_thrust_mg: s.max_thrust_mg,
+        max_rate_rad_s: s.max_roll_pitch_rate_rad_s,
+        chatter: s.active_set_changes_last_5s,
+        error: None,
+    }
+}
+
+/// Options of [`sweep`].
+#[derive(Debug, Clone, Copy)]
+pub struct SweepOptions {
+    pub seeds: usize,
+    /// Half-width of the uniform start offset per axis (m).
+    pub offset: f64,
+}
+
+/// Run the sweep in parallel (rayon's global pool: all cores).
+pub fn sweep(cfg: &Config, opts: SweepOptions) -> SweepReport {
+    let runs: Vec<SweepRun> = (0..opts.seeds as u64)
+        .into_par_iter()
+        .map(|seed| run_one(cfg, seed, opts.offset))
+        .collect();
+    let summary = summarize(cfg, &runs, opts);
+    SweepReport { runs, summary }
+}
+
+pub fn summarize(cfg: &Config, runs: &[SweepRun], opts: SweepOptions) -> SweepSummary {
+    let ok: Vec<&SweepRun> = runs.iter().filter(|r| r.error.is_none()).collect();
+    let d = |f: &dyn Fn(&SweepRun) -> Option<f64>| Distribution::of(ok.iter().filter_map(|r| f(r)));
+    SweepSummary {
+        config: cfg.file.display().to_string(),
+        seeds: runs.len(),
+        offset_m: opts.offset,
+        random_starts: cfg.raw.swarm.is_some(),
+        diverged: runs.len() - ok.len(),
+        deadlocks: ok.iter().filter(|r| !r.settled).count(),
+        chatter_runs: ok.iter().filter(|r| r.chatter > 0).count(),
+        closest_m: d(&|r| r.closest_m),
+        closest_after_1s_m: d(&|r| r.closest_after_1s_m),
+        settle_5cm_s: d(&|r| r.settle_5cm_s),
+        max_tilt_deg: d(&|r| Some(r.max_tilt_deg)),
+        min_thrust_mg: d(&|r| Some(r.min_thrust_mg)),
+        max_thrust_mg: d(&|r| Some(r.max_thrust_mg)),
+        max_rate_rad_s: d(&|r| Some(r.max_rate_rad_s)),
+        chatter: d(&|r| Some(r.chatter as f64)),
+    }
+}
+
+/// The distribution table printed by `swarmctl sweep`.
+pub fn table(s: &SweepSummary) -> String {
+    use std::fmt::Write as _;
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "{}: {} runs, start offset ±{} m per axis{}",
+        s.config,
+        s.seeds,
+        s.offset_m,
+        if s.random_starts { ", random starts" } else { "" }
+    );
+    let _ = writeln!(
+        out,
+        "diverged {}   deadlocks (not settled within 5 cm) {}   runs with active-set changes in the last 5 s {}",
+        s.diverged, s.deadlocks, s.chatter_runs
+    );
+    let _ = writeln!(
+        out,
+        "{:<26}{:>6}{:>10}{:>10}{:>10}{:>10}{:>10}{:>10}",
+        "figure", "n", "min", "p5", "median", "p95", "max", "mean"
+    );
+    let rows: [(&str, &Option<Distribution>); 8] = [
+        ("closest approach [m]", &s.closest_m),
+        ("closest after 1 s [m]", &s.closest_after_1s_m),
+        ("settle 5 cm [s]", &s.settle_5cm_s),
+        ("max tilt [deg]", &s.max_tilt_deg),
+        ("min thrust [m g]", &s.min_thrust_mg),
+        ("max thrust [m g]", &s.max_thrust_mg),
+        ("max |p|,|q| [rad/s]", &s.max_rate_rad_s),
+        ("chatter (last 5 s)", &s.chatter),
+    ];
+    for (name, d) in rows {
+        match d {
+            Some(d) => {
+                let _ = writeln!(
+                    out,
+                    "{name:<26}{:>6}{:>10.3}{:>10.3}{:>10.3}{:>10.3}{:>10.3}{:>10.3}",
+                    d.n, d.min, d.p5, d.median, d.p95, d.max, d.mean
+                );
+            }
+            None => {
+                let _ = writeln!(out, "{name:<26}{:>6}", 0);
+            }
+        }
+    }
+    out
+}
+
+/// Histogram wrapper (`sim::plot::histogram_png` once that module is merged).
+fn histogram(path: &Path, title: &str, xlabel: &str, values: &[f64]) -> Result<(), String> {
+    use plotters::prelude::*;
+    let v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
+    let bins = 20usize;
+    let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let (lo, hi) = if !(lo.is_finite() && hi.is_finite()) {
+        (0.0, 1.0)
+    } else if hi > lo {
+        (lo, hi)
+    } else {
+        (lo - 0.5, lo + 0.5)
+    };
+    let w = (hi - lo) / bins as f64;
+    let mut counts = vec![0usize; bins];
+    for x in &v {
+        counts[(((x - lo) / w) as usize).min(bins - 1)] += 1;
+    }
+    let e = |e: &dyn std::fmt::Display| format!("{}: {e}", path.display());
+    let root = BitMapBackend::new(path, (900, 600)).into_drawing_area();
+    root.fill(&WHITE).map_err(|x| e(&x))?;
+    let ymax = counts.iter().copied().max().unwrap_or(0).max(1) as f64 * 1.1;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(format!("{title} (n = {})", v.len()), ("sans-serif", 22))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(50)
+        .build_cartesian_2d(lo..hi, 0.0..ymax)
+        .map_err(|x| e(&x))?;
+    chart
+        .configure_mesh()
+        .x_desc(xlabel)
+        .y_desc("runs")
+        .draw()
+        .map_err(|x| e(&x))?;
+    chart
+        .draw_series(counts.iter().enumerate().map(|(k, &c)| {
+            let x0 = lo + k as f64 * w;
+            Rectangle::new([(x0, 0.0), (x0 + w, c as f64)], BLUE.mix(0.6).filled())
+        }))
+        .map_err(|x| e(&x))?;
+    root.present().map_err(|x| e(&x))
+}
+
+/// Write `sweep.json` and the histograms into `dir` (created if needed).
+pub fn write(report: &SweepReport, dir: &Path) -> Result<(), SimError> {
+    let io = |e: &dyn std::fmt::Display, p: &Path| SimError::Output(format!("{}: {e}", p.display()));
+    std::fs::create_dir_all(dir).map_err(|e| io(&e, dir))?;
+    let p = dir.join("sweep.json");
+    let text = serde_json::to_string_pretty(report).map_err(|e| io(&e, &p))?;
+    std::fs::write(&p, text + "\n").map_err(|e| io(&e, &p))?;
+    let closest: Vec<f64> = report.runs.iter().filter_map(|r| r.closest_m).collect();
+    let tilt: Vec<f64> = report.runs.iter().map(|r| r.max_tilt_deg).collect();
+    histogram(
+        &dir.join("closest_hist.png"),
+        "closest approach per run",
+        "distance [m]",
+        &closest,
+    )
+    .map_err(SimError::Output)?;
+    histogram(
+        &dir.join("tilt_hist.png"),
+        "max tilt per run",
+        "tilt [deg]",
+        &tilt,
+    )
+    .map_err(SimError::Output)
+}

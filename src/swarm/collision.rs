@@ -1,0 +1,235 @@
+//! Safe-mode separation: Euclidean sphere rows with one-sided activation (issue 7).
+//!
+//! The paper's cuboid trio (eq. 23-26) keeps each *component* of `Δp` away from zero only while
+//! the pair is inside the cuboid in all three axes, which lets two drones pass 0.27 m apart in the
+//! swap. Safe mode replaces it, for pair (i, j), by one row on the squared distance
+//!
+//! ```text
+//! g = |Δp|² ≥ d_safe²,   ġ = 2Δp·Δv,   g̈ = 2(Δv·Δv + Δp·Δa),   g⃛ = 6Δv·Δa + 2Δp·Δj,
+//! g⁗ = 2Δp·Δs + 8Δv·Δj + 6Δa·Δa                       (s = snap)
+//! ```
+//!
+//! stabilized with the fourth-order Baumgarte dynamics of eq. 26 (`g⁗ ≥ b̂_g`,
+//! `b̂_g = −β3 g⃛ − β2 g̈ − β1 ġ − β0 (g − d_safe²)`). Divided by `2|Δp|` the row is `+nᵀ` on i's
+//! snap columns and `−nᵀ` on j's (`n = Δp/|Δp|`) with `b = (b̂_g − 8Δv·Δj − 6Δa·Δa)/(2|Δp|)`.
+//! It couples the three axes of the two drones (the per-axis split of DESIGN.md §5 no longer
+//! holds) but keeps eq. 12 sparse and SPD.
+//!
+//! **Activation (switch on violation).** A pair closer than `d_act` is a *candidate*. Its row is
+//! on when the tracking-only command `s⁰` (what eq. 12 would give with the tracking rows alone)
+//! would violate it, `n·(s⁰_i − s⁰_j) < b`, or when it was on in the previous tick with a
+//! multiplier that pushed the pair apart (`λ < 0`: the force `−Aᵀλ` is `+n` on i). A row therefore
+//! never pulls two drones together, and it cannot chatter at a geometric boundary.
+
+use nalgebra::Vector3;
+use serde::Deserialize;
+
+use crate::config::{Config, RawGains};
+use crate::ggplc::Baumgarte;
+use crate::model::Kinematics;
+
+use super::safe::{gains_from_raw, section, SafeConfigError};
+use super::sidestep::{RawSidestep, SidestepSettings};
+
+/// Which collision rows the law builds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+pub enum CollisionModel {
+    /// The paper's cuboid trio (eq. 23-26), activated by the paper's rule.
+    #[serde(rename = "paper-cuboid")]
+    PaperCuboid,
+    /// One Euclidean row per pair, one-sided activation (this module).
+    #[serde(rename = "sphere")]
+    Sphere,
+}
+
+/// `[collision]` as written in a config file. Every key is optional; defaults in brackets.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawCollision {
+    /// `"paper-cuboid"` or `"sphere"` [`"sphere"` when the section is present].
+    pub model: Option<CollisionModel>,
+    /// Separation that the sphere rows keep, m [smallest component of `control.r`].
+    pub d_safe: Option<f64>,
+    /// A pair closer than this is a candidate, m [1.5 d_safe]; must exceed `d_safe`.
+    pub d_act: Option<f64>,
+    /// Braking time, s [1.0]: a pair closing at speed `v` is also a candidate while
+    /// `|Δp| < d_safe + braking_time_s · v` (fast pairs must start braking earlier than `d_act`).
+    /// 0 switches it off.
+    pub braking_time_s: Option<f64>,
+    /// Weight of the collision rows over tracking: `α_c = control.alpha / priority` [1000].
+    pub priority: Option<f64>,
+    /// Baumgarte gains of the separation rows [`control.collision`].
+    pub gains: Option<RawGains>,
+    /// Keep-right sidestep against deadlock [on, see `sidestep`].
+    pub sidestep: Option<RawSidestep>,
+}
+
+/// Validated `[collision]`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CollisionSettings {
+    pub model: CollisionModel,
+    pub d_safe: f64,
+    pub d_act: f64,
+    /// Braking time (s) of the speed-dependent candidate distance.
+    pub braking_time: f64,
+    /// `α_c / α_t = 1 / priority`.
+    pub priority: f64,
+    pub gains: Baumgarte,
+    pub sidestep: Option<SidestepSettings>,
+}
+
+/// Default `priority` of the collision rows (weight 10³ over tracking, as in the study).
+pub const DEFAULT_COLLISION_PRIORITY: f64 = 1e3;
+
+impl CollisionSettings {
+    /// Parse and validate `config.raw.collision`; `None` when the section is absent.
+    pub fn from_config(c: &Config) -> Result<Option<CollisionSettings>, SafeConfigError> {
+        let Some(v) = &c.raw.collision else {
+            return Ok(None);
+        };
+        let raw: RawCollision = section(c, "collision", v)?;
+        let err = |field: &str, message: String| SafeConfigError::Invalid {
+            file: c.file.clone(),
+            field: format!("collision.{field}"),
+            message,
+        };
+        let positive = |field: &str, x: f64| {
+            if x.is_finite() && x > 0.0 {
+                Ok(x)
+            } else {
+                Err(err(field, format!("must be a finite number > 0, got {x}")))
+            }
+        };
+        let r_min = c.control.r.iter().copied().fold(f64::INFINITY, f64::min);
+        let d_safe = positive("d_safe", raw.d_safe.unwrap_or(r_min))?;
+        let d_act = positive("d_act", raw.d_act.unwrap_or(1.5 * d_safe))?;
+        if d_act <= d_safe {
+            return Err(err(
+                "d_act",
+                format!("must exceed d_safe = {d_safe} m, got {d_act}"),
+            ));
+        }
+        let braking_time = raw.braking_time_s.unwrap_or(1.0);
+        if !(braking_time.is_finite() && braking_time >= 0.0) {
+            return Err(err(
+                "braking_time_s",
+                format!("must be a finite number >= 0, got {braking_time}"),
+            ));
+        }
+        let priority = positive(
+            "priority",
+            raw.priority.unwrap_or(DEFAULT_COLLISION_PRIORITY),
+        )?;
+        let gains = match &raw.gains {
+            Some(g) => gains_from_raw(c, "collision.gains", g)?,
+            None => Baumgarte::from_gains(&c.control.collision),
+        };
+        let sidestep = SidestepSettings::from_raw(c, raw.sidestep.as_ref(), d_safe)?;
+        Ok(Some(CollisionSettings {
+            model: raw.model.unwrap_or(CollisionModel::Sphere),
+            d_safe,
+            d_act,
+            braking_time,
+            priority,
+            gains,
+            sidestep,
+        }))
+    }
+}
+
+/// `[g, ġ, g̈, g⃛]` of `g = |Δp|²` for the relative kinematics `(Δp, Δv, Δa, Δj)`.
+pub fn separation_derivatives(d: &[Vector3<f64>; 4]) -> [f64; 4] {
+    let [dp, dv, da, dj] = d;
+    [
+        dp.dot(dp),
+        2.0 * dp.dot(dv),
+        2.0 * (dv.dot(dv) + dp.dot(da)),
+        6.0 * dv.dot(da) + 2.0 * dp.dot(dj),
+    ]
+}
+
+/// `g⁗ = 2Δp·Δs + 8Δv·Δj + 6Δa·Δa` (for tests and diagnostics).
+pub fn separation_fourth(d: &[Vector3<f64>; 4], ds: &Vector3<f64>) -> f64 {
+    let [dp, dv, da, dj] = d;
+    2.0 * dp.dot(ds) + 8.0 * dv.dot(dj) + 6.0 * da.dot(da)
+}
+
+/// A separation row `n·(s_i − s_j) ≥ b` (or `n·s_i ≥ b` against an obstacle).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SeparationRow {
+    /// `Δp/|Δp|`.
+    pub n: Vector3<f64>,
+    pub b: f64,
+    /// `|Δp|`.
+    pub dist: f64,
+}
+
+/// The separation row of the relative kinematics `d = (Δp, Δv, Δa, Δj)`, `Δ = i − j`:
+/// `b = (b̂_g − 8Δv·Δj − 6Δa·Δa) / (2|Δp|)` with `b̂_g` from eq. 26 towards `d_safe²`.
+/// `None` for coincident centres (no direction).
+pub fn separation_row(d: &[Vector3<f64>; 4], d_safe: f64, gains: &Baumgarte) -> Option<SeparationRow> {
+    let [dp, dv, da, dj] = d;
+    let dist = dp.norm();
+    if !(dist > 1e-9) {
+        return None;
+    }
+    let g = separation_derivatives(d);
+    let b_g = gains.stabilized(g, d_safe * d_safe); // eq. 26 on g = |Δp|²
+    let b = (b_g - 8.0 * dv.dot(dj) - 6.0 * da.dot(da)) / (2.0 * dist);
+    Some(SeparationRow {
+        n: dp / dist,
+        b,
+        dist,
+    })
+}
+
+impl CollisionSettings {
+    /// Candidate distance of a pair with relative kinematics `d`: `d_act`, or more when the pair
+    /// closes fast (`d_safe + braking_time · closing speed`).
+    pub fn candidate_distance(&self, d: &[Vector3<f64>; 4]) -> f64 {
+        let dist = d[0].norm();
+        let closing = if dist > 0.0 {
+            (-d[0].dot(&d[1]) / dist).max(0.0)
+        } else {
+            0.0
+        };
+        self.d_act.max(self.d_safe + self.braking_time * closing)
+    }
+}
+
+/// Relative kinematics `i − j`.
+pub fn relative(i: &Kinematics, j: &Kinematics) -> [Vector3<f64>; 4] {
+    [i.p - j.p, i.v - j.v, i.a - j.a, i.j - j.j]
+}
+
+/// The one-sided activation rule: candidate pairs switch on when the tracking-only predictor
+/// `s⁰` violates the row (`n·(s⁰_i − s⁰_j) < b`), and stay on while the last multiplier pushed
+/// apart (`pushing_before`). `pred_rel = s⁰_i − s⁰_j` (or `s⁰_i` against an obstacle).
+pub fn switch_on(row: &SeparationRow, pred_rel: &Vector3<f64>, pushing_before: bool) -> bool {
+    row.n.dot(pred_rel) < row.b || pushing_before
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn gains() -> Baumgarte {
+        Baumgarte::from_beta([97.409, 117.49, 55.057, 11.904])
+    }
+
+    #[test]
+    fn row_at_rest_pushes_when_too_close_only() {
+        let z = Vector3::zeros();
+        // At rest, 1 m apart with d_safe = 2: b > 0 (needs separating snap).
+        let r = separation_row(&[Vector3::new(1.0, 0.0, 0.0), z, z, z], 2.0, &gains()).unwrap();
+        assert!(r.b > 0.0 && (r.n - Vector3::x()).norm() < 1e-15);
+        // At rest beyond d_safe: b < 0, a zero predictor satisfies it: not switched on.
+        let r = separation_row(&[Vector3::new(0.0, 3.0, 0.0), z, z, z], 2.0, &gains()).unwrap();
+        assert!(r.b < 0.0);
+        assert!(!switch_on(&r, &z, false));
+        assert!(switch_on(&r, &z, true), "kept on while it pushed apart");
+        // A predictor that drives them together hard violates it.
+        assert!(switch_on(&r, &Vector3::new(0.0, -1e4, 0.0), false));
+        assert!(separation_row(&[z, z, z, z], 2.0, &gains()).is_none());
+    }
+}

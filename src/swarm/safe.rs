@@ -1,0 +1,549 @@
+//! Safe mode: separation that holds, no deadlock, no chatter, and the flight envelope in the same
+//! solve (issue 7). Paper mode (no `[collision]`/`[envelope]`, or `model = "paper-cuboid"` without
+//! `[envelope]`) never enters this module, so the paper's figures stay bit for bit.
+//!
+//! One tick of [`SwarmLaw`] in safe mode, still **one linear solve, no iteration**:
+//! 1. `M`, `f_nc` (eq. 20/21) as in paper mode;
+//! 2. candidate pairs from the grid; the keep-right [`sidestep`](super::sidestep) shifts the
+//!    tracking targets of pairs that must pass each other;
+//! 3. tracking rows (eq. 22, 26) with `α_t = control.alpha`, and from them the tracking-only
+//!    predictor `s⁰ = (α_t f_nc + b̂)/(α_t m + 1)` per axis (eq. 12 with those rows alone);
+//! 4. separation rows ([`collision`](super::collision)) with `α_c = α_t / priority_c`, switched on
+//!    when `s⁰` violates them or when they pushed apart last tick;
+//! 5. envelope rows ([`envelope`](super::envelope)) with `α_e = α_t / priority_e`, switched on
+//!    when the *last tick's command* violates them (or they pushed last tick), tilt gated to
+//!    `θ > θ_max − gate`, at most two (non-collinear) of tilt/p/q per drone. Measured: with the
+//!    tracking-only `s⁰` as their predictor the envelope rows switched on where the separation
+//!    rows had already changed the command, drove drones to their limits and diverged in 17 of
+//!    20 swap runs with 0.3 m start offsets; with the last command, none did;
+//! 6. eq. 12, `u = −B⁻¹Aᵀλ`; the signs of the multipliers decide which rows may stay on.
+//!
+//! Priorities are therefore per-row regularizations: envelope > separation > tracking.
+//! One solve cannot guarantee separation and envelope together; the sweep measures how far it
+//! gets.
+
+use std::path::PathBuf;
+
+use nalgebra::Vector3;
+use serde::de::DeserializeOwned;
+
+use crate::config::{Config, RawGains};
+use crate::ggplc::{Baumgarte, Row};
+use crate::leader::LeaderState;
+use crate::model::quadrotor::{f_nc, input_from_control_force};
+use crate::model::{Kinematics, Params};
+
+use super::collision::{self, CollisionModel, CollisionSettings};
+use super::envelope::{self, EnvKind, EnvRow, EnvelopeSettings};
+use super::{active_set, sidestep, LawError, LawSettings, Obstacle, StepStats, SwarmLaw};
+
+/// Errors of `[collision]` and `[envelope]`; every one names the file and the field.
+#[derive(Debug, thiserror::Error)]
+pub enum SafeConfigError {
+    #[error("{file}: [{section}]: {message}")]
+    Parse {
+        file: PathBuf,
+        section: String,
+        message: String,
+    },
+    #[error("{file}: field `{field}`: {message}")]
+    Invalid {
+        file: PathBuf,
+        field: String,
+        message: String,
+    },
+}
+
+/// Deserialize one raw section with its serde type (unknown keys are errors).
+pub(crate) fn section<T: DeserializeOwned>(
+    c: &Config,
+    name: &str,
+    v: &toml::Value,
+) -> Result<T, SafeConfigError> {
+    v.clone().try_into().map_err(|e: toml::de::Error| SafeConfigError::Parse {
+        file: c.file.clone(),
+        section: name.into(),
+        message: e.message().trim().to_string(),
+    })
+}
+
+/// Baumgarte gains from a `{ beta = [...] }` or `{ omega = [...], zeta = [...] }` table.
+pub(crate) fn gains_from_raw(
+    c: &Config,
+    field: &str,
+    g: &RawGains,
+) -> Result<Baumgarte, SafeConfigError> {
+    let err = |message: String| SafeConfigError::Invalid {
+        file: c.file.clone(),
+        field: field.into(),
+        message,
+    };
+    let all_pos = |v: &[f64]| v.iter().all(|x| x.is_finite() && *x > 0.0);
+    match (g.beta, g.omega, g.zeta) {
+        (Some(b), None, None) if all_pos(&b) => Ok(Baumgarte::from_beta(b)),
+        (None, Some(w), Some(z)) if all_pos(&w) && all_pos(&z) => {
+            Ok(Baumgarte::from_pairs(w, z))
+        }
+        _ => Err(err(
+            "give positive `beta = [b0, b1, b2, b3]` or positive `omega = [w1, w2]` and `zeta = [z1, z2]`"
+                .into(),
+        )),
+    }
+}
+
+/// Everything safe mode adds to [`LawSettings`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct SafeSettings {
+    pub collision: CollisionSettings,
+    pub envelope: Option<EnvelopeSettings>,
+}
+
+impl SafeSettings {
+    /// `None` means paper mode (see the module docs).
+    pub fn from_config(c: &Config) -> Result<Option<SafeSettings>, SafeConfigError> {
+        let collision = CollisionSettings::from_config(c)?;
+        let envelope = EnvelopeSettings::from_config(c)?;
+        let collision = match (collision, &envelope) {
+            (Some(col), _) if col.model == CollisionModel::Sphere => col,
+            (col, Some(_)) => {
+                // Cuboid rows with an envelope: the paper's rows, the given (or equal) priority.
+                let r_min = c.control.r.iter().copied().fold(f64::INFINITY, f64::min);
+                col.unwrap_or(CollisionSettings {
+                    model: CollisionModel::PaperCuboid,
+                    d_safe: r_min,
+                    d_act: 1.5 * r_min,
+                    braking_time: 0.0,
+                    priority: 1.0,
+                    gains: Baumgarte::from_gains(&c.control.collision),
+                    sidestep: None,
+                })
+            }
+            (_, None) => return Ok(None),
+        };
+        Ok(Some(SafeSettings {
+            collision,
+            envelope,
+        }))
+    }
+}
+
+/// Row keys (class in the top bits) for the "was on and pushing" memory and chatter counting.
+const K_SEP: u64 = 1 << 60;
+const K_OBS: u64 = 2 << 60;
+const K_ENV: u64 = 3 << 60;
+const K_CUBOID: u64 = 4 << 60;
+
+/// Two attitude rows whose directions have |cos| above this are not both kept.
+const ATT_COLLINEAR: f64 = 0.7;
+
+fn pair_key(class: u64, i: usize, j: usize) -> u64 {
+    class | ((i as u64) << 30) | j as u64
+}
+
+/// A row from `(column, value)` entries (≤ 6, distinct columns).
+fn row(entries: &[(usize, f64)], b_hat: f64, alpha: f64) -> Row {
+    let mut r = Row {
+        len: entries.len() as u8,
+        col: [0; 6],
+        val: [0.0; 6],
+        b_hat,
+        alpha,
+    };
+    for (k, (c, v)) in entries.iter().enumerate() {
+        r.col[k] = *c as u32;
+        r.val[k] = *v;
+    }
+    r
+}
+
+fn snap_row(i: usize, a: &Vector3<f64>, b: f64, alpha: f64) -> Row {
+    row(
+        &[(4 * i, a.x), (4 * i + 1, a.y), (4 * i + 2, a.z)],
+        b,
+        alpha,
+    )
+}
+
+/// Number of elements in exactly one of two sorted lists.
+fn symmetric_difference(a: &[u64], b: &[u64]) -> usize {
+    let (mut i, mut j, mut n) = (0, 0, 0);
+    while i < a.len() && j < b.len() {
+        match a[i].cmp(&b[j]) {
+            std::cmp::Ordering::Equal => {
+                i += 1;
+                j += 1;
+            }
+            std::cmp::Ordering::Less => {
+                n += 1;
+                i += 1;
+            }
+            std::cmp::Ordering::Greater => {
+                n += 1;
+                j += 1;
+            }
+        }
+    }
+    n + (a.len() - i) + (b.len() - j)
+}
+
+/// Buffers and memory of safe mode, kept in the law between ticks.
+#[derive(Debug, Default, Clone)]
+pub(crate) struct SafeState {
+    /// Leader index of every drone, if the driver told us; otherwise equal targets = same leader.
+    pub groups: Option<Vec<usize>>,
+    pred: Vec<Vector3<f64>>,
+    shift: Vec<Vector3<f64>>,
+    f_ut: Vec<Vector3<f64>>,
+    /// Key of every non-tracking row of this tick (parallel to `rows[tracking_rows..]`).
+    keys: Vec<u64>,
+    /// Rows that pushed (λ < 0) last tick, sorted.
+    pushing: Vec<u64>,
+    active: Vec<u64>,
+    active_prev: Vec<u64>,
+    att: Vec<(EnvRow, f64)>,
+    /// Drone count of the last tick (the last `ẋ` is a predictor only for the same swarm).
+    prev_n: usize,
+}
+
+impl SwarmLaw {
+    /// Tell the law which leader every drone tracks (sidestep never acts within a group).
+    pub fn set_leader_groups(&mut self, leader_of: &[usize]) {
+        self.safe.groups = Some(leader_of.to_vec());
+    }
+
+    /// The shifted tracking targets' offsets of the last tick (sidestep), one per drone.
+    pub fn sidestep_shifts(&self) -> &[Vector3<f64>] {
+        &self.safe.shift
+    }
+
+    /// The tracking-only predictor `s⁰` of the last tick, one per drone.
+    pub fn predictor(&self) -> &[Vector3<f64>] {
+        &self.safe.pred
+    }
+
+    pub(super) fn step_safe(
+        &mut self,
+        drones: &[Kinematics],
+        params: &[Params],
+        targets: &[LeaderState],
+        obstacles: &[Obstacle],
+        s: &LawSettings,
+        safe: &SafeSettings,
+    ) -> Result<(), LawError> {
+        let n = drones.len();
+        let st = &mut self.safe;
+        self.rows.clear();
+        self.m_diag.clear();
+        self.f_nc.clear();
+        st.f_ut.clear();
+        for (k, par) in drones.iter().zip(params) {
+            let (f_ut, yaw) = f_nc(k, par); // eq. 20
+            self.m_diag
+                .extend_from_slice(&[par.mass, par.mass, par.mass, par.inertia.z]);
+            self.f_nc.extend_from_slice(&[f_ut.x, f_ut.y, f_ut.z, yaw]);
+            st.f_ut.push(f_ut);
+        }
+        let col = &safe.collision;
+        let alpha_t = s.alpha;
+        let alpha_c = s.alpha / col.priority;
+        let sphere = col.model == CollisionModel::Sphere;
+
+        // Candidate pairs (a superset: Chebyshev distance below the reach).
+        self.positions.clear();
+        self.positions.extend(drones.iter().map(|d| d.p));
+        let reach = if sphere {
+            let side = col.sidestep.as_ref().map_or(0.0, |x| x.reach);
+            let v_max = drones.iter().map(|d| d.v.norm()).fold(0.0, f64::max);
+            let brake = col.d_safe + col.braking_time * 2.0 * v_max;
+            Vector3::repeat(col.d_act.max(side).max(brake))
+        } else {
+            s.r
+        };
+        self.grid
+            .pairs_within(&self.positions, reach, &mut self.candidates);
+
+        // Keep-right sidestep.
+        st.shift.clear();
+        st.shift.resize(n, Vector3::zeros());
+        if let (true, Some(side)) = (sphere, &col.sidestep) {
+            for &(i, j) in &self.candidates {
+                let (i, j) = (i as usize, j as usize);
+                let same = match &st.groups {
+                    Some(g) if g.len() == n => g[i] == g[j],
+                    _ => targets[i] == targets[j],
+                };
+                if same {
+                    continue;
+                }
+                let sh = sidestep::pair_shift(
+                    side,
+                    &drones[i].p,
+                    &drones[j].p,
+                    &targets[i].p[0],
+                    &targets[j].p[0],
+                );
+                st.shift[i] += sh;
+                st.shift[j] -= sh;
+            }
+            for x in &mut st.shift {
+                let m = x.norm();
+                if m > side.rho {
+                    *x *= side.rho / m;
+                }
+            }
+        }
+
+        // Tracking rows (eq. 22, 26) and the tracking-only predictor s⁰ (eq. 12 with them alone).
+        st.pred.clear();
+        for (i, (k, l)) in drones.iter().zip(targets).enumerate() {
+            let target = l.p[0] + st.shift[i];
+            let e = [k.p - target, k.v - l.p[1], k.a - l.p[2], k.j - l.p[3]];
+            let mut pred = Vector3::zeros();
+            for a in 0..3 {
+                let b_hat = l.p[4][a]
+                    + s.tracking
+                        .stabilized([e[0][a], e[1][a], e[2][a], e[3][a]], 0.0);
+                self.rows.push(row(&[(4 * i + a, 1.0)], b_hat, alpha_t));
+                pred[a] = (alpha_t * self.f_nc[4 * i + a] + b_hat) / (alpha_t * self.m_diag[4 * i] + 1.0);
+            }
+            st.pred.push(pred);
+            if let Some(kr) = s.yaw_damping {
+                self.rows.push(row(&[(4 * i + 3, 1.0)], -kr * k.w.z, alpha_t));
+            }
+        }
+        let tracking_rows = self.rows.len();
+        st.keys.clear();
+        self.pairs.clear();
+
+        // Collision rows.
+        if sphere {
+            for &(i, j) in &self.candidates {
+                let (iu, ju) = (i as usize, j as usize);
+                let d = collision::relative(&drones[iu], &drones[ju]);
+                if d[0].norm() >= col.candidate_distance(&d) {
+                    continue;
+                }
+                let Some(r) = collision::separation_row(&d, col.d_safe, &col.gains) else {
+                    continue;
+                };
+                let key = pair_key(K_SEP, iu, ju);
+                let pushing = st.pushing.binary_search(&key).is_ok();
+                if !collision::switch_on(&r, &(st.pred[iu] - st.pred[ju]), pushing) {
+                    continue;
+                }
+                let nn = r.n;
+                self.rows.push(row(
+                    &[
+                        (4 * iu, nn.x),
+                        (4 * iu + 1, nn.y),
+                        (4 * iu + 2, nn.z),
+                        (4 * ju, -nn.x),
+                        (4 * ju + 1, -nn.y),
+                        (4 * ju + 2, -nn.z),
+                    ],
+                    r.b,
+                    alpha_c,
+                ));
+                st.keys.push(key);
+                self.pairs.push((i, j));
+            }
+        } else {
+            // The paper's cuboid rows (eq. 23-26) at the collision priority.
+            for &(i, j) in &self.candidates {
+                let (di, dj) = (&drones[i as usize], &drones[j as usize]);
+                let dp = di.p - dj.p;
+                if !active_set::cuboid_active(&dp, &s.r) {
+                    continue;
+                }
+                self.pairs.push((i, j));
+                let (dv, da, dj3) = (di.v - dj.v, di.a - dj.a, di.j - dj.j);
+                for a in 0..3 {
+                    let c = active_set::branch_target(dp[a], s.r[a]);
+                    let b_hat = col.gains.stabilized([dp[a], dv[a], da[a], dj3[a]], c);
+                    self.rows.push(row(
+                        &[(4 * i as usize + a, 1.0), (4 * j as usize + a, -1.0)],
+                        b_hat,
+                        alpha_c,
+                    ));
+                    st.keys
+                        .push(pair_key(K_CUBOID, i as usize, 4 * j as usize + a));
+                }
+            }
+        }
+        let collision_rows = self.rows.len() - tracking_rows;
+
+        // Obstacles (lost vehicles, constant velocity): the same rows on the live drone only.
+        for (o_idx, o) in obstacles.iter().enumerate() {
+            for (i, k) in drones.iter().enumerate() {
+                let d = [k.p - o.p, k.v - o.v, k.a, k.j];
+                if sphere {
+                    if d[0].norm() >= col.candidate_distance(&d) {
+                        continue;
+                    }
+                    let Some(r) = collision::separation_row(&d, col.d_safe, &col.gains) else {
+                        continue;
+                    };
+                    let key = pair_key(K_OBS, o_idx, i);
+                    let pushing = st.pushing.binary_search(&key).is_ok();
+                    if collision::switch_on(&r, &st.pred[i], pushing) {
+                        self.rows.push(snap_row(i, &r.n, r.b, alpha_c));
+                        st.keys.push(key);
+                    }
+                } else if active_set::cuboid_active(&d[0], &s.r) {
+                    for a in 0..3 {
+                        let c = active_set::branch_target(d[0][a], s.r[a]);
+                        let b_hat = col.gains.stabilized([d[0][a], d[1][a], d[2][a], d[3][a]], c);
+                        self.rows.push(row(&[(4 * i + a, 1.0)], b_hat, alpha_c));
+                        st.keys.push(pair_key(K_OBS, o_idx, 4 * i + a));
+                    }
+                }
+            }
+        }
+        let obstacle_rows = self.rows.len() - tracking_rows - collision_rows;
+
+        // Envelope rows.
+        let (mut thrust_rows, mut tilt_rows, mut rate_rows) = (0, 0, 0);
+        if let Some(env) = &safe.envelope {
+            let have_prev = self.xdot.len() == 4 * n && st.prev_n == n;
+            let alpha_e = s.alpha / env.priority;
+            for (i, (k, par)) in drones.iter().zip(params).enumerate() {
+                let f_ut = &st.f_ut[i];
+                // Envelope predictor: the last tick's command (what separation and the envelope
+                // made of tracking). The tracking-only s⁰ asks for far more than the drone will
+                // get once separation rows act: with it, rows switched on wrongly, drove the
+                // drone to its limits and diverged with 0.3 m start offsets.
+                let prev = if have_prev {
+                    Vector3::new(self.xdot[4 * i], self.xdot[4 * i + 1], self.xdot[4 * i + 2])
+                } else {
+                    st.pred[i]
+                };
+                let key = |kind: EnvKind| K_ENV | ((i as u64) << 8) | kind as u64;
+                // Violation of a row by the predictors (> 0: violated), normalized by |a|.
+                let on = |r: &EnvRow, pushing: &[u64]| {
+                    let v = r.b - r.a.dot(&prev);
+                    (v > 0.0 || pushing.binary_search(&key(r.kind)).is_ok())
+                        .then(|| v / r.a.norm().max(1e-12))
+                };
+                if let Some(t) = env.thrust_mg {
+                    let mg = par.mass * par.g;
+                    for r in envelope::thrust_rows(k, par, f_ut, [t[0] * mg, t[1] * mg], env.thrust_gains) {
+                        if on(&r, &st.pushing).is_some() {
+                            self.rows.push(snap_row(i, &r.a, r.b, alpha_e));
+                            st.keys.push(key(r.kind));
+                            thrust_rows += 1;
+                        }
+                    }
+                }
+                st.att.clear();
+                if let Some(tmax) = env.tilt_max {
+                    let tilt = k.axes[2].z.clamp(-1.0, 1.0).acos();
+                    if tilt > tmax - env.tilt_gate {
+                        let r = envelope::tilt_row(k, par, f_ut, tmax, env.tilt_gains);
+                        if on(&r, &st.pushing).is_some() {
+                            // The tilt row ranks first.
+                            st.att.push((r, f64::INFINITY));
+                        }
+                    }
+                }
+                if let Some(w) = env.rate_max {
+                    for r in envelope::rate_rows(k, par, f_ut, w, env.rate_gain) {
+                        if let Some(v) = on(&r, &st.pushing) {
+                            st.att.push((r, v));
+                        }
+                    }
+                }
+                // At most two of tilt/p/q (they all lie in span(x_B, y_B)), and only rows that
+                // are not nearly collinear with one already kept (a tilt in pitch makes the tilt
+                // row parallel to the q rows): in rank order, tilt first, then by violation.
+                st.att.sort_by(|a, b| b.1.total_cmp(&a.1));
+                let mut kept: [Vector3<f64>; 2] = [Vector3::zeros(); 2];
+                let mut n_kept = 0;
+                st.att.retain(|(r, _)| {
+                    let u = r.a / r.a.norm().max(1e-300);
+                    if n_kept == 2 || kept[..n_kept].iter().any(|k| k.dot(&u).abs() > ATT_COLLINEAR) {
+                        return false;
+                    }
+                    kept[n_kept] = u;
+                    n_kept += 1;
+                    true
+                });
+                for (r, _) in st.att.iter() {
+                    self.rows.push(snap_row(i, &r.a, r.b, alpha_e));
+                    st.keys.push(key(r.kind));
+                    if r.kind.is_rate() {
+                        rate_rows += 1;
+                    } else {
+                        tilt_rows += 1;
+                    }
+                }
+            }
+        }
+
+        // Eq. 12.
+        self.xdot.resize(4 * n, 0.0);
+        self.lambda.resize(self.rows.len(), 0.0);
+        self.solver
+            .solve(
+                &self.m_diag,
+                &self.f_nc,
+                &self.rows,
+                &mut self.xdot,
+                &mut self.lambda,
+            )
+            .map_err(LawError::Kkt)?;
+
+        // Memory for the next tick: rows that pushed (λ < 0: −Aᵀλ acts along +a).
+        st.pushing.clear();
+        for (key, l) in st.keys.iter().zip(&self.lambda[tracking_rows..]) {
+            if *l < 0.0 {
+                st.pushing.push(*key);
+            }
+        }
+        st.pushing.sort_unstable();
+        st.active.clear();
+        st.active.extend_from_slice(&st.keys);
+        st.active.sort_unstable();
+        let set_changes = symmetric_difference(&st.active, &st.active_prev);
+        std::mem::swap(&mut st.active, &mut st.active_prev);
+        st.prev_n = n;
+
+        // f_c = −Aᵀλ, then u = B⁻¹ f_c per drone.
+        self.fc.clear();
+        self.fc.resize(4 * n, 0.0);
+        for (r, l) in self.rows.iter().zip(&self.lambda) {
+            for k in 0..r.len as usize {
+                self.fc[r.col[k] as usize] -= r.val[k] * l;
+            }
+        }
+        self.inputs.clear();
+        for (i, (k, par)) in drones.iter().zip(params).enumerate() {
+            let f = Vector3::new(self.fc[4 * i], self.fc[4 * i + 1], self.fc[4 * i + 2]);
+            self.inputs
+                .push(input_from_control_force(k, par, f, self.fc[4 * i + 3]));
+        }
+        self.stats = StepStats {
+            tracking_rows,
+            collision_rows,
+            obstacle_rows,
+            active_pairs: self.pairs.len(),
+            envelope_rows: thrust_rows + tilt_rows + rate_rows,
+            thrust_rows,
+            tilt_rows,
+            rate_rows,
+            set_changes,
+        };
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn symmetric_difference_counts() {
+        assert_eq!(symmetric_difference(&[1, 2, 3], &[2, 3, 4, 5]), 3);
+        assert_eq!(symmetric_difference(&[], &[7]), 1);
+        assert_eq!(symmetric_difference(&[1, 9], &[1, 9]), 0);
+    }
+}
