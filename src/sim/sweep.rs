@@ -310,49 +310,9 @@ pub fn table(s: &SweepSummary) -> String {
     out
 }
 
-/// Histogram wrapper (`sim::plot::histogram_png` once that module is merged).
+/// Histogram of one figure over the runs (the shared `sim::plot` style).
 fn histogram(path: &Path, title: &str, xlabel: &str, values: &[f64]) -> Result<(), String> {
-    use plotters::prelude::*;
-    let v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
-    let bins = 20usize;
-    let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
-    let hi = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    let (lo, hi) = if !(lo.is_finite() && hi.is_finite()) {
-        (0.0, 1.0)
-    } else if hi > lo {
-        (lo, hi)
-    } else {
-        (lo - 0.5, lo + 0.5)
-    };
-    let w = (hi - lo) / bins as f64;
-    let mut counts = vec![0usize; bins];
-    for x in &v {
-        counts[(((x - lo) / w) as usize).min(bins - 1)] += 1;
-    }
-    let e = |e: &dyn std::fmt::Display| format!("{}: {e}", path.display());
-    let root = BitMapBackend::new(path, (900, 600)).into_drawing_area();
-    root.fill(&WHITE).map_err(|x| e(&x))?;
-    let ymax = counts.iter().copied().max().unwrap_or(0).max(1) as f64 * 1.1;
-    let mut chart = ChartBuilder::on(&root)
-        .caption(format!("{title} (n = {})", v.len()), ("sans-serif", 22))
-        .margin(12)
-        .x_label_area_size(40)
-        .y_label_area_size(50)
-        .build_cartesian_2d(lo..hi, 0.0..ymax)
-        .map_err(|x| e(&x))?;
-    chart
-        .configure_mesh()
-        .x_desc(xlabel)
-        .y_desc("runs")
-        .draw()
-        .map_err(|x| e(&x))?;
-    chart
-        .draw_series(counts.iter().enumerate().map(|(k, &c)| {
-            let x0 = lo + k as f64 * w;
-            Rectangle::new([(x0, 0.0), (x0 + w, c as f64)], BLUE.mix(0.6).filled())
-        }))
-        .map_err(|x| e(&x))?;
-    root.present().map_err(|x| e(&x))
+    super::plot::histogram_png(path, title, xlabel, values, 20).map_err(|e| e.to_string())
 }
 
 /// Write `sweep.json` and the histograms into `dir` (created if needed).
