@@ -97,13 +97,19 @@ fn separation_row_matches_finite_differences_of_squared_distance() {
         let ds = snap(&ki, &ui, &par) - snap(&kj, &uj, &par);
         let g4 = collision::separation_fourth(&d, &ds);
         let fd4 = (gp[3] - gm[3]) / (2.0 * h);
-        assert!((fd4 - g4).abs() < 1e-4 * (1.0 + g4.abs()), "g⁗ {fd4} vs {g4}");
+        assert!(
+            (fd4 - g4).abs() < 1e-4 * (1.0 + g4.abs()),
+            "g⁗ {fd4} vs {g4}"
+        );
         // The row: n·Δs − b = (g⁗ − b̂_g) / (2|Δp|).
         let d_safe = 1.5;
         let r = collision::separation_row(&d, d_safe, &gains).unwrap();
         let lhs = r.n.dot(&ds) - r.b;
         let rhs = (fd4 - gains.stabilized(g0, d_safe * d_safe)) / (2.0 * d[0].norm());
-        assert!((lhs - rhs).abs() < 1e-4 * (1.0 + rhs.abs()), "{lhs} vs {rhs}");
+        assert!(
+            (lhs - rhs).abs() < 1e-4 * (1.0 + rhs.abs()),
+            "{lhs} vs {rhs}"
+        );
     }
 }
 
@@ -133,12 +139,24 @@ fn envelope_rows_match_finite_differences() {
         let [up, lo] = envelope::thrust_rows(&k, &par, &f_ut, [fmin, fmax], [k0, k1]);
         let hu = |x: &State| fmax - x.ft;
         let hl = |x: &State| x.ft - fmin;
-        check("thrust max", up.a.dot(&s) - up.b, d2(&hu) + k1 * d1(&hu) + k0 * hu(&s0));
-        check("thrust min", lo.a.dot(&s) - lo.b, d2(&hl) + k1 * d1(&hl) + k0 * hl(&s0));
+        check(
+            "thrust max",
+            up.a.dot(&s) - up.b,
+            d2(&hu) + k1 * d1(&hu) + k0 * hu(&s0),
+        );
+        check(
+            "thrust min",
+            lo.a.dot(&s) - lo.b,
+            d2(&hl) + k1 * d1(&hl) + k0 * hl(&s0),
+        );
         // Tilt (second order on c = z_B·e3).
         let t = envelope::tilt_row(&k, &par, &f_ut, tmax, [k0, k1]);
         let c = |x: &State| (x.q * Vector3::z()).z - tmax.cos();
-        check("tilt", t.a.dot(&s) - t.b, d2(&c) + k1 * d1(&c) + k0 * c(&s0));
+        check(
+            "tilt",
+            t.a.dot(&s) - t.b,
+            d2(&c) + k1 * d1(&c) + k0 * c(&s0),
+        );
         let (cc, c1) = envelope::tilt_cosine(&k);
         assert!((cc - tmax.cos() - c(&s0)).abs() < 1e-12);
         check("tilt c'", c1, d1(&c));
@@ -195,30 +213,36 @@ fn sidestep_is_equal_opposite_and_breaks_vertical_ties() {
     assert!(nonzero > 100, "the sidestep acted in {nonzero} cases only");
     // Vertical head-on pair: upper drone moves east, lower west.
     let (pi, pj) = (Vector3::new(0.0, 0.0, 3.0), Vector3::new(0.0, 0.0, -3.0));
-    let a = pair_shift(&s, &pi, &pj, &Vector3::new(0.0, 0.0, -9.0), &Vector3::new(0.0, 0.0, 9.0));
+    let a = pair_shift(
+        &s,
+        &pi,
+        &pj,
+        &Vector3::new(0.0, 0.0, -9.0),
+        &Vector3::new(0.0, 0.0, 9.0),
+    );
     assert!(a.x > 1.0 && a.y.abs() < 1e-12 && a.z.abs() < 1e-12, "{a}");
 }
 
-fn sphere_settings(priority: f64, d_safe: f64) -> LawSettings {
-    LawSettings {
+fn sphere_law(priority: f64, d_safe: f64) -> SwarmLaw {
+    let law = LawSettings {
         alpha: 5e-4,
         tracking: Baumgarte::from_beta([97.409, 125.02, 59.851, 12.667]),
         collision: Baumgarte::from_beta([1558.5, 982.3, 233.73, 24.882]),
         r: Vector3::repeat(d_safe),
         yaw_damping: None,
-        safe: Some(SafeSettings {
-            collision: CollisionSettings {
-                model: CollisionModel::Sphere,
-                d_safe,
-                d_act: 1.5 * d_safe,
-                braking_time: 1.0,
-                priority,
-                gains: Baumgarte::from_beta([1558.5, 982.3, 233.73, 24.882]),
-                sidestep: None,
-            },
-            envelope: None,
-        }),
-    }
+    };
+    SwarmLaw::new(law).with_safe(Some(SafeSettings {
+        collision: CollisionSettings {
+            model: CollisionModel::Sphere,
+            d_safe,
+            d_act: 1.5 * d_safe,
+            braking_time: 1.0,
+            priority,
+            gains: Baumgarte::from_beta([1558.5, 982.3, 233.73, 24.882]),
+            sidestep: None,
+        },
+        envelope: None,
+    }))
 }
 
 /// Four drones squeezed together, each tracking a point on the far side.
@@ -243,7 +267,7 @@ fn squeezed(par: &Params) -> (Vec<Kinematics>, Vec<swarmctl::leader::LeaderState
 #[test]
 fn activation_on_hand_made_pairs() {
     let par = params();
-    let mut law = SwarmLaw::new(sphere_settings(1e3, 2.0));
+    let mut law = sphere_law(1e3, 2.0);
     let pars = vec![par; 2];
     let at = |p: Vector3<f64>, v: Vector3<f64>| {
         let mut k = kin(&State::hover(p, &par), &par);
@@ -254,21 +278,27 @@ fn activation_on_hand_made_pairs() {
     let z = Vector3::zeros();
     // Too close, at rest, holding position: the row is on.
     let d = [at(z, z), at(Vector3::new(1.0, 0.0, 0.0), z)];
-    law.step(&d, &pars, &[stay(d[0].p), stay(d[1].p)], &[]).unwrap();
+    law.step(&d, &pars, &[stay(d[0].p), stay(d[1].p)], &[])
+        .unwrap();
     assert_eq!(law.stats().collision_rows, 1);
     // Inside d_act but beyond d_safe at rest, tracking holds them: off (never pulls together).
     let d = [at(z, z), at(Vector3::new(2.5, 0.0, 0.0), z)];
-    let mut law = SwarmLaw::new(sphere_settings(1e3, 2.0));
-    law.step(&d, &pars, &[stay(d[0].p), stay(d[1].p)], &[]).unwrap();
+    let mut law = sphere_law(1e3, 2.0);
+    law.step(&d, &pars, &[stay(d[0].p), stay(d[1].p)], &[])
+        .unwrap();
     assert_eq!(law.stats().collision_rows, 0);
     // Same distance, tracking pulls them past each other gently (swap 2.5 m): the stabilized
     // row still admits that snap, so it stays off...
-    let mut law = SwarmLaw::new(sphere_settings(1e3, 2.0));
-    law.step(&d, &pars, &[stay(d[1].p), stay(d[0].p)], &[]).unwrap();
+    let mut law = sphere_law(1e3, 2.0);
+    law.step(&d, &pars, &[stay(d[1].p), stay(d[0].p)], &[])
+        .unwrap();
     assert_eq!(law.stats().collision_rows, 0);
     // ... but hard (goals 10 m beyond each other): on.
-    let mut law = SwarmLaw::new(sphere_settings(1e3, 2.0));
-    let far = [stay(Vector3::new(10.0, 0.0, 0.0)), stay(Vector3::new(-7.5, 0.0, 0.0))];
+    let mut law = sphere_law(1e3, 2.0);
+    let far = [
+        stay(Vector3::new(10.0, 0.0, 0.0)),
+        stay(Vector3::new(-7.5, 0.0, 0.0)),
+    ];
     law.step(&d, &pars, &far, &[]).unwrap();
     assert_eq!(law.stats().collision_rows, 1);
     // It stays on next tick only while its multiplier pushed apart.
@@ -279,16 +309,18 @@ fn activation_on_hand_made_pairs() {
         at(z, Vector3::new(2.0, 0.0, 0.0)),
         at(Vector3::new(4.0, 0.0, 0.0), Vector3::new(-2.0, 0.0, 0.0)),
     ];
-    let mut law = SwarmLaw::new(sphere_settings(1e3, 2.0));
-    law.step(&d, &pars, &[stay(d[0].p), stay(d[1].p)], &[]).unwrap();
+    let mut law = sphere_law(1e3, 2.0);
+    law.step(&d, &pars, &[stay(d[0].p), stay(d[1].p)], &[])
+        .unwrap();
     assert_eq!(law.stats().collision_rows, 1);
     // Same place, separating at 4 m/s: off.
     let d = [
         at(z, Vector3::new(-2.0, 0.0, 0.0)),
         at(Vector3::new(4.0, 0.0, 0.0), Vector3::new(2.0, 0.0, 0.0)),
     ];
-    let mut law = SwarmLaw::new(sphere_settings(1e3, 2.0));
-    law.step(&d, &pars, &[stay(d[0].p), stay(d[1].p)], &[]).unwrap();
+    let mut law = sphere_law(1e3, 2.0);
+    law.step(&d, &pars, &[stay(d[0].p), stay(d[1].p)], &[])
+        .unwrap();
     assert_eq!(law.stats().collision_rows, 0);
 }
 
@@ -298,7 +330,7 @@ fn separation_rows_are_met_exactly_as_collision_alpha_goes_to_zero() {
     let (k, t) = squeezed(&par);
     let pars = vec![par; k.len()];
     let residual = |priority: f64| {
-        let mut law = SwarmLaw::new(sphere_settings(priority, 2.0));
+        let mut law = sphere_law(priority, 2.0);
         law.step(&k, &pars, &t, &[]).unwrap();
         let st = law.stats();
         assert!(st.collision_rows >= 4, "rows on: {}", st.collision_rows);
@@ -315,13 +347,18 @@ fn separation_rows_are_met_exactly_as_collision_alpha_goes_to_zero() {
     };
     let (r1, r3, r9) = (residual(1.0), residual(1e3), residual(1e9));
     println!("relative residuals: priority 1: {r1:.2e}, 1e3: {r3:.2e}, 1e9: {r9:.2e}");
-    assert!(r1 > 1e-2, "equal α must trade separation for tracking ({r1})");
+    assert!(
+        r1 > 1e-2,
+        "equal α must trade separation for tracking ({r1})"
+    );
     assert!(r3 < r1 && r9 < r3);
     assert!(r9 < 1e-6, "α_c → 0 must meet the rows: {r9}");
 }
 
 fn load(file: &str) -> config::Config {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs").join(file);
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("configs")
+        .join(file);
     config::load(&path).expect("shipped config is valid")
 }
 
@@ -329,12 +366,16 @@ fn load(file: &str) -> config::Config {
 fn swap8_safe_nominal_flight() {
     let cfg = load("swap8-safe.toml");
     let sc = sim::Scenario::from_config(&cfg).unwrap();
-    assert!(sc.law.safe.is_some());
+    assert!(sc.safe.is_some());
     let leader_of = sc.leader_of.clone();
     let rec = sim::run(sc, sim::RunOptions::default()).unwrap();
     let s = rec.summary(&leader_of);
     println!("{}", sim::output::human(&s));
-    assert!(s.min_pair_distance_m.unwrap() >= 1.0, "closest {:?}", s.min_pair_distance_m);
+    assert!(
+        s.min_pair_distance_m.unwrap() >= 1.0,
+        "closest {:?}",
+        s.min_pair_distance_m
+    );
     for (i, e) in s.final_tracking_error_m.iter().enumerate() {
         assert!(*e < 0.05, "drone {i} is {e} m from its goal at 20 s");
     }
@@ -352,7 +393,13 @@ fn swap8_safe_nominal_flight() {
 #[test]
 fn swap8_safe_with_offsets_never_deadlocks() {
     let cfg = load("swap8-safe.toml");
-    let report = sim::sweep::sweep(&cfg, sim::sweep::SweepOptions { seeds: 8, offset: 0.3 });
+    let report = sim::sweep::sweep(
+        &cfg,
+        sim::sweep::SweepOptions {
+            seeds: 8,
+            offset: 0.3,
+        },
+    );
     print!("{}", sim::sweep::table(&report.summary));
     let s = &report.summary;
     assert_eq!(s.diverged, 0);
@@ -366,13 +413,23 @@ fn swap8_safe_with_offsets_never_deadlocks() {
 #[test]
 fn spiral10_safe_over_seeds() {
     let cfg = load("spiral10-safe.toml");
-    let report = sim::sweep::sweep(&cfg, sim::sweep::SweepOptions { seeds: 12, offset: 0.0 });
+    let report = sim::sweep::sweep(
+        &cfg,
+        sim::sweep::SweepOptions {
+            seeds: 12,
+            offset: 0.0,
+        },
+    );
     print!("{}", sim::sweep::table(&report.summary));
     let s = &report.summary;
     assert_eq!(s.diverged, 0);
     assert_eq!(s.deadlocks, 0, "every drone at rest in its formation place");
     assert!(s.closest_after_1s_m.as_ref().unwrap().min >= 1.0);
-    assert!(s.chatter_runs <= 1, "{} seeds still switch rows", s.chatter_runs);
+    assert!(
+        s.chatter_runs <= 1,
+        "{} seeds still switch rows",
+        s.chatter_runs
+    );
     // The issue asks for no tilt above 51°; one solve does not always hold it: seed 3 peaks at
     // 52.9° (and seed 12, outside this test, at 62.9°). Assert what holds: at most one seed in
     // twelve above 51°, none above 55°.
@@ -384,7 +441,7 @@ fn spiral10_safe_over_seeds() {
 #[test]
 fn paper_configs_stay_in_paper_mode_and_safe_sections_are_validated() {
     let cfg = load("swap8.toml");
-    assert!(sim::Scenario::from_config(&cfg).unwrap().law.safe.is_none());
+    assert!(sim::Scenario::from_config(&cfg).unwrap().safe.is_none());
     let base = std::fs::read_to_string(
         Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/swap8-safe.toml"),
     )
@@ -397,8 +454,16 @@ fn paper_configs_stay_in_paper_mode_and_safe_sections_are_validated() {
         assert!(e.contains("bad.toml") && e.contains(expect), "{e}");
     };
     bad("d_act = 9.0", "d_act = 5.0", "collision.d_act");
-    bad("tilt_max_deg = 45.0", "tilt_max_deg = 95.0", "envelope.tilt_max_deg");
-    bad("thrust_mg = [0.3, 2.0]", "thrust_mg = [0.3, 2.5]", "envelope.thrust_mg");
+    bad(
+        "tilt_max_deg = 45.0",
+        "tilt_max_deg = 95.0",
+        "envelope.tilt_max_deg",
+    );
+    bad(
+        "thrust_mg = [0.3, 2.0]",
+        "thrust_mg = [0.3, 2.5]",
+        "envelope.thrust_mg",
+    );
     bad("priority = 1e6", "prority = 1e6", "prority");
     bad("side = \"right\"", "side = \"up\"", "collision");
 }

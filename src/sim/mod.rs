@@ -19,6 +19,7 @@ use crate::config::Config;
 use crate::leader::{Leader, LeaderError, LeaderState};
 use crate::model::quadrotor::rk4_step;
 use crate::model::{Input, Kinematics, Params, State};
+use crate::swarm::safe::SafeSettings;
 use crate::swarm::{LawError, LawSettings, StepStats, SwarmLaw};
 
 #[derive(Debug, thiserror::Error)]
@@ -46,6 +47,8 @@ pub struct Scenario {
     pub dt: f64,
     pub t_end: f64,
     pub law: LawSettings,
+    /// Safe mode (`[collision]`/`[envelope]`, issue 7); `None` = the paper's law.
+    pub safe: Option<SafeSettings>,
     pub params: Vec<Params>,
     pub leaders: Vec<Leader>,
     /// Leader index of every drone.
@@ -84,7 +87,8 @@ impl Scenario {
             name: c.name.clone(),
             dt: c.dt,
             t_end: c.t_end,
-            law: LawSettings::from_full_config(c)?,
+            law: LawSettings::from_config(&c.control),
+            safe: SafeSettings::from_config(c)?,
             params,
             leaders,
             leader_of: c.vehicles.iter().map(|v| v.leader).collect(),
@@ -119,7 +123,7 @@ pub struct Simulation {
 
 impl Simulation {
     pub fn new(scenario: Scenario) -> Self {
-        let mut law = SwarmLaw::new(scenario.law.clone());
+        let mut law = SwarmLaw::new(scenario.law.clone()).with_safe(scenario.safe.clone());
         law.set_leader_groups(&scenario.leader_of);
         let states = scenario.initial.clone();
         let n = states.len();

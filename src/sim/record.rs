@@ -1,5 +1,8 @@
 //! Recording of a run and its summary (`summary.json`'s fixed keys).
 
+// `!(x > y)` is deliberate: it is true for NaN as well.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use nalgebra::Vector3;
 use serde::Serialize;
 
@@ -168,8 +171,8 @@ impl Recorder {
             mg: sc.params.iter().map(|p| p.mass * p.g).collect(),
             r: [sc.law.r.x, sc.law.r.y, sc.law.r.z],
             samples: Vec::with_capacity(sc.steps() + 1),
-            safe_mode: sc.law.safe.is_some(),
-            envelope: sc.law.safe.as_ref().and_then(|s| s.envelope.clone()),
+            safe_mode: sc.safe.is_some(),
+            envelope: sc.safe.as_ref().and_then(|s| s.envelope.clone()),
             params: sc.params.clone(),
         }
     }

@@ -271,7 +271,11 @@ pub fn table(s: &SweepSummary) -> String {
         s.config,
         s.seeds,
         s.offset_m,
-        if s.random_starts { ", random starts" } else { "" }
+        if s.random_starts {
+            ", random starts"
+        } else {
+            ""
+        }
     );
     let _ = writeln!(
         out,
@@ -317,7 +321,8 @@ fn histogram(path: &Path, title: &str, xlabel: &str, values: &[f64]) -> Result<(
 
 /// Write `sweep.json` and the histograms into `dir` (created if needed).
 pub fn write(report: &SweepReport, dir: &Path) -> Result<(), SimError> {
-    let io = |e: &dyn std::fmt::Display, p: &Path| SimError::Output(format!("{}: {e}", p.display()));
+    let io =
+        |e: &dyn std::fmt::Display, p: &Path| SimError::Output(format!("{}: {e}", p.display()));
     std::fs::create_dir_all(dir).map_err(|e| io(&e, dir))?;
     let p = dir.join("sweep.json");
     let text = serde_json::to_string_pretty(report).map_err(|e| io(&e, &p))?;

@@ -21,6 +21,9 @@
 //! multiplier that pushed the pair apart (`λ < 0`: the force `−Aᵀλ` is `+n` on i). A row therefore
 //! never pulls two drones together, and it cannot chatter at a geometric boundary.
 
+// `!(x > y)` is deliberate: it is true for NaN as well.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use nalgebra::Vector3;
 use serde::Deserialize;
 
@@ -167,7 +170,11 @@ pub struct SeparationRow {
 /// The separation row of the relative kinematics `d = (Δp, Δv, Δa, Δj)`, `Δ = i − j`:
 /// `b = (b̂_g − 8Δv·Δj − 6Δa·Δa) / (2|Δp|)` with `b̂_g` from eq. 26 towards `d_safe²`.
 /// `None` for coincident centres (no direction).
-pub fn separation_row(d: &[Vector3<f64>; 4], d_safe: f64, gains: &Baumgarte) -> Option<SeparationRow> {
+pub fn separation_row(
+    d: &[Vector3<f64>; 4],
+    d_safe: f64,
+    gains: &Baumgarte,
+) -> Option<SeparationRow> {
     let [dp, dv, da, dj] = d;
     let dist = dp.norm();
     if !(dist > 1e-9) {

@@ -149,7 +149,10 @@ impl EnvelopeSettings {
         } else {
             let deg = raw.tilt_max_deg.unwrap_or(45.0);
             if !(deg.is_finite() && deg > 0.0 && deg < 90.0) {
-                return Err(err("tilt_max_deg", format!("must lie in (0, 90), got {deg}")));
+                return Err(err(
+                    "tilt_max_deg",
+                    format!("must lie in (0, 90), got {deg}"),
+                ));
             }
             Some(deg.to_radians())
         };
@@ -206,7 +209,9 @@ impl EnvKind {
     }
     pub fn all() -> [EnvKind; 7] {
         use EnvKind::*;
-        [ThrustMax, ThrustMin, Tilt, RollMax, RollMin, PitchMax, PitchMin]
+        [
+            ThrustMax, ThrustMin, Tilt, RollMax, RollMin, PitchMax, PitchMin,
+        ]
     }
 }
 

@@ -12,10 +12,14 @@
 //! The active set is recomputed from scratch every tick; nothing assumes it is fixed.
 //!
 //! **Safe mode** (issue 7, [`safe`]): with a `[collision] model = "sphere"` or an `[envelope]`
-//! section the tick takes another path: Euclidean separation rows with one-sided activation
+//! section ([`safe::SafeSettings::from_config`], handed over by [`SwarmLaw::set_safe`]) the tick
+//! takes another path: Euclidean separation rows with one-sided activation
 //! ([`collision`]), a keep-right [`sidestep`] against deadlock, flight-envelope rows
 //! ([`envelope`]) and per-row priorities (envelope > separation > tracking). Without those
 //! sections the paper path below runs unchanged.
+
+// `!(x > y)` is deliberate: it is true for NaN as well. Per-axis loops index several arrays.
+#![allow(clippy::neg_cmp_op_on_partial_ord, clippy::needless_range_loop)]
 
 pub mod active_set;
 pub mod collision;
@@ -26,7 +30,7 @@ pub mod sidestep;
 
 use nalgebra::Vector3;
 
-use crate::config::{Config, ControlConfig};
+use crate::config::ControlConfig;
 use crate::ggplc::{Baumgarte, KktSolver, Row};
 use crate::leader::LeaderState;
 use crate::model::quadrotor::{f_nc, input_from_control_force};
@@ -45,8 +49,6 @@ pub struct LawSettings {
     pub r: Vector3<f64>,
     /// Optional first-order yaw-rate row `ṙ = −k r` (the paper leaves yaw free).
     pub yaw_damping: Option<f64>,
-    /// Safe mode (`[collision]`, `[envelope]`); `None` = paper mode.
-    pub safe: Option<safe::SafeSettings>,
 }
 
 impl LawSettings {
@@ -57,16 +59,7 @@ impl LawSettings {
             collision: Baumgarte::from_gains(&c.collision),
             r: Vector3::from(c.r),
             yaw_damping: c.yaw_damping,
-            safe: None,
         }
-    }
-
-    /// The settings of a whole config: `[control]` plus safe mode from `[collision]` and
-    /// `[envelope]` (validated; errors name the file and field).
-    pub fn from_full_config(c: &Config) -> Result<Self, safe::SafeConfigError> {
-        let mut s = Self::from_config(&c.control);
-        s.safe = safe::SafeSettings::from_config(c)?;
-        Ok(s)
     }
 }
 
@@ -124,6 +117,8 @@ pub struct SwarmLaw {
     inputs: Vec<Input>,
     solver: KktSolver,
     stats: StepStats,
+    /// Safe mode (`[collision]`, `[envelope]`, see [`safe`]); `None` = paper mode.
+    safe_settings: Option<safe::SafeSettings>,
     safe: safe::SafeState,
 }
 
@@ -164,8 +159,8 @@ impl SwarmLaw {
             return Err(LawError::ZeroThrust(i, d.ft));
         }
         let s = self.settings().clone();
-        if let Some(safe) = &s.safe {
-            self.step_safe(drones, params, targets, obstacles, &s, safe)?;
+        if let Some(safe) = self.safe_settings.clone() {
+            self.step_safe(drones, params, targets, obstacles, &s, &safe)?;
             return Ok(&self.inputs);
         }
         self.rows.clear();
@@ -271,6 +266,22 @@ impl SwarmLaw {
             ..Default::default()
         };
         Ok(&self.inputs)
+    }
+
+    /// Switch safe mode on (`Some`) or back to the paper's law (`None`).
+    pub fn set_safe(&mut self, safe: Option<safe::SafeSettings>) {
+        self.safe_settings = safe;
+    }
+
+    /// The law with safe mode set (builder form of [`SwarmLaw::set_safe`]).
+    pub fn with_safe(mut self, safe: Option<safe::SafeSettings>) -> Self {
+        self.safe_settings = safe;
+        self
+    }
+
+    /// Safe-mode settings, if on.
+    pub fn safe_settings(&self) -> Option<&safe::SafeSettings> {
+        self.safe_settings.as_ref()
     }
 
     pub fn stats(&self) -> StepStats {

@@ -22,6 +22,9 @@
 //! One solve cannot guarantee separation and envelope together; the sweep measures how far it
 //! gets.
 
+// Per-axis loops index several arrays at once.
+#![allow(clippy::needless_range_loop)]
+
 use std::path::PathBuf;
 
 use nalgebra::Vector3;
@@ -60,11 +63,13 @@ pub(crate) fn section<T: DeserializeOwned>(
     name: &str,
     v: &toml::Value,
 ) -> Result<T, SafeConfigError> {
-    v.clone().try_into().map_err(|e: toml::de::Error| SafeConfigError::Parse {
-        file: c.file.clone(),
-        section: name.into(),
-        message: e.message().trim().to_string(),
-    })
+    v.clone()
+        .try_into()
+        .map_err(|e: toml::de::Error| SafeConfigError::Parse {
+            file: c.file.clone(),
+            section: name.into(),
+            message: e.message().trim().to_string(),
+        })
 }
 
 /// Baumgarte gains from a `{ beta = [...] }` or `{ omega = [...], zeta = [...] }` table.
@@ -304,11 +309,13 @@ impl SwarmLaw {
                     + s.tracking
                         .stabilized([e[0][a], e[1][a], e[2][a], e[3][a]], 0.0);
                 self.rows.push(row(&[(4 * i + a, 1.0)], b_hat, alpha_t));
-                pred[a] = (alpha_t * self.f_nc[4 * i + a] + b_hat) / (alpha_t * self.m_diag[4 * i] + 1.0);
+                pred[a] =
+                    (alpha_t * self.f_nc[4 * i + a] + b_hat) / (alpha_t * self.m_diag[4 * i] + 1.0);
             }
             st.pred.push(pred);
             if let Some(kr) = s.yaw_damping {
-                self.rows.push(row(&[(4 * i + 3, 1.0)], -kr * k.w.z, alpha_t));
+                self.rows
+                    .push(row(&[(4 * i + 3, 1.0)], -kr * k.w.z, alpha_t));
             }
         }
         let tracking_rows = self.rows.len();
@@ -392,7 +399,9 @@ impl SwarmLaw {
                 } else if active_set::cuboid_active(&d[0], &s.r) {
                     for a in 0..3 {
                         let c = active_set::branch_target(d[0][a], s.r[a]);
-                        let b_hat = col.gains.stabilized([d[0][a], d[1][a], d[2][a], d[3][a]], c);
+                        let b_hat = col
+                            .gains
+                            .stabilized([d[0][a], d[1][a], d[2][a], d[3][a]], c);
                         self.rows.push(row(&[(4 * i + a, 1.0)], b_hat, alpha_c));
                         st.keys.push(pair_key(K_OBS, o_idx, 4 * i + a));
                     }
@@ -426,7 +435,13 @@ impl SwarmLaw {
                 };
                 if let Some(t) = env.thrust_mg {
                     let mg = par.mass * par.g;
-                    for r in envelope::thrust_rows(k, par, f_ut, [t[0] * mg, t[1] * mg], env.thrust_gains) {
+                    for r in envelope::thrust_rows(
+                        k,
+                        par,
+                        f_ut,
+                        [t[0] * mg, t[1] * mg],
+                        env.thrust_gains,
+                    ) {
                         if on(&r, &st.pushing).is_some() {
                             self.rows.push(snap_row(i, &r.a, r.b, alpha_e));
                             st.keys.push(key(r.kind));
@@ -460,7 +475,11 @@ impl SwarmLaw {
                 let mut n_kept = 0;
                 st.att.retain(|(r, _)| {
                     let u = r.a / r.a.norm().max(1e-300);
-                    if n_kept == 2 || kept[..n_kept].iter().any(|k| k.dot(&u).abs() > ATT_COLLINEAR) {
+                    if n_kept == 2
+                        || kept[..n_kept]
+                            .iter()
+                            .any(|k| k.dot(&u).abs() > ATT_COLLINEAR)
+                    {
                         return false;
                     }
                     kept[n_kept] = u;

@@ -19,6 +19,9 @@
 //! drone's shifts is capped at ρ. The shift changes the position target only (its derivatives
 //! are taken as zero): it is a slowly varying set point, not a trajectory.
 
+// `!(x > y)` is deliberate: it is true for NaN as well.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use nalgebra::Vector3;
 use serde::Deserialize;
 
@@ -104,7 +107,10 @@ impl SidestepSettings {
         }
         let reach = r.reach.unwrap_or(3.0);
         if !(reach.is_finite() && reach > 1.0) {
-            return Err(err("reach", format!("must be > 1 (times d_safe), got {reach}")));
+            return Err(err(
+                "reach",
+                format!("must be > 1 (times d_safe), got {reach}"),
+            ));
         }
         Ok(Some(SidestepSettings {
             rho: size * d_safe,
@@ -179,7 +185,10 @@ mod tests {
         let (gi, gj) = (Vector3::new(-10.0, 0.0, 0.0), Vector3::new(10.0, 0.0, 0.0));
         let si = pair_shift(&s, &pi, &pj, &gi, &gj);
         // i heads −x; its right (ENU, z up) is +y.
-        assert!(si.y > 0.0 && si.x.abs() < 1e-12 && si.z.abs() < 1e-12, "{si}");
+        assert!(
+            si.y > 0.0 && si.x.abs() < 1e-12 && si.z.abs() < 1e-12,
+            "{si}"
+        );
         // Goals on the near side: no shift.
         assert_eq!(
             pair_shift(&s, &pi, &pj, &Vector3::new(10.0, 0.0, 0.0), &gj),
