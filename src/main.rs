@@ -58,6 +58,22 @@ enum Cmd {
         #[arg(long = "sitl-arg", allow_hyphen_values = true)]
         sitl_args: Vec<String>,
     },
+    /// Monte Carlo validation of a flight: N seeded runs with random start offsets (and random
+    /// starts where the config asks for them), in parallel; prints the distributions and writes
+    /// sweep.json and histograms.
+    Sweep {
+        /// Scenario file (configs/*.toml).
+        config: PathBuf,
+        /// Number of runs (seeds 0..N-1).
+        #[arg(long, default_value_t = 20)]
+        seeds: usize,
+        /// Uniform start offset per axis, in [-M, M] metres.
+        #[arg(long, default_value_t = 0.0)]
+        offset: f64,
+        /// Output folder.
+        #[arg(long, default_value = "runs/sweep")]
+        out: PathBuf,
+    },
 }
 
 fn main() -> ExitCode {
@@ -108,7 +124,10 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             let rt = tokio::runtime::Runtime::new()?;
             let report = rt.block_on(service::run::run(
                 &cfg,
-                service::run::RunOptions { tlog: Some(out.join("flight.tlog")), ..Default::default() },
+                service::run::RunOptions {
+                    tlog: Some(out.join("flight.tlog")),
+                    ..Default::default()
+                },
                 ctrl_c(),
             ))?;
             if !report.recorder.samples.is_empty() {
@@ -117,16 +136,55 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             }
             print_outcomes(&report);
             println!("outputs in {}", out.display());
-            Ok(if report.success() { ExitCode::SUCCESS } else { ExitCode::from(1) })
+            Ok(if report.success() {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::from(1)
+            })
         }
-        Cmd::Demo { config, out, sitl, sitl_args } => {
+        Cmd::Demo {
+            config,
+            out,
+            sitl,
+            sitl_args,
+        } => {
             let cfg = swarmctl::config::load(&config)?;
             let bin = sitl.unwrap_or_else(service::demo::default_sitl_bin);
             let rt = tokio::runtime::Runtime::new()?;
             let report = rt.block_on(service::demo::demo(cfg, &out, &bin, &sitl_args, ctrl_c()))?;
             print!("{}", service::demo::human(&report.summary));
             println!("outputs in {} (summary.json, timeseries.csv, *.png, truth.csv, truth_summary.json, flight.tlog)", out.display());
-            Ok(if report.summary.success { ExitCode::SUCCESS } else { ExitCode::from(1) })
+            Ok(if report.summary.success {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::from(1)
+            })
+        }
+        Cmd::Sweep {
+            config,
+            seeds,
+            offset,
+            out,
+        } => {
+            if !(offset.is_finite() && offset >= 0.0) {
+                anyhow::bail!("--offset must be a finite number >= 0, got {offset}");
+            }
+            if seeds == 0 {
+                anyhow::bail!("--seeds must be at least 1");
+            }
+            let cfg = swarmctl::config::load(&config)?;
+            // Validate once up front so a bad config fails before N runs do.
+            sim::Scenario::from_config(&cfg)?;
+            eprintln!(
+                "sweep: {seeds} runs of {} on {} threads",
+                cfg.name,
+                rayon::current_num_threads()
+            );
+            let report = sim::sweep::sweep(&cfg, sim::sweep::SweepOptions { seeds, offset });
+            sim::sweep::write(&report, &out)?;
+            print!("{}", sim::sweep::table(&report.summary));
+            println!("outputs in {}", out.display());
+            Ok(ExitCode::SUCCESS)
         }
     }
 }
@@ -155,7 +213,11 @@ fn print_outcomes(r: &service::run::RunReport) {
             o.landed,
             o.disarmed,
             if o.was_lost { ", LINK LOST" } else { "" },
-            if o.events.is_empty() { String::new() } else { format!(" [{}]", o.events.join("; ")) }
+            if o.events.is_empty() {
+                String::new()
+            } else {
+                format!(" [{}]", o.events.join("; "))
+            }
         );
     }
 }

@@ -293,18 +293,13 @@ pub async fn run(
     });
     let (ev_tx, mut ev_rx) = mpsc::channel::<Event>(4 * vehicles.len() + 4);
     let dt = 1.0 / cfg.control.rate_hz;
-    let mut law = SwarmLaw::new(LawSettings::from_config(&cfg.control));
-    let mut recorder = Recorder {
-        name: cfg.name.clone(),
-        n: vehicles.len(),
-        dt: 1.0 / opts.record_hz,
-        mg: vehicles
-            .iter()
-            .map(|v| v.params.mass * v.params.g)
-            .collect(),
-        r: cfg.control.r,
-        samples: vec![],
-    };
+    let scenario = crate::sim::Scenario::from_config(cfg)
+        .map_err(|e| ServiceError::Leader("scenario".into(), e.to_string()))?;
+    let mut law =
+        SwarmLaw::new(LawSettings::from_config(&cfg.control)).with_safe(scenario.safe.clone());
+    let mut recorder = Recorder::new(&scenario);
+    recorder.dt = 1.0 / opts.record_hz;
+    let mut groups: Vec<usize> = Vec::new();
     let mission = &settings.mission;
     let duration = mission.duration_s.unwrap_or(cfg.t_end);
     let mut phase = Phase::BringUp;
@@ -601,6 +596,7 @@ pub async fn run(
         targets.clear();
         map.clear();
         obstacles.clear();
+        groups.clear();
         let tick_started = std::time::Instant::now();
         for (i, v) in vehicles.iter_mut().enumerate() {
             let s = v.link.snapshot();
@@ -628,6 +624,7 @@ pub async fn run(
                     params.push(v.params);
                     targets.push(target);
                     map.push(i);
+                    groups.push(v.cfg.leader);
                 }
                 Status::Lost { since } => {
                     // Propagate with the last velocity for up to 1 s, then hold.
@@ -649,6 +646,7 @@ pub async fn run(
             }
         }
         if !kin.is_empty() {
+            law.set_leader_groups(&groups);
             let result = law.step(&kin, &params, &targets, &obstacles).map(|u| {
                 cmds.clear();
                 cmds.extend_from_slice(u);
@@ -868,5 +866,11 @@ fn sample(
             .map(|q| tilt(&q).to_degrees())
             .fold(0.0, f64::max),
         control_s: loop_us * 1e-6,
+        margins: [f64::NAN; 3],
+        max_pq_rad_s: snaps
+            .iter()
+            .filter_map(|s| s.rates_flu)
+            .map(|w| w.x.abs().max(w.y.abs()))
+            .fold(0.0, f64::max),
     }
 }

@@ -9,6 +9,7 @@
 pub mod output;
 pub mod plot;
 pub mod record;
+pub mod sweep;
 
 use std::time::Instant;
 
@@ -18,6 +19,7 @@ use crate::config::Config;
 use crate::leader::{Leader, LeaderError, LeaderState};
 use crate::model::quadrotor::rk4_step;
 use crate::model::{Input, Kinematics, Params, State};
+use crate::swarm::safe::SafeSettings;
 use crate::swarm::{LawError, LawSettings, StepStats, SwarmLaw};
 
 #[derive(Debug, thiserror::Error)]
@@ -34,6 +36,8 @@ pub enum SimError {
     Diverged { t: f64, drone: usize },
     #[error("writing outputs: {0}")]
     Output(String),
+    #[error(transparent)]
+    Safe(#[from] crate::swarm::safe::SafeConfigError),
 }
 
 /// A scenario ready to integrate: parameters, leaders and initial states of every drone.
@@ -43,6 +47,8 @@ pub struct Scenario {
     pub dt: f64,
     pub t_end: f64,
     pub law: LawSettings,
+    /// Safe mode (`[collision]`/`[envelope]`, issue 7); `None` = the paper's law.
+    pub safe: Option<SafeSettings>,
     pub params: Vec<Params>,
     pub leaders: Vec<Leader>,
     /// Leader index of every drone.
@@ -82,6 +88,7 @@ impl Scenario {
             dt: c.dt,
             t_end: c.t_end,
             law: LawSettings::from_config(&c.control),
+            safe: SafeSettings::from_config(c)?,
             params,
             leaders,
             leader_of: c.vehicles.iter().map(|v| v.leader).collect(),
@@ -116,7 +123,8 @@ pub struct Simulation {
 
 impl Simulation {
     pub fn new(scenario: Scenario) -> Self {
-        let law = SwarmLaw::new(scenario.law.clone());
+        let mut law = SwarmLaw::new(scenario.law.clone()).with_safe(scenario.safe.clone());
+        law.set_leader_groups(&scenario.leader_of);
         let states = scenario.initial.clone();
         let n = states.len();
         Simulation {

@@ -10,9 +10,23 @@
 //! 4. returns `u = −B⁻¹Aᵀλ` per drone (closed-form `B⁻¹`, [`crate::model::quadrotor`]).
 //!
 //! The active set is recomputed from scratch every tick; nothing assumes it is fixed.
+//!
+//! **Safe mode** (issue 7, [`safe`]): with a `[collision] model = "sphere"` or an `[envelope]`
+//! section ([`safe::SafeSettings::from_config`], handed over by [`SwarmLaw::set_safe`]) the tick
+//! takes another path: Euclidean separation rows with one-sided activation
+//! ([`collision`]), a keep-right [`sidestep`] against deadlock, flight-envelope rows
+//! ([`envelope`]) and per-row priorities (envelope > separation > tracking). Without those
+//! sections the paper path below runs unchanged.
+
+// `!(x > y)` is deliberate: it is true for NaN as well. Per-axis loops index several arrays.
+#![allow(clippy::neg_cmp_op_on_partial_ord, clippy::needless_range_loop)]
 
 pub mod active_set;
+pub mod collision;
+pub mod envelope;
 pub mod neighbors;
+pub mod safe;
+pub mod sidestep;
 
 use nalgebra::Vector3;
 
@@ -63,6 +77,13 @@ pub struct StepStats {
     pub collision_rows: usize,
     pub obstacle_rows: usize,
     pub active_pairs: usize,
+    /// Safe mode: envelope rows on (thrust + tilt + rate).
+    pub envelope_rows: usize,
+    pub thrust_rows: usize,
+    pub tilt_rows: usize,
+    pub rate_rows: usize,
+    /// Safe mode: rows switched on or off since the previous tick (chatter measure).
+    pub set_changes: usize,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -96,6 +117,9 @@ pub struct SwarmLaw {
     inputs: Vec<Input>,
     solver: KktSolver,
     stats: StepStats,
+    /// Safe mode (`[collision]`, `[envelope]`, see [`safe`]); `None` = paper mode.
+    safe_settings: Option<safe::SafeSettings>,
+    safe: safe::SafeState,
 }
 
 impl SwarmLaw {
@@ -135,6 +159,10 @@ impl SwarmLaw {
             return Err(LawError::ZeroThrust(i, d.ft));
         }
         let s = self.settings().clone();
+        if let Some(safe) = self.safe_settings.clone() {
+            self.step_safe(drones, params, targets, obstacles, &s, &safe)?;
+            return Ok(&self.inputs);
+        }
         self.rows.clear();
         self.m_diag.clear();
         self.f_nc.clear();
@@ -237,8 +265,25 @@ impl SwarmLaw {
             collision_rows,
             obstacle_rows,
             active_pairs: self.pairs.len(),
+            ..Default::default()
         };
         Ok(&self.inputs)
+    }
+
+    /// Switch safe mode on (`Some`) or back to the paper's law (`None`).
+    pub fn set_safe(&mut self, safe: Option<safe::SafeSettings>) {
+        self.safe_settings = safe;
+    }
+
+    /// The law with safe mode set (builder form of [`SwarmLaw::set_safe`]).
+    pub fn with_safe(mut self, safe: Option<safe::SafeSettings>) -> Self {
+        self.safe_settings = safe;
+        self
+    }
+
+    /// Safe-mode settings, if on.
+    pub fn safe_settings(&self) -> Option<&safe::SafeSettings> {
+        self.safe_settings.as_ref()
     }
 
     pub fn stats(&self) -> StepStats {
