@@ -96,3 +96,53 @@ impl Transfer {
         self.leader.eval(t - self.offset)
     }
 }
+
+/// Landing slots: each vehicle gets one of `slots` (the spawn points, known to be clear of each
+/// other), nearest pairs first, so that a swarm that ended in a tight 3-D formation does not try
+/// to land in one spot. Returns the slot index of every vehicle.
+pub fn assign_slots(positions: &[Vector3<f64>], slots: &[Vector3<f64>]) -> Vec<usize> {
+    let mut pairs: Vec<(f64, usize, usize)> = Vec::with_capacity(positions.len() * slots.len());
+    for (i, p) in positions.iter().enumerate() {
+        for (k, s) in slots.iter().enumerate() {
+            let d = (p.xy() - s.xy()).norm();
+            pairs.push((d, i, k));
+        }
+    }
+    pairs.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)).then(a.2.cmp(&b.2)));
+    let mut out = vec![usize::MAX; positions.len()];
+    let mut used = vec![false; slots.len()];
+    for (_, i, k) in pairs {
+        if out[i] == usize::MAX && !used[k] {
+            out[i] = k;
+            used[k] = true;
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn slots_are_distinct_and_nearest() {
+        let slots: Vec<_> = (0..4)
+            .map(|k| Vector3::new(3.0 * k as f64, 0.0, 0.0))
+            .collect();
+        // Swapped order, and two vehicles stacked above slot 1.
+        let pos = vec![
+            Vector3::new(9.1, 0.2, 5.0),
+            Vector3::new(3.0, 0.0, 7.0),
+            Vector3::new(3.2, 0.1, 5.0),
+            Vector3::new(-0.4, 0.0, 5.0),
+        ];
+        let a = assign_slots(&pos, &slots);
+        assert_eq!(a[0], 3);
+        assert_eq!(a[3], 0);
+        assert_eq!(
+            a[1], 1,
+            "the nearest of the stacked pair takes the slot below"
+        );
+        assert_eq!(a[2], 2, "the other gets the next free slot");
+    }
+}

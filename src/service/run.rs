@@ -137,7 +137,12 @@ struct Vehicle {
     last_seen_t: f64,
     outcome: VehicleOutcome,
     target_now: Option<LeaderState>,
+    /// When its approach trajectory ended (run clock).
+    approach_done_at: Option<f64>,
 }
+
+/// How long a vehicle may take to reach its landing slot after its approach trajectory ended.
+const APPROACH_GRACE_S: f64 = 8.0;
 
 enum Event {
     BroughtUp(usize, Result<(), LinkError>),
@@ -238,6 +243,7 @@ pub async fn run(
                 events: vec![],
             },
             target_now: None,
+            approach_done_at: None,
         });
     }
 
@@ -513,18 +519,21 @@ pub async fn run(
             }
             Phase::Mission { t0 } => {
                 if mission.land && t - t0 >= duration {
-                    info!(t_s = t, "mission over: approach");
-                    for v in vehicles.iter_mut() {
+                    info!(t_s = t, "mission over: approach to the landing slots");
+                    let slots: Vec<Vector3<f64>> = vehicles
+                        .iter()
+                        .map(|v| Vector3::from(v.cfg.spawn))
+                        .collect();
+                    let here: Vec<Vector3<f64>> = vehicles.iter().map(|v| v.last_p).collect();
+                    let slot_of = super::mission::assign_slots(&here, &slots);
+                    for (i, v) in vehicles.iter_mut().enumerate() {
                         let (cur, off) = match &v.transfer {
                             Some(tr) => (tr.leader.clone(), tr.offset),
                             None => (leaders[v.cfg.leader].clone(), t0),
                         };
-                        let here = cur.eval(t - off).p[0];
-                        let goal = Vector3::new(
-                            here.x,
-                            here.y,
-                            v.cfg.spawn[2] + mission.land_approach_height_m,
-                        );
+                        let s = slots[slot_of[i]];
+                        let goal = Vector3::new(s.x, s.y, s.z + mission.land_approach_height_m);
+                        v.approach_done_at = None;
                         v.transfer = Some(
                             Transfer::from_leader(
                                 &cur,
@@ -546,10 +555,18 @@ pub async fn run(
                         continue;
                     }
                     let tr = v.transfer.as_ref().expect("approach sets a transfer");
-                    if (tr.eval(t).p[0] - tr.goal).norm() < 1e-3
-                        && (v.last_p - tr.goal).norm() < 0.3
-                    {
+                    let planned = (tr.eval(t).p[0] - tr.goal).norm() < 1e-3;
+                    if planned && v.approach_done_at.is_none() {
+                        v.approach_done_at = Some(t);
+                    }
+                    if planned && (v.last_p - tr.goal).norm() < 0.3 {
                         send_land(i, v, &ev_tx, "approach reached");
+                    } else if v
+                        .approach_done_at
+                        .is_some_and(|t1| t - t1 > APPROACH_GRACE_S)
+                    {
+                        warn!(vehicle = %v.cfg.name, "landing slot not reached: landing where it is");
+                        send_land(i, v, &ev_tx, "approach timeout");
                     }
                 }
                 if vehicles.iter().all(|v| v.status != Status::Controlled) {
