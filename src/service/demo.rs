@@ -162,8 +162,11 @@ pub struct DemoSummary {
     pub success: bool,
     pub interrupted: bool,
     pub truth: truth::TruthSummary,
-    /// Closest approach of the same flight in the ideal in-process simulator.
+    /// Closest approach of the same flight in the ideal in-process simulator, from the
+    /// configured start points.
     pub sim_min_pair_distance_m: Option<f64>,
+    /// ... and from the positions the vehicles actually had when the leaders started.
+    pub sim_from_actual_start_min_pair_distance_m: Option<f64>,
     /// Per vehicle: the closest the true track came to its goal (m).
     pub truth_goal_error_m: BTreeMap<u8, f64>,
     pub ticks: u64,
@@ -211,16 +214,14 @@ pub async fn demo(
     sitl.stop().await;
     let report = report?;
 
-    // The same mission in the ideal simulator, for comparison.
-    let sim_min = crate::sim::Scenario::from_config(&cfg)
-        .ok()
-        .and_then(|sc| {
-            let lo = sc.leader_of.clone();
-            crate::sim::run(sc, crate::sim::RunOptions::default())
-                .ok()
-                .map(|r| r.summary(&lo))
-        })
-        .and_then(|s| s.min_pair_distance_m);
+    // The same mission in the ideal simulator, for comparison: from the configured start points,
+    // and from where the vehicles really were when the leaders started.
+    let sim_min = ideal_closest(&cfg, None);
+    let actual_start = report
+        .mission_t0
+        .and_then(|t0| report.recorder.samples.iter().find(|s| s.t >= t0))
+        .map(|s| s.pos.clone());
+    let sim_actual = actual_start.and_then(|p| ideal_closest(&cfg, Some(&p)));
 
     let tracks = truth::read(&truth_path).map_err(|e| DemoError::Output(e.to_string()))?;
     let min_h = cfg
@@ -250,6 +251,7 @@ pub async fn demo(
         interrupted: report.interrupted,
         truth: ts,
         sim_min_pair_distance_m: sim_min,
+        sim_from_actual_start_min_pair_distance_m: sim_actual,
         truth_goal_error_m: goal_err,
         ticks: report.ticks,
         missed_ticks: report.missed_ticks,
@@ -262,6 +264,18 @@ pub async fn demo(
         run: report,
         summary,
     })
+}
+
+/// Closest approach of `cfg`'s flight in the ideal simulator, from `start` (ENU) if given.
+fn ideal_closest(cfg: &Config, start: Option<&Vec<[f64; 3]>>) -> Option<f64> {
+    let mut sc = crate::sim::Scenario::from_config(cfg).ok()?;
+    if let Some(p) = start {
+        for (s, q) in sc.initial.iter_mut().zip(p) {
+            s.p = nalgebra::Vector3::from(*q);
+        }
+    }
+    let lo = sc.leader_of.clone();
+    crate::sim::run(sc, crate::sim::RunOptions::default()).ok()?.summary(&lo).min_pair_distance_m
 }
 
 /// summary.json, timeseries.csv, plots (from telemetry); truth_summary.json and
@@ -297,11 +311,12 @@ pub fn write_outputs(
 pub fn human(s: &DemoSummary) -> String {
     let f = |o: Option<f64>| o.map_or("n/a".to_string(), |v| format!("{v:.2} m"));
     let mut out = format!(
-        "{}: {}\n  closest approach (ground truth) {}   (ideal simulator {})\n  control loop: {} ticks, {} missed, p50 {:.0} µs, p99 {:.0} µs\n",
+        "{}: {}\n  closest approach (ground truth) {}   (ideal simulator {}; from the actual start {})\n  control loop: {} ticks, {} missed, p50 {:.0} µs, p99 {:.0} µs\n",
         s.scenario,
         if s.success { "mission completed, every vehicle landed and disarmed" } else { "MISSION INCOMPLETE" },
         f(s.truth.min_pair_distance_m),
         f(s.sim_min_pair_distance_m),
+        f(s.sim_from_actual_start_min_pair_distance_m),
         s.ticks,
         s.missed_ticks,
         s.loop_us_p50,

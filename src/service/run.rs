@@ -99,6 +99,8 @@ pub struct RunReport {
     pub missed_ticks: u64,
     pub loop_us_p50: f64,
     pub loop_us_p99: f64,
+    /// When the leaders started (run clock, s), if they did.
+    pub mission_t0: Option<f64>,
 }
 
 impl RunReport {
@@ -306,6 +308,8 @@ pub async fn run(
     let mut recorder = Recorder::new(&scenario);
     recorder.dt = 1.0 / opts.record_hz;
     let mut groups: Vec<usize> = Vec::new();
+    let mut prev_map: Vec<usize> = Vec::new();
+    let mut mission_started_at: Option<f64> = None;
     let mission = &settings.mission;
     let duration = mission.duration_s.unwrap_or(cfg.t_end);
     let mut phase = Phase::BringUp;
@@ -515,6 +519,7 @@ pub async fn run(
                         }
                     }
                     phase = Phase::Mission { t0: t };
+                    mission_started_at = Some(t);
                 }
             }
             Phase::Mission { t0 } => {
@@ -663,6 +668,12 @@ pub async fn run(
             }
         }
         if !kin.is_empty() {
+            if map != prev_map {
+                // The law keeps per-index memory (safe mode's activation hysteresis): when the
+                // set of controlled vehicles changes, their indices shift, so start it afresh.
+                law = SwarmLaw::new(LawSettings::from_config(&cfg.control)).with_safe(scenario.safe.clone());
+                prev_map.clone_from(&map);
+            }
             law.set_leader_groups(&groups);
             let result = law.step(&kin, &params, &targets, &obstacles).map(|u| {
                 cmds.clear();
@@ -757,6 +768,7 @@ pub async fn run(
         missed_ticks: missed,
         loop_us_p50,
         loop_us_p99,
+        mission_t0: mission_started_at,
     })
 }
 
