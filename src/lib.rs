@@ -17,6 +17,7 @@
 //! * [`service`]: the fixed-rate control loop over all links.
 //! * [`config`]: the validated form of `configs/*.toml`.
 
+pub mod bench;
 pub mod config;
 pub mod ggplc;
 pub mod leader;

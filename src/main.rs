@@ -6,7 +6,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 use clap::{Parser, Subcommand};
 
-use swarmctl::sim;
+use swarmctl::{bench, sim};
 
 #[derive(Parser)]
 #[command(
@@ -34,6 +34,30 @@ enum Cmd {
         /// Skip the PNG plots.
         #[arg(long)]
         no_plots: bool,
+    },
+    /// Reproduce the paper's Table I (§IV-3) and beyond: control time per iteration vs N.
+    Bench {
+        /// Swarm sizes, comma separated.
+        #[arg(long, value_delimiter = ',', default_value = "5,10,20,40,80,160,320,1000,3000,10000")]
+        n: Vec<usize>,
+        /// Simulated duration per size (s); default: the config's (20 s).
+        #[arg(long)]
+        t_end: Option<f64>,
+        /// Print one JSON object `{"rows": [...]}` instead of the table.
+        #[arg(long)]
+        json: bool,
+        /// Seed of the random start positions.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// The §IV-3 scenario.
+        #[arg(long, default_value = "configs/table1.toml")]
+        config: PathBuf,
+        /// Save every size's snapshot (swarm at its peak active rows) there as n{N}.snap.
+        #[arg(long)]
+        snapshot_dir: Option<PathBuf>,
+        /// Internal: run one size in this process and print its JSON row (the parent spawns this).
+        #[arg(long, hide = true)]
+        single: Option<usize>,
     },
 }
 
@@ -77,6 +101,42 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             }
             println!("{}", sim::output::human(&summary));
             println!("outputs in {}", out.display());
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Bench {
+            n,
+            t_end,
+            json,
+            seed,
+            config,
+            snapshot_dir,
+            single,
+        } => {
+            let opts = bench::BenchOptions {
+                config,
+                sizes: n,
+                t_end,
+                seed,
+                snapshot_dir,
+            };
+            if let Some(n) = single {
+                let row = bench::run_single(&opts, n)?;
+                println!("{}", serde_json::to_string(&row)?);
+                return Ok(ExitCode::SUCCESS);
+            }
+            let cfg = swarmctl::config::load(&opts.config)?;
+            let exe = std::env::current_exe().context("locating the swarmctl binary")?;
+            let rows = bench::run_all(&exe, &opts, |r| {
+                eprintln!(
+                    "  N = {:>5}: control {:.2} µs mean, step {:.1} µs, {:.1} MB",
+                    r.n, r.control_us_mean, r.step_us_mean, r.peak_rss_mb
+                )
+            })?;
+            if json {
+                println!("{}", serde_json::to_string(&bench::BenchReport { rows })?);
+            } else {
+                print!("{}", bench::table(&rows, t_end.unwrap_or(cfg.t_end), cfg.dt));
+            }
             Ok(ExitCode::SUCCESS)
         }
     }

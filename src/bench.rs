@@ -1,0 +1,736 @@
+//! `swarmctl bench`: the paper's Table I (§IV-3) and beyond, and the swarm snapshots the criterion
+//! benchmarks and the equality tests replay.
+//!
+//! # Setup
+//! The spiral10 scenario (§IV-1) with m, Ix, Iy, Iz, α and r scaled to one fifth
+//! (`configs/table1.toml`); N drones uniform in a seeded cube of edge 7 for N ≤ 80 and
+//! `7 (N/80)^(1/3)` beyond, so that the density stays that of N = 80 ([`cube_edge`]).
+//!
+//! # What is measured
+//! Every size runs the closed loop of [`crate::sim::Simulation`] for the whole simulated span and
+//! records per iteration:
+//! * the control computation alone, as [`Simulation::control`] times it (kinematics, active set,
+//!   assembly of every term of eq. 12, the solve, `u = −B⁻¹Aᵀλ`): mean and p99;
+//! * the active collision rows (3 per active pair, eq. 23-26): mean and peak;
+//! * the whole simulation step (control, leader evaluation and the RK4 plant): mean;
+//! * the peak resident memory of the process (`VmHWM`).
+//!
+//! Each size runs in a **child process** of the same binary ([`run_in_child`], the hidden
+//! `swarmctl bench --single N`), so the memory high-water mark and the allocator state of one size
+//! do not pollute the next. The harness does not allocate per step: the timing buffers are sized
+//! up front, and a snapshot copy (into a preallocated buffer) only happens when the active rows
+//! reach a new peak, outside the timed regions.
+//!
+//! # Snapshots
+//! With a snapshot folder, every size saves the swarm at the instant of its peak active rows (the
+//! solver's worst case) as `n{N}.snap` ([`Snapshot`]): a magic line, one JSON header line (law
+//! settings, drone parameters, leader states, time) and the drone states as little-endian `f64`s,
+//! 16 per drone (`p`, `ṗ`, quaternion `w i j k`, `ω_B`, `f_t`, `ḟ_t`, leader index). That keeps
+//! N = 10,000 at 1.3 MB and replays bit for bit.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::Instant;
+
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::config::{self, Config, ConfigError};
+use crate::ggplc::Baumgarte;
+use crate::leader::LeaderState;
+use crate::model::{Kinematics, Params, State};
+use crate::sim::{Scenario, SimError, Simulation};
+use crate::swarm::{LawSettings, SwarmLaw};
+
+/// The paper's Table I: N and milliseconds per iteration (MATLAB, Xeon E5-2680v3 at 2.5 GHz).
+pub const PAPER_TABLE1_MS: [(usize, f64); 5] = [
+    (5, 0.0653),
+    (10, 0.0690),
+    (20, 0.0968),
+    (40, 0.250),
+    (80, 0.602),
+];
+
+/// Sizes `swarmctl bench` runs by default.
+pub const DEFAULT_SIZES: [usize; 10] = [5, 10, 20, 40, 80, 160, 320, 1000, 3000, 10000];
+
+/// Sizes whose snapshots are kept in `benches/snapshots/`.
+pub const SNAPSHOT_SIZES: [usize; 3] = [80, 1000, 10000];
+
+/// Cube edge (m) of the paper's §IV-3 set-up at N = 80 and below.
+pub const BASE_EDGE: f64 = 7.0;
+/// Beyond this size the cube grows to keep the density of N = 80.
+pub const BASE_N: usize = 80;
+
+const SNAPSHOT_MAGIC: &str = "swarmctl-snapshot v1";
+/// `f64`s per drone in a snapshot body.
+const SNAPSHOT_STRIDE: usize = 16;
+
+#[derive(Debug, thiserror::Error)]
+pub enum BenchError {
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error(transparent)]
+    Sim(#[from] SimError),
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{path}: not a valid snapshot: {message}")]
+    Snapshot { path: PathBuf, message: String },
+    #[error("N = {n}: the child process failed: {message}")]
+    Child { n: usize, message: String },
+    #[error("{0}")]
+    Invalid(String),
+}
+
+fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> BenchError + '_ {
+    move |source| BenchError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// One line of the table (and of the `--json` output).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BenchRow {
+    pub n: usize,
+    /// Mean wall time of the control computation per iteration (µs).
+    pub control_us_mean: f64,
+    /// 99th percentile of the same (µs).
+    pub control_us_p99: f64,
+    /// Mean number of active collision rows per iteration.
+    pub active_rows_mean: f64,
+    /// Peak number of active collision rows.
+    pub active_rows_peak: usize,
+    /// Mean wall time of a whole simulation step: control + RK4 (µs).
+    pub step_us_mean: f64,
+    /// Peak resident set of the process that ran this size (MB, from `VmHWM`); 0 if unknown.
+    pub peak_rss_mb: f64,
+}
+
+/// The `--json` document.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct BenchReport {
+    pub rows: Vec<BenchRow>,
+}
+
+/// What to run.
+#[derive(Debug, Clone)]
+pub struct BenchOptions {
+    /// The §IV-3 scenario (`configs/table1.toml`).
+    pub config: PathBuf,
+    pub sizes: Vec<usize>,
+    /// Simulated span (s); `None` keeps the config's.
+    pub t_end: Option<f64>,
+    /// Seed of the random start positions.
+    pub seed: u64,
+    /// Save each size's peak-rows snapshot there.
+    pub snapshot_dir: Option<PathBuf>,
+}
+
+/// Edge of the start cube for `n` drones: 7 up to N = 80, then `7 (N/80)^(1/3)` (constant density).
+pub fn cube_edge(n: usize) -> f64 {
+    if n <= BASE_N {
+        BASE_EDGE
+    } else {
+        BASE_EDGE * (n as f64 / BASE_N as f64).cbrt()
+    }
+}
+
+/// The paper's figure (ms per iteration) for `n`, when Table I has one.
+pub fn paper_ms(n: usize) -> Option<f64> {
+    PAPER_TABLE1_MS
+        .iter()
+        .find(|(k, _)| *k == n)
+        .map(|(_, ms)| *ms)
+}
+
+/// The §IV-3 scenario with `n` drones: the config's first vehicle (or generated vehicle) is the
+/// template of all; start positions from [`config::random_cube`] with [`cube_edge`]`(n)` around
+/// the config's `[swarm]` centre. Built directly rather than through `[swarm] count`, which is
+/// bounded by MAVLink's 255 system ids.
+pub fn scenario(
+    base: &Config,
+    n: usize,
+    seed: u64,
+    t_end: Option<f64>,
+) -> Result<Scenario, BenchError> {
+    if n == 0 {
+        return Err(BenchError::Invalid("N must be at least 1".into()));
+    }
+    let template = base.vehicles.first().cloned().ok_or_else(|| {
+        BenchError::Invalid(format!("{}: no vehicle to copy", base.file.display()))
+    })?;
+    let center = base
+        .raw
+        .swarm
+        .as_ref()
+        .and_then(|s| s.random_cube.center)
+        .unwrap_or([0.0; 3]);
+    let mut cfg = base.clone();
+    cfg.vehicles = config::random_cube(n, cube_edge(n), seed)
+        .into_iter()
+        .enumerate()
+        .map(|(k, p)| {
+            let position = [p[0] + center[0], p[1] + center[1], p[2] + center[2]];
+            let mut v = template.clone();
+            v.index = k;
+            v.name = format!("drone{}", k + 1);
+            // Not flown over MAVLink: the id only has to be well formed.
+            v.sysid = (k % 255 + 1) as u8;
+            v.position = position;
+            v.spawn = [position[0], position[1], 0.0];
+            v.endpoint = None;
+            v.bind = None;
+            v
+        })
+        .collect();
+    if let Some(t) = t_end {
+        if !(t.is_finite() && t > 0.0) {
+            return Err(BenchError::Invalid(format!(
+                "--t-end must be > 0, got {t}"
+            )));
+        }
+        cfg.t_end = t;
+    }
+    Ok(Scenario::from_config(&cfg)?)
+}
+
+/// Peak resident set of this process (MB), from `VmHWM` in `/proc/self/status`.
+pub fn peak_rss_mb() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / 1024.0)
+}
+
+/// Statistics of one closed-loop run, plus the peak-rows snapshot if asked for.
+pub struct SingleRun {
+    pub row: BenchRow,
+    pub snapshot: Option<Snapshot>,
+}
+
+/// Run one scenario in this process and measure it. `keep_snapshot` keeps the swarm at its
+/// first instant of peak active collision rows.
+pub fn measure(scenario: Scenario, keep_snapshot: bool) -> Result<SingleRun, BenchError> {
+    let n = scenario.n();
+    let steps = scenario.steps().max(1);
+    let mut sim = Simulation::new(scenario);
+    // Preallocated: no allocation in the loop below.
+    let mut control_s: Vec<f64> = Vec::with_capacity(steps);
+    let mut snap_states: Vec<State> = Vec::with_capacity(if keep_snapshot { n } else { 0 });
+    let mut snap_t = 0.0;
+    let mut step_s_total = 0.0;
+    let mut rows_total: u64 = 0;
+    let mut rows_peak: usize = 0;
+    for k in 0..steps {
+        let t0 = Instant::now();
+        let stats = sim.control()?;
+        let t_control = t0.elapsed();
+        control_s.push(sim.last_control_s);
+        rows_total += stats.collision_rows as u64;
+        if stats.collision_rows > rows_peak || k == 0 {
+            rows_peak = rows_peak.max(stats.collision_rows);
+            if keep_snapshot {
+                // The states the command was computed from (integrate() has not run yet).
+                snap_states.clear();
+                snap_states.extend_from_slice(&sim.states);
+                snap_t = sim.t;
+            }
+        }
+        let t1 = Instant::now();
+        sim.integrate()?;
+        step_s_total += (t_control + t1.elapsed()).as_secs_f64();
+    }
+    let count = control_s.len() as f64;
+    let control_us_mean = control_s.iter().sum::<f64>() / count * 1e6;
+    control_s.sort_unstable_by(f64::total_cmp);
+    let p99_index = ((0.99 * count).ceil() as usize).clamp(1, control_s.len()) - 1;
+    let row = BenchRow {
+        n,
+        control_us_mean,
+        control_us_p99: control_s[p99_index] * 1e6,
+        active_rows_mean: rows_total as f64 / count,
+        active_rows_peak: rows_peak,
+        step_us_mean: step_s_total / count * 1e6,
+        peak_rss_mb: 0.0,
+    };
+    let snapshot = if keep_snapshot {
+        Some(Snapshot::capture(&sim.scenario, &snap_states, snap_t)?)
+    } else {
+        None
+    };
+    Ok(SingleRun { row, snapshot })
+}
+
+/// The work of one child process: build the scenario of size `n`, run it, save its snapshot, and
+/// return its row with the peak memory of this process.
+pub fn run_single(opts: &BenchOptions, n: usize) -> Result<BenchRow, BenchError> {
+    let base = config::load(&opts.config)?;
+    let sc = scenario(&base, n, opts.seed, opts.t_end)?;
+    let run = measure(sc, opts.snapshot_dir.is_some())?;
+    if let (Some(dir), Some(snap)) = (&opts.snapshot_dir, &run.snapshot) {
+        std::fs::create_dir_all(dir).map_err(io_err(dir))?;
+        snap.save(&dir.join(Snapshot::file_name(n)))?;
+    }
+    let mut row = run.row;
+    row.peak_rss_mb = peak_rss_mb().unwrap_or(0.0);
+    Ok(row)
+}
+
+/// Run size `n` in a child process `exe bench --single n …` and read its JSON row from stdout.
+/// The child's stderr (progress, errors) is passed through.
+pub fn run_in_child(exe: &Path, opts: &BenchOptions, n: usize) -> Result<BenchRow, BenchError> {
+    let mut cmd = Command::new(exe);
+    cmd.arg("bench")
+        .arg("--single")
+        .arg(n.to_string())
+        .arg("--config")
+        .arg(&opts.config)
+        .arg("--seed")
+        .arg(opts.seed.to_string());
+    if let Some(t) = opts.t_end {
+        cmd.arg("--t-end").arg(t.to_string());
+    }
+    if let Some(d) = &opts.snapshot_dir {
+        cmd.arg("--snapshot-dir").arg(d);
+    }
+    let out = cmd
+        .stdin(Stdio::null())
+        .stderr(Stdio::inherit())
+        .output()
+        .map_err(|e| BenchError::Child {
+            n,
+            message: format!("cannot start {}: {e}", exe.display()),
+        })?;
+    if !out.status.success() {
+        return Err(BenchError::Child {
+            n,
+            message: format!("exited with {}", out.status),
+        });
+    }
+    let text = String::from_utf8_lossy(&out.stdout);
+    let line = text
+        .lines()
+        .rev()
+        .find(|l| l.trim_start().starts_with('{'))
+        .ok_or_else(|| BenchError::Child {
+            n,
+            message: "printed no JSON row".into(),
+        })?;
+    serde_json::from_str(line).map_err(|e| BenchError::Child {
+        n,
+        message: format!("bad JSON row `{line}`: {e}"),
+    })
+}
+
+/// Every size of `opts`, each in its own child process of `exe`.
+pub fn run_all(
+    exe: &Path,
+    opts: &BenchOptions,
+    mut progress: impl FnMut(&BenchRow),
+) -> Result<Vec<BenchRow>, BenchError> {
+    let mut rows = Vec::with_capacity(opts.sizes.len());
+    for &n in &opts.sizes {
+        let row = run_in_child(exe, opts, n)?;
+        progress(&row);
+        rows.push(row);
+    }
+    Ok(rows)
+}
+
+/// Table I with the paper's figures beside ours.
+pub fn table(rows: &[BenchRow], t_end: f64, dt: f64) -> String {
+    let mut s = String::new();
+    s.push_str(&format!(
+        "Table I (paper §IV-3): control computation per iteration, {t_end} s at dt = {dt} s, one core\n"
+    ));
+    s.push_str(&format!(
+        "{:>6} {:>7} {:>11} {:>12} {:>12} {:>9} {:>11} {:>10} {:>11} {:>9}\n",
+        "N",
+        "edge m",
+        "paper ms",
+        "ours µs mean",
+        "ours µs p99",
+        "speed-up",
+        "rows mean",
+        "rows peak",
+        "step µs",
+        "RSS MB"
+    ));
+    for r in rows {
+        let (paper, speedup) = match paper_ms(r.n) {
+            Some(ms) => (
+                format!("{ms}"),
+                format!("{:.1}×", ms * 1e3 / r.control_us_mean),
+            ),
+            None => ("-".into(), "-".into()),
+        };
+        s.push_str(&format!(
+            "{:>6} {:>7.2} {:>11} {:>12.2} {:>12.2} {:>9} {:>11.1} {:>10} {:>11.1} {:>9.1}\n",
+            r.n,
+            cube_edge(r.n),
+            paper,
+            r.control_us_mean,
+            r.control_us_p99,
+            speedup,
+            r.active_rows_mean,
+            r.active_rows_peak,
+            r.step_us_mean,
+            r.peak_rss_mb
+        ));
+    }
+    let find = |n: usize| rows.iter().find(|r| r.n == n);
+    if let (Some(a), Some(b)) = (find(1000), find(10000)) {
+        s.push_str(&format!(
+            "growth: time(10000) / time(1000) = {:.2} (control), {:.2} (whole step)\n",
+            b.control_us_mean / a.control_us_mean,
+            b.step_us_mean / a.step_us_mean
+        ));
+    }
+    s
+}
+
+// ------------------------------------------------------------------------------------------------
+// Snapshots
+// ------------------------------------------------------------------------------------------------
+
+/// The JSON header of a snapshot file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SnapshotHeader {
+    pub n: usize,
+    /// Simulated time of the instant (s).
+    pub t: f64,
+    pub scenario: String,
+    /// α of eq. 12.
+    pub alpha: f64,
+    /// β^t and β^c of eq. 26.
+    pub tracking_beta: [f64; 4],
+    pub collision_beta: [f64; 4],
+    /// Cuboid edges of eq. 23.
+    pub r: [f64; 3],
+    pub yaw_damping: Option<f64>,
+    /// Mass, (Ix, Iy, Iz), g: shared by every drone.
+    pub mass: f64,
+    pub inertia: [f64; 3],
+    pub g: f64,
+    /// Leader states at `t`: `p, ṗ, p̈, p⃛, p⁽⁴⁾`, one entry per leader.
+    pub leaders: Vec<[[f64; 3]; 5]>,
+    /// What the body holds.
+    pub layout: String,
+}
+
+/// One instant of a swarm: everything `SwarmLaw::step` needs, replayable bit for bit.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Snapshot {
+    pub header: SnapshotHeader,
+    pub states: Vec<State>,
+    /// Leader index of every drone.
+    pub leader_of: Vec<usize>,
+}
+
+impl Snapshot {
+    /// File name of the snapshot of size `n` (`n80.snap`).
+    pub fn file_name(n: usize) -> String {
+        format!("n{n}.snap")
+    }
+
+    /// The swarm of `scenario` in `states` at time `t`. All drones must share one parameter set.
+    pub fn capture(scenario: &Scenario, states: &[State], t: f64) -> Result<Snapshot, BenchError> {
+        let n = states.len();
+        if n != scenario.n() || n == 0 {
+            return Err(BenchError::Invalid(format!(
+                "snapshot of {n} states for a scenario of {} drones",
+                scenario.n()
+            )));
+        }
+        let p0 = scenario.params[0];
+        if scenario.params.iter().any(|p| *p != p0) {
+            return Err(BenchError::Invalid(
+                "snapshots need one parameter set shared by every drone".into(),
+            ));
+        }
+        let law = &scenario.law;
+        let v3 = |v: &Vector3<f64>| [v.x, v.y, v.z];
+        let leaders = scenario
+            .leaders
+            .iter()
+            .map(|l| {
+                let s = l.eval(t);
+                [
+                    v3(&s.p[0]),
+                    v3(&s.p[1]),
+                    v3(&s.p[2]),
+                    v3(&s.p[3]),
+                    v3(&s.p[4]),
+                ]
+            })
+            .collect();
+        Ok(Snapshot {
+            header: SnapshotHeader {
+                n,
+                t,
+                scenario: scenario.name.clone(),
+                alpha: law.alpha,
+                tracking_beta: law.tracking.beta,
+                collision_beta: law.collision.beta,
+                r: v3(&law.r),
+                yaw_damping: law.yaw_damping,
+                mass: p0.mass,
+                inertia: v3(&p0.inertia),
+                g: p0.g,
+                leaders,
+                layout: format!(
+                    "{SNAPSHOT_STRIDE} little-endian f64 per drone: p(3) v(3) q(w,i,j,k) w_body(3) ft ftd leader"
+                ),
+            },
+            states: states.to_vec(),
+            leader_of: scenario.leader_of.clone(),
+        })
+    }
+
+    /// Write the file: magic line, JSON header line, binary body.
+    pub fn save(&self, path: &Path) -> Result<(), BenchError> {
+        let header = serde_json::to_string(&self.header)
+            .map_err(|e| BenchError::Invalid(format!("snapshot header: {e}")))?;
+        let mut buf = Vec::with_capacity(
+            header.len() + 64 + self.states.len() * SNAPSHOT_STRIDE * 8,
+        );
+        buf.extend_from_slice(SNAPSHOT_MAGIC.as_bytes());
+        buf.push(b'\n');
+        buf.extend_from_slice(header.as_bytes());
+        buf.push(b'\n');
+        for (s, &l) in self.states.iter().zip(&self.leader_of) {
+            let q = s.q.quaternion();
+            let vals: [f64; SNAPSHOT_STRIDE] = [
+                s.p.x, s.p.y, s.p.z, s.v.x, s.v.y, s.v.z, q.w, q.i, q.j, q.k, s.w.x, s.w.y,
+                s.w.z, s.ft, s.ftd, l as f64,
+            ];
+            for v in vals {
+                buf.extend_from_slice(&v.to_le_bytes());
+            }
+        }
+        let mut f = std::fs::File::create(path).map_err(io_err(path))?;
+        f.write_all(&buf).map_err(io_err(path))
+    }
+
+    /// Read a file written by [`Snapshot::save`], checking its shape.
+    pub fn load(path: &Path) -> Result<Snapshot, BenchError> {
+        let bytes = std::fs::read(path).map_err(io_err(path))?;
+        let bad = |message: String| BenchError::Snapshot {
+            path: path.to_path_buf(),
+            message,
+        };
+        let mut parts = bytes.splitn(3, |&b| b == b'\n');
+        let magic = parts.next().unwrap_or_default();
+        if magic != SNAPSHOT_MAGIC.as_bytes() {
+            return Err(bad(format!("does not start with `{SNAPSHOT_MAGIC}`")));
+        }
+        let header_bytes = parts.next().ok_or_else(|| bad("no header line".into()))?;
+        let header: SnapshotHeader = serde_json::from_slice(header_bytes)
+            .map_err(|e| bad(format!("header: {e}")))?;
+        let body = parts.next().unwrap_or_default();
+        let want = header.n * SNAPSHOT_STRIDE * 8;
+        if body.len() != want {
+            return Err(bad(format!(
+                "body has {} bytes, {} drones need {want}",
+                body.len(),
+                header.n
+            )));
+        }
+        let mut states = Vec::with_capacity(header.n);
+        let mut leader_of = Vec::with_capacity(header.n);
+        for chunk in body.chunks_exact(SNAPSHOT_STRIDE * 8) {
+            let mut v = [0.0; SNAPSHOT_STRIDE];
+            for (x, b) in v.iter_mut().zip(chunk.chunks_exact(8)) {
+                // Invariant: chunks_exact(8) yields 8-byte slices.
+                *x = f64::from_le_bytes(b.try_into().expect("8-byte chunk"));
+            }
+            if !v.iter().all(|x| x.is_finite()) {
+                return Err(bad(format!("drone {} has a non-finite value", states.len())));
+            }
+            let l = v[15];
+            if l < 0.0 || l.fract() != 0.0 || l as usize >= header.leaders.len() {
+                return Err(bad(format!(
+                    "drone {}: leader index {l} out of range",
+                    states.len()
+                )));
+            }
+            let q = Quaternion::new(v[6], v[7], v[8], v[9]);
+            states.push(State {
+                p: Vector3::new(v[0], v[1], v[2]),
+                v: Vector3::new(v[3], v[4], v[5]),
+                // Stored normalized; new_unchecked keeps the bits as saved.
+                q: UnitQuaternion::new_unchecked(q),
+                w: Vector3::new(v[10], v[11], v[12]),
+                ft: v[13],
+                ftd: v[14],
+            });
+            leader_of.push(l as usize);
+        }
+        Ok(Snapshot {
+            header,
+            states,
+            leader_of,
+        })
+    }
+
+    /// The law settings of the snapshot's scenario.
+    pub fn law_settings(&self) -> LawSettings {
+        let h = &self.header;
+        LawSettings {
+            alpha: h.alpha,
+            tracking: Baumgarte::from_beta(h.tracking_beta),
+            collision: Baumgarte::from_beta(h.collision_beta),
+            r: Vector3::from(h.r),
+            yaw_damping: h.yaw_damping,
+        }
+    }
+
+    /// A law ready to step on this snapshot.
+    pub fn law(&self) -> SwarmLaw {
+        SwarmLaw::new(self.law_settings())
+    }
+
+    pub fn params(&self) -> Vec<Params> {
+        let h = &self.header;
+        vec![
+            Params {
+                mass: h.mass,
+                inertia: Vector3::from(h.inertia),
+                g: h.g,
+            };
+            h.n
+        ]
+    }
+
+    /// The law's inputs: kinematics of every drone (eq. 15, 17; ideal plant, no offset).
+    pub fn kinematics(&self) -> Vec<Kinematics> {
+        let par = self.params();
+        self.states
+            .iter()
+            .zip(&par)
+            .map(|(s, p)| Kinematics::from_state(s, p, Vector3::zeros()))
+            .collect()
+    }
+
+    /// The leader state every drone tracks.
+    pub fn targets(&self) -> Vec<LeaderState> {
+        let leaders: Vec<LeaderState> = self
+            .header
+            .leaders
+            .iter()
+            .map(|l| LeaderState {
+                p: l.map(Vector3::from),
+            })
+            .collect();
+        self.leader_of.iter().map(|&k| leaders[k]).collect()
+    }
+}
+
+/// Everything one `SwarmLaw::step` needs, built from a snapshot.
+pub struct StepInputs {
+    pub law: SwarmLaw,
+    pub kinematics: Vec<Kinematics>,
+    pub params: Vec<Params>,
+    pub targets: Vec<LeaderState>,
+}
+
+impl From<&Snapshot> for StepInputs {
+    fn from(s: &Snapshot) -> Self {
+        StepInputs {
+            law: s.law(),
+            kinematics: s.kinematics(),
+            params: s.params(),
+            targets: s.targets(),
+        }
+    }
+}
+
+impl StepInputs {
+    /// One control tick on the snapshot.
+    pub fn step(&mut self) -> Result<&[crate::model::Input], crate::swarm::LawError> {
+        self.law
+            .step(&self.kinematics, &self.params, &self.targets, &[])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cube_edge_keeps_density() {
+        assert_eq!(cube_edge(5), 7.0);
+        assert_eq!(cube_edge(80), 7.0);
+        let rho80 = 80.0 / 7.0f64.powi(3);
+        for n in [160usize, 1000, 10000] {
+            let rho = n as f64 / cube_edge(n).powi(3);
+            assert!((rho - rho80).abs() < 1e-12 * rho80, "n = {n}");
+        }
+    }
+
+    #[test]
+    fn paper_figures() {
+        assert_eq!(paper_ms(80), Some(0.602));
+        assert_eq!(paper_ms(160), None);
+    }
+
+    fn sample() -> Snapshot {
+        let q = UnitQuaternion::from_euler_angles(0.1, -0.2, 0.3);
+        let states = (0..3)
+            .map(|k| State {
+                p: Vector3::new(k as f64, 0.5, -1.0 / 3.0),
+                v: Vector3::new(0.1, 0.2, 0.3 * k as f64),
+                q,
+                w: Vector3::new(1e-3, -2.0, 0.7),
+                ft: 9.8 + k as f64,
+                ftd: -0.01,
+            })
+            .collect();
+        Snapshot {
+            header: SnapshotHeader {
+                n: 3,
+                t: 1.25,
+                scenario: "t".into(),
+                alpha: 1e-4,
+                tracking_beta: [1.0, 2.0, 3.0, 4.0],
+                collision_beta: [5.0, 6.0, 7.0, 8.0],
+                r: [0.4; 3],
+                yaw_damping: None,
+                mass: 1.0,
+                inertia: [0.1, 0.1, 0.2],
+                g: 9.8,
+                leaders: vec![[[0.1, 0.2, 0.3]; 5], [[1.0; 3]; 5]],
+                layout: String::new(),
+            },
+            states,
+            leader_of: vec![0, 1, 0],
+        }
+    }
+
+    #[test]
+    fn snapshot_round_trips_bit_for_bit() {
+        let dir = std::env::temp_dir().join(format!("swarmctl-snap-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("s.snap");
+        let s = sample();
+        s.save(&path).unwrap();
+        let back = Snapshot::load(&path).unwrap();
+        assert_eq!(back, s);
+        assert_eq!(back.targets()[1].p[0], Vector3::new(1.0, 1.0, 1.0));
+        // A truncated file is an error, not a panic.
+        let bytes = std::fs::read(&path).unwrap();
+        std::fs::write(&path, &bytes[..bytes.len() - 8]).unwrap();
+        assert!(matches!(
+            Snapshot::load(&path),
+            Err(BenchError::Snapshot { .. })
+        ));
+        std::fs::write(&path, b"garbage").unwrap();
+        assert!(Snapshot::load(&path).is_err());
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}
