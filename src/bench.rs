@@ -190,9 +190,7 @@ pub fn scenario(
         .collect();
     if let Some(t) = t_end {
         if !(t.is_finite() && t > 0.0) {
-            return Err(BenchError::Invalid(format!(
-                "--t-end must be > 0, got {t}"
-            )));
+            return Err(BenchError::Invalid(format!("--t-end must be > 0, got {t}")));
         }
         cfg.t_end = t;
     }
@@ -496,9 +494,8 @@ impl Snapshot {
     pub fn save(&self, path: &Path) -> Result<(), BenchError> {
         let header = serde_json::to_string(&self.header)
             .map_err(|e| BenchError::Invalid(format!("snapshot header: {e}")))?;
-        let mut buf = Vec::with_capacity(
-            header.len() + 64 + self.states.len() * SNAPSHOT_STRIDE * 8,
-        );
+        let mut buf =
+            Vec::with_capacity(header.len() + 64 + self.states.len() * SNAPSHOT_STRIDE * 8);
         buf.extend_from_slice(SNAPSHOT_MAGIC.as_bytes());
         buf.push(b'\n');
         buf.extend_from_slice(header.as_bytes());
@@ -506,8 +503,8 @@ impl Snapshot {
         for (s, &l) in self.states.iter().zip(&self.leader_of) {
             let q = s.q.quaternion();
             let vals: [f64; SNAPSHOT_STRIDE] = [
-                s.p.x, s.p.y, s.p.z, s.v.x, s.v.y, s.v.z, q.w, q.i, q.j, q.k, s.w.x, s.w.y,
-                s.w.z, s.ft, s.ftd, l as f64,
+                s.p.x, s.p.y, s.p.z, s.v.x, s.v.y, s.v.z, q.w, q.i, q.j, q.k, s.w.x, s.w.y, s.w.z,
+                s.ft, s.ftd, l as f64,
             ];
             for v in vals {
                 buf.extend_from_slice(&v.to_le_bytes());
@@ -530,8 +527,8 @@ impl Snapshot {
             return Err(bad(format!("does not start with `{SNAPSHOT_MAGIC}`")));
         }
         let header_bytes = parts.next().ok_or_else(|| bad("no header line".into()))?;
-        let header: SnapshotHeader = serde_json::from_slice(header_bytes)
-            .map_err(|e| bad(format!("header: {e}")))?;
+        let header: SnapshotHeader =
+            serde_json::from_slice(header_bytes).map_err(|e| bad(format!("header: {e}")))?;
         let body = parts.next().unwrap_or_default();
         let want = header.n * SNAPSHOT_STRIDE * 8;
         if body.len() != want {
@@ -550,7 +547,10 @@ impl Snapshot {
                 *x = f64::from_le_bytes(b.try_into().expect("8-byte chunk"));
             }
             if !v.iter().all(|x| x.is_finite()) {
-                return Err(bad(format!("drone {} has a non-finite value", states.len())));
+                return Err(bad(format!(
+                    "drone {} has a non-finite value",
+                    states.len()
+                )));
             }
             let l = v[15];
             if l < 0.0 || l.fract() != 0.0 || l as usize >= header.leaders.len() {

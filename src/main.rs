@@ -38,7 +38,11 @@ enum Cmd {
     /// Reproduce the paper's Table I (§IV-3) and beyond: control time per iteration vs N.
     Bench {
         /// Swarm sizes, comma separated.
-        #[arg(long, value_delimiter = ',', default_value = "5,10,20,40,80,160,320,1000,3000,10000")]
+        #[arg(
+            long,
+            value_delimiter = ',',
+            default_value = "5,10,20,40,80,160,320,1000,3000,10000"
+        )]
         n: Vec<usize>,
         /// Simulated duration per size (s); default: the config's (20 s).
         #[arg(long)]
@@ -135,7 +139,10 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             if json {
                 println!("{}", serde_json::to_string(&bench::BenchReport { rows })?);
             } else {
-                print!("{}", bench::table(&rows, t_end.unwrap_or(cfg.t_end), cfg.dt));
+                print!(
+                    "{}",
+                    bench::table(&rows, t_end.unwrap_or(cfg.t_end), cfg.dt)
+                );
             }
             Ok(ExitCode::SUCCESS)
         }
