@@ -1,1 +1,6 @@
-//! (in progress)
+//! The swarm controller service (in progress).
+pub mod follower;
+pub mod mission;
+pub mod run;
+pub mod settings;
+pub mod truth;
