@@ -21,7 +21,10 @@ use super::mission::{Phase, Transfer};
 use super::settings::ServiceSettings;
 use crate::config::{Config, ConfigError, VehicleConfig};
 use crate::leader::{Leader, LeaderState};
-use crate::link::{self, LinkError, LinkHandle, LinkSettings, MavLandedState, Px4Mode, RateSetpoint, Tlog, VehicleTarget};
+use crate::link::{
+    self, LinkError, LinkHandle, LinkSettings, MavLandedState, Px4Mode, RateSetpoint, Tlog,
+    VehicleTarget,
+};
 use crate::model::quadrotor::tilt;
 use crate::model::{frames, Params};
 use crate::sim::record::{Recorder, Sample};
@@ -36,14 +39,23 @@ pub enum ServiceError {
     Link(#[from] LinkError),
     #[error("{} vehicle(s) did not answer; nothing was armed:\n  {}", .0.len(), .0.iter().map(|e| e.to_string()).collect::<Vec<_>>().join("\n  "))]
     NoHeartbeat(Vec<LinkError>),
-    #[error("vehicle `{vehicle}` (sysid {sysid}): no position/attitude telemetry within {timeout:?}")]
-    NoTelemetry { vehicle: String, sysid: u8, timeout: Duration },
+    #[error(
+        "vehicle `{vehicle}` (sysid {sysid}): no position/attitude telemetry within {timeout:?}"
+    )]
+    NoTelemetry {
+        vehicle: String,
+        sysid: u8,
+        timeout: Duration,
+    },
     #[error("bring-up failed, the swarm did not take off: {0}")]
     BringUp(String),
     #[error("leader `{0}`: {1}")]
     Leader(String, String),
     #[error("tlog {path}: {source}")]
-    Tlog { path: PathBuf, source: std::io::Error },
+    Tlog {
+        path: PathBuf,
+        source: std::io::Error,
+    },
 }
 
 /// Options of one run.
@@ -57,7 +69,10 @@ pub struct RunOptions {
 
 impl Default for RunOptions {
     fn default() -> Self {
-        RunOptions { tlog: None, record_hz: 50.0 }
+        RunOptions {
+            tlog: None,
+            record_hz: 50.0,
+        }
     }
 }
 
@@ -89,7 +104,11 @@ pub struct RunReport {
 impl RunReport {
     /// Every vehicle flew the mission and is down and disarmed, nobody was lost.
     pub fn success(&self) -> bool {
-        !self.interrupted && self.outcomes.iter().all(|o| !o.was_lost && o.landed && o.disarmed)
+        !self.interrupted
+            && self
+                .outcomes
+                .iter()
+                .all(|o| !o.was_lost && o.landed && o.disarmed)
     }
 }
 
@@ -134,23 +153,36 @@ fn percentile(v: &mut [f64], q: f64) -> f64 {
 }
 
 /// Fly the configured swarm. `interrupt` resolving (Ctrl-C) lands every flying vehicle.
-pub async fn run(cfg: &Config, opts: RunOptions, interrupt: impl Future<Output = ()> + Send + 'static) -> Result<RunReport, ServiceError> {
+pub async fn run(
+    cfg: &Config,
+    opts: RunOptions,
+    interrupt: impl Future<Output = ()> + Send + 'static,
+) -> Result<RunReport, ServiceError> {
     let settings = ServiceSettings::from_config(cfg)?;
     let leaders: Vec<Leader> = cfg
         .leaders
         .iter()
         .map(|l| match l.trajectory {
             crate::config::Trajectory::Hold => Ok(None),
-            _ => Leader::from_config(l).map(Some).map_err(|e| ServiceError::Leader(l.name.clone(), e.to_string())),
+            _ => Leader::from_config(l)
+                .map(Some)
+                .map_err(|e| ServiceError::Leader(l.name.clone(), e.to_string())),
         })
         .collect::<Result<Vec<_>, _>>()?
         .into_iter()
         .map(|l| l.unwrap_or_else(|| Leader::stationary(Vector3::zeros())))
         .collect();
-    let hold_leader: Vec<bool> = cfg.leaders.iter().map(|l| matches!(l.trajectory, crate::config::Trajectory::Hold)).collect();
+    let hold_leader: Vec<bool> = cfg
+        .leaders
+        .iter()
+        .map(|l| matches!(l.trajectory, crate::config::Trajectory::Hold))
+        .collect();
 
     let tlog = match &opts.tlog {
-        Some(p) => Some(Tlog::create(p).map_err(|source| ServiceError::Tlog { path: p.clone(), source })?),
+        Some(p) => Some(Tlog::create(p).map_err(|source| ServiceError::Tlog {
+            path: p.clone(),
+            source,
+        })?),
         None => None,
     };
     let (stop_tx, stop_rx) = watch::channel(false);
@@ -166,9 +198,15 @@ pub async fn run(cfg: &Config, opts: RunOptions, interrupt: impl Future<Output =
     // Links.
     let mut vehicles = Vec::with_capacity(cfg.vehicles.len());
     for v in &cfg.vehicles {
-        let endpoint = v.endpoint.expect("validated by ServiceSettings::from_config");
+        let endpoint = v
+            .endpoint
+            .expect("validated by ServiceSettings::from_config");
         let link = link::spawn(
-            VehicleTarget { name: v.name.clone(), sysid: v.sysid, endpoint },
+            VehicleTarget {
+                name: v.name.clone(),
+                sysid: v.sysid,
+                endpoint,
+            },
             link_settings.clone(),
             tlog.clone(),
             stop_rx.clone(),
@@ -176,7 +214,8 @@ pub async fn run(cfg: &Config, opts: RunOptions, interrupt: impl Future<Output =
         let params = Params::from(&v.physical);
         let mut fs = FollowerSettings::new(v.physical.max_thrust_n);
         fs.min_thrust_n = v.physical.min_thrust_n;
-        fs.rate_bandwidth = (settings.link.rate_bandwidth > 0.0).then_some(settings.link.rate_bandwidth);
+        fs.rate_bandwidth =
+            (settings.link.rate_bandwidth > 0.0).then_some(settings.link.rate_bandwidth);
         fs.motor_tau = settings.link.motor_tau_s;
         fs.observer_bandwidth = settings.link.observer_bandwidth;
         vehicles.push(Vehicle {
@@ -231,10 +270,18 @@ pub async fn run(cfg: &Config, opts: RunOptions, interrupt: impl Future<Output =
     let tel_timeout = hb_timeout;
     for v in &vehicles {
         let mut rx = v.link.subscribe();
-        let ok = tokio::time::timeout(tel_timeout, rx.wait_for(|s| s.position.is_some() && s.attitude.is_some())).await;
+        let ok = tokio::time::timeout(
+            tel_timeout,
+            rx.wait_for(|s| s.position.is_some() && s.attitude.is_some()),
+        )
+        .await;
         if !matches!(ok, Ok(Ok(_))) {
             let _ = stop_tx.send(true);
-            return Err(ServiceError::NoTelemetry { vehicle: v.cfg.name.clone(), sysid: v.cfg.sysid, timeout: tel_timeout });
+            return Err(ServiceError::NoTelemetry {
+                vehicle: v.cfg.name.clone(),
+                sysid: v.cfg.sysid,
+                timeout: tel_timeout,
+            });
         }
     }
 
@@ -251,7 +298,10 @@ pub async fn run(cfg: &Config, opts: RunOptions, interrupt: impl Future<Output =
         name: cfg.name.clone(),
         n: vehicles.len(),
         dt: 1.0 / opts.record_hz,
-        mg: vehicles.iter().map(|v| v.params.mass * v.params.g).collect(),
+        mg: vehicles
+            .iter()
+            .map(|v| v.params.mass * v.params.g)
+            .collect(),
         r: cfg.control.r,
         samples: vec![],
     };
@@ -285,7 +335,10 @@ pub async fn run(cfg: &Config, opts: RunOptions, interrupt: impl Future<Output =
         let s = v.link.snapshot();
         let p = s.position.unwrap_or(v.last_p);
         v.last_p = p;
-        v.transfer = Some(Transfer::from_rest(0.0, p, p, 1.0, 1.0).map_err(|e| ServiceError::Leader(v.cfg.name.clone(), e.to_string()))?);
+        v.transfer = Some(
+            Transfer::from_rest(0.0, p, p, 1.0, 1.0)
+                .map_err(|e| ServiceError::Leader(v.cfg.name.clone(), e.to_string()))?,
+        );
     }
 
     loop {
@@ -318,7 +371,10 @@ pub async fn run(cfg: &Config, opts: RunOptions, interrupt: impl Future<Output =
                 Event::LandSent(i, r) => {
                     if let Err(e) = r {
                         warn!(vehicle = %vehicles[i].cfg.name, "NAV_LAND: {e}");
-                        vehicles[i].outcome.events.push(format!("NAV_LAND not acknowledged: {e}"));
+                        vehicles[i]
+                            .outcome
+                            .events
+                            .push(format!("NAV_LAND not acknowledged: {e}"));
                     }
                 }
             }
@@ -358,7 +414,11 @@ pub async fn run(cfg: &Config, opts: RunOptions, interrupt: impl Future<Output =
                     let offboard = s.heartbeat.is_some_and(|h| h.offboard && h.armed);
                     info!(vehicle = %v.cfg.name, offboard, "link back");
                     v.outcome.events.push(format!("t = {t:.1} s: link back"));
-                    v.status = if offboard && matches!(phase, Phase::Takeoff { .. } | Phase::Mission { .. } | Phase::Approach { .. }) {
+                    v.status = if offboard
+                        && matches!(
+                            phase,
+                            Phase::Takeoff { .. } | Phase::Mission { .. } | Phase::Approach { .. }
+                        ) {
                         v.follower.reset();
                         Status::Controlled
                     } else {
@@ -401,17 +461,30 @@ pub async fn run(cfg: &Config, opts: RunOptions, interrupt: impl Future<Output =
                     info!("all vehicles armed in OFFBOARD: take-off");
                     for v in vehicles.iter_mut() {
                         let from = v.transfer.as_ref().map_or(v.last_p, |tr| tr.goal);
-                        v.transfer = Some(Transfer::from_rest(t, from, Vector3::from(v.cfg.position), mission.takeoff_speed, mission.takeoff_accel).map_err(|e| ServiceError::Leader(v.cfg.name.clone(), e.to_string()))?);
+                        v.transfer = Some(
+                            Transfer::from_rest(
+                                t,
+                                from,
+                                Vector3::from(v.cfg.position),
+                                mission.takeoff_speed,
+                                mission.takeoff_accel,
+                            )
+                            .map_err(|e| ServiceError::Leader(v.cfg.name.clone(), e.to_string()))?,
+                        );
                     }
                     phase = Phase::Takeoff { t0: t };
                 }
             }
             Phase::Takeoff { t0 } => {
-                let flying: Vec<&Vehicle> = vehicles.iter().filter(|v| v.status == Status::Controlled).collect();
+                let flying: Vec<&Vehicle> = vehicles
+                    .iter()
+                    .filter(|v| v.status == Status::Controlled)
+                    .collect();
                 let arrived = flying.iter().all(|v| {
                     let tr = v.transfer.as_ref().expect("take-off sets a transfer");
                     let tgt = tr.eval(t).p[0];
-                    (tgt - tr.goal).norm() < 1e-3 && (v.last_p - tr.goal).norm() < mission.start_tolerance_m
+                    (tgt - tr.goal).norm() < 1e-3
+                        && (v.last_p - tr.goal).norm() < mission.start_tolerance_m
                 });
                 let all_done = flying.iter().all(|v| {
                     let tr = v.transfer.as_ref().expect("take-off sets a transfer");
@@ -422,14 +495,22 @@ pub async fn run(cfg: &Config, opts: RunOptions, interrupt: impl Future<Output =
                 }
                 let late = transfers_done_at.is_some_and(|t1| t - t1 > mission.start_timeout_s);
                 if late && !arrived {
-                    warn!(t_s = t, t_takeoff = t - t0, "not every vehicle reached its start point: starting anyway");
+                    warn!(
+                        t_s = t,
+                        t_takeoff = t - t0,
+                        "not every vehicle reached its start point: starting anyway"
+                    );
                 }
                 if arrived || late {
                     info!(t_s = t, "at the start points: the leaders start");
                     for v in vehicles.iter_mut() {
                         v.transfer = None;
                         if hold_leader[v.cfg.leader] {
-                            v.transfer = Some(Transfer::from_rest(t, v.last_p, v.last_p, 1.0, 1.0).map_err(|e| ServiceError::Leader(v.cfg.name.clone(), e.to_string()))?);
+                            v.transfer = Some(
+                                Transfer::from_rest(t, v.last_p, v.last_p, 1.0, 1.0).map_err(
+                                    |e| ServiceError::Leader(v.cfg.name.clone(), e.to_string()),
+                                )?,
+                            );
                         }
                     }
                     phase = Phase::Mission { t0: t };
@@ -444,8 +525,22 @@ pub async fn run(cfg: &Config, opts: RunOptions, interrupt: impl Future<Output =
                             None => (leaders[v.cfg.leader].clone(), t0),
                         };
                         let here = cur.eval(t - off).p[0];
-                        let goal = Vector3::new(here.x, here.y, v.cfg.spawn[2] + mission.land_approach_height_m);
-                        v.transfer = Some(Transfer::from_leader(&cur, t, off, goal, mission.takeoff_speed, mission.takeoff_accel).map_err(|e| ServiceError::Leader(v.cfg.name.clone(), e.to_string()))?);
+                        let goal = Vector3::new(
+                            here.x,
+                            here.y,
+                            v.cfg.spawn[2] + mission.land_approach_height_m,
+                        );
+                        v.transfer = Some(
+                            Transfer::from_leader(
+                                &cur,
+                                t,
+                                off,
+                                goal,
+                                mission.takeoff_speed,
+                                mission.takeoff_accel,
+                            )
+                            .map_err(|e| ServiceError::Leader(v.cfg.name.clone(), e.to_string()))?,
+                        );
                     }
                     phase = Phase::Approach { t0: t };
                 }
@@ -456,7 +551,9 @@ pub async fn run(cfg: &Config, opts: RunOptions, interrupt: impl Future<Output =
                         continue;
                     }
                     let tr = v.transfer.as_ref().expect("approach sets a transfer");
-                    if (tr.eval(t).p[0] - tr.goal).norm() < 1e-3 && (v.last_p - tr.goal).norm() < 0.3 {
+                    if (tr.eval(t).p[0] - tr.goal).norm() < 1e-3
+                        && (v.last_p - tr.goal).norm() < 0.3
+                    {
                         send_land(i, v, &ev_tx, "approach reached");
                     }
                 }
@@ -466,7 +563,10 @@ pub async fn run(cfg: &Config, opts: RunOptions, interrupt: impl Future<Output =
                 }
             }
             Phase::Landing => {
-                let down = vehicles.iter().all(|v| matches!(v.status, Status::Lost { .. }) || (v.outcome.landed && v.outcome.disarmed));
+                let down = vehicles.iter().all(|v| {
+                    matches!(v.status, Status::Lost { .. })
+                        || (v.outcome.landed && v.outcome.disarmed)
+                });
                 if down || t - landing_since.unwrap_or(t) > mission.land_timeout_s {
                     if !down {
                         warn!("land timeout: not every vehicle reported landed and disarmed");
@@ -506,8 +606,13 @@ pub async fn run(cfg: &Config, opts: RunOptions, interrupt: impl Future<Output =
             let s = v.link.snapshot();
             match v.status {
                 Status::Streaming | Status::Controlled => {
-                    let (Some(p), Some(vel), Some(q)) = (s.position, s.velocity, s.attitude) else { continue };
-                    let age = now.saturating_duration_since(s.position_age_ref).as_secs_f64() + settings.link.latency_s;
+                    let (Some(p), Some(vel), Some(q)) = (s.position, s.velocity, s.attitude) else {
+                        continue;
+                    };
+                    let age = now
+                        .saturating_duration_since(s.position_age_ref)
+                        .as_secs_f64()
+                        + settings.link.latency_s;
                     let m = Measurement { p, v: vel, q, age };
                     let target = match (&v.transfer, mission_t0) {
                         (Some(tr), _) => tr.eval(t),
@@ -528,11 +633,17 @@ pub async fn run(cfg: &Config, opts: RunOptions, interrupt: impl Future<Output =
                     // Propagate with the last velocity for up to 1 s, then hold.
                     let tau = (t - v.last_seen_t).clamp(0.0, 1.0);
                     let _ = since;
-                    obstacles.push(Obstacle { p: v.last_p + v.last_v * tau, v: Vector3::zeros() });
+                    obstacles.push(Obstacle {
+                        p: v.last_p + v.last_v * tau,
+                        v: Vector3::zeros(),
+                    });
                 }
                 Status::Landing => {
                     if !v.outcome.landed {
-                        obstacles.push(Obstacle { p: v.last_p, v: v.last_v });
+                        obstacles.push(Obstacle {
+                            p: v.last_p,
+                            v: v.last_v,
+                        });
                     }
                 }
             }
@@ -548,7 +659,8 @@ pub async fn run(cfg: &Config, opts: RunOptions, interrupt: impl Future<Output =
                     stats = law.stats();
                     for (k, &i) in map.iter().enumerate() {
                         let v = &mut vehicles[i];
-                        let finite = u[k].ftdd.is_finite() && u[k].tau.iter().all(|x| x.is_finite());
+                        let finite =
+                            u[k].ftdd.is_finite() && u[k].tau.iter().all(|x| x.is_finite());
                         let sp = if finite {
                             v.follower.apply(&u[k], dt)
                         } else {
@@ -575,11 +687,22 @@ pub async fn run(cfg: &Config, opts: RunOptions, interrupt: impl Future<Output =
         // Record.
         if t >= next_record {
             next_record = t + 1.0 / opts.record_hz;
-            recorder.samples.push(sample(t, &vehicles, &leaders, mission_t0, &law, stats, loop_us.last().copied().unwrap_or(0.0)));
+            recorder.samples.push(sample(
+                t,
+                &vehicles,
+                &leaders,
+                mission_t0,
+                &law,
+                stats,
+                loop_us.last().copied().unwrap_or(0.0),
+            ));
         }
         if t >= next_status {
             next_status = t + 2.0;
-            let flying = vehicles.iter().filter(|v| v.status == Status::Controlled).count();
+            let flying = vehicles
+                .iter()
+                .filter(|v| v.status == Status::Controlled)
+                .count();
             let closest = recorder.samples.last().map_or(f64::NAN, |s| s.closest);
             info!(
                 phase = phase.name(),
@@ -624,7 +747,10 @@ pub async fn run(cfg: &Config, opts: RunOptions, interrupt: impl Future<Output =
 
 fn send_setpoint(v: &mut Vehicle, sp: super::follower::Setpoint) {
     let r = frames::flu_to_frd(sp.rates_flu);
-    let out = RateSetpoint { rates_frd: [r.x as f32, r.y as f32, r.z as f32], thrust: sp.thrust as f32 };
+    let out = RateSetpoint {
+        rates_frd: [r.x as f32, r.y as f32, r.z as f32],
+        thrust: sp.thrust as f32,
+    };
     if let Err(e) = v.link.send_attitude_target(out) {
         warn!(vehicle = %v.cfg.name, "setpoint not sent: {e}");
     }
@@ -671,7 +797,15 @@ where
     out
 }
 
-fn sample(t: f64, vehicles: &[Vehicle], leaders: &[Leader], mission_t0: Option<f64>, law: &SwarmLaw, stats: StepStats, loop_us: f64) -> Sample {
+fn sample(
+    t: f64,
+    vehicles: &[Vehicle],
+    leaders: &[Leader],
+    mission_t0: Option<f64>,
+    law: &SwarmLaw,
+    stats: StepStats,
+    loop_us: f64,
+) -> Sample {
     let snaps: Vec<_> = vehicles.iter().map(|v| v.link.snapshot()).collect();
     let pos: Vec<Vector3<f64>> = vehicles.iter().map(|v| v.last_p).collect();
     let mut closest = f64::NAN;
@@ -702,18 +836,37 @@ fn sample(t: f64, vehicles: &[Vehicle], leaders: &[Leader], mission_t0: Option<f
     Sample {
         t,
         pos: pos.iter().map(|p| [p.x, p.y, p.z]).collect(),
-        vel: vehicles.iter().map(|v| [v.last_v.x, v.last_v.y, v.last_v.z]).collect(),
-        rpy_deg: snaps.iter().map(|s| s.attitude.map_or([f64::NAN; 3], |q| rpy_deg(&q))).collect(),
-        rates: snaps.iter().map(|s| s.rates_flu.map_or([f64::NAN; 3], |w| [w.x, w.y, w.z])).collect(),
+        vel: vehicles
+            .iter()
+            .map(|v| [v.last_v.x, v.last_v.y, v.last_v.z])
+            .collect(),
+        rpy_deg: snaps
+            .iter()
+            .map(|s| s.attitude.map_or([f64::NAN; 3], |q| rpy_deg(&q)))
+            .collect(),
+        rates: snaps
+            .iter()
+            .map(|s| s.rates_flu.map_or([f64::NAN; 3], |w| [w.x, w.y, w.z]))
+            .collect(),
         thrust: vehicles.iter().map(|v| v.follower.ft).collect(),
-        tracking_error: vehicles.iter().map(|v| v.target_now.map_or(f64::NAN, |tg| (v.last_p - tg.p[0]).norm())).collect(),
+        tracking_error: vehicles
+            .iter()
+            .map(|v| {
+                v.target_now
+                    .map_or(f64::NAN, |tg| (v.last_p - tg.p[0]).norm())
+            })
+            .collect(),
         leaders: leader_p,
         stats,
         closest,
         closest_dxyz,
         active_min,
         active_min_dxyz,
-        max_tilt_deg: snaps.iter().filter_map(|s| s.attitude).map(|q| tilt(&q).to_degrees()).fold(0.0, f64::max),
+        max_tilt_deg: snaps
+            .iter()
+            .filter_map(|s| s.attitude)
+            .map(|q| tilt(&q).to_degrees())
+            .fold(0.0, f64::max),
         control_s: loop_us * 1e-6,
     }
 }
