@@ -38,7 +38,7 @@ fn control_step(c: &mut Criterion) {
             snap.header.t, stats.collision_rows, stats.active_pairs
         );
         if n >= 10000 {
-            group.sample_size(20);
+            group.sample_size(10);
         } else {
             group.sample_size(100);
         }
