@@ -59,7 +59,7 @@ class FakeVehicle:
         last_state, last_hb = 0.0, 0.0
         while not self.stop.is_set():
             now = time.time()
-            peer = getattr(self.m, "last_address", None)
+            peer = getattr(self.m, "clients", None) or getattr(self.m, "last_address", None)
             if peer:
                 if now - last_hb > 0.5:
                     last_hb = now
