@@ -183,6 +183,23 @@ pub struct SolveStats {
     pub cg_components: usize,
     /// CG iterations summed over the CG components.
     pub cg_iterations: usize,
+    /// Components solved by the list sparse LDLᵀ (size > dense_max, [`LargeMethod::Direct`]).
+    pub sparse_components: usize,
+    /// Off-diagonal entries of `L` summed over the sparse components that were factored.
+    pub sparse_factor_nnz: usize,
+    /// Components that reused the factorization of an identical one (counted also in
+    /// `dense_components` / `sparse_components`).
+    pub twin_components: usize,
+}
+
+/// How components larger than [`KktSolver::dense_max`] are solved.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum LargeMethod {
+    /// Sparse LDLᵀ in minimum-degree order (exact; the default).
+    #[default]
+    Direct,
+    /// Jacobi-preconditioned CG to [`KktSolver::cg_tol`].
+    Cg,
 }
 
 /// Solution of eq. 12.
@@ -204,6 +221,11 @@ pub struct KktSolver {
     pub cg_tol: f64,
     /// CG gives up after `cg_max_iter_factor · size + 100` iterations.
     pub cg_max_iter_factor: usize,
+    /// Method for components larger than `dense_max`.
+    pub large_method: LargeMethod,
+    /// Column shifts `1..=twin_shifts` tried when looking for a component with the same `H`
+    /// (0 disables the reuse). 3 covers the x/y/z systems of a drone's 4-column block.
+    pub twin_shifts: usize,
     parent: Vec<u32>,
     root_comp: Vec<u32>,
     comp_of_col: Vec<u32>,
@@ -226,6 +248,17 @@ pub struct KktSolver {
     cg_q: Vec<f64>,
     cg_diag: Vec<f64>,
     cg_rhs: Vec<f64>,
+    done: Vec<bool>,
+    group: Vec<u32>,
+    sp_adj: Vec<Vec<(u32, f64)>>,
+    sp_diag: Vec<f64>,
+    sp_nb: Vec<(u32, f64)>,
+    sp_heap: std::collections::BinaryHeap<std::cmp::Reverse<(u32, u32)>>,
+    sp_elim: Vec<bool>,
+    sp_order: Vec<u32>,
+    l_start: Vec<u32>,
+    l_idx: Vec<u32>,
+    l_val: Vec<f64>,
 }
 
 impl Default for KktSolver {
@@ -240,6 +273,8 @@ impl KktSolver {
             dense_max: 64,
             cg_tol: 1e-13,
             cg_max_iter_factor: 20,
+            large_method: LargeMethod::Direct,
+            twin_shifts: 3,
             parent: Vec::new(),
             root_comp: Vec::new(),
             comp_of_col: Vec::new(),
@@ -262,13 +297,36 @@ impl KktSolver {
             cg_q: Vec::new(),
             cg_diag: Vec::new(),
             cg_rhs: Vec::new(),
+            done: Vec::new(),
+            group: Vec::new(),
+            sp_adj: Vec::new(),
+            sp_diag: Vec::new(),
+            sp_nb: Vec::new(),
+            sp_heap: std::collections::BinaryHeap::new(),
+            sp_elim: Vec::new(),
+            sp_order: Vec::new(),
+            l_start: Vec::new(),
+            l_idx: Vec::new(),
+            l_val: Vec::new(),
         }
     }
 
-    /// Same solver with another direct/CG threshold, clamped to `1..=64` (tests force the CG path
-    /// with 1).
+    /// Same solver with another bitmask/large threshold, clamped to `1..=64` (tests force the
+    /// large-component path with 1).
     pub fn with_dense_max(mut self, dense_max: usize) -> Self {
         self.dense_max = dense_max.clamp(1, 64);
+        self
+    }
+
+    /// Same solver with another method for components above `dense_max`.
+    pub fn with_large_method(mut self, m: LargeMethod) -> Self {
+        self.large_method = m;
+        self
+    }
+
+    /// Same solver with another twin search width (0: never reuse a factorization).
+    pub fn with_twin_shifts(mut self, s: usize) -> Self {
+        self.twin_shifts = s;
         self
     }
 
@@ -390,7 +448,12 @@ impl KktSolver {
 
         // 3. Per component.
         stats.components = ncomp;
+        self.done.clear();
+        self.done.resize(ncomp, false);
         for comp in 0..ncomp {
+            if self.done[comp] {
+                continue;
+            }
             let c0 = self.col_start[comp] as usize;
             let c1 = self.col_start[comp + 1] as usize;
             let r0 = self.row_start[comp] as usize;
@@ -410,12 +473,69 @@ impl KktSolver {
                     }
                 }
                 xdot[c] = rhs / h;
-            } else if nc <= self.dense_max.min(64) {
-                stats.dense_components += 1;
-                self.solve_small_component(comp, m_diag, f_nc, rows, xdot)?;
-            } else {
+                continue;
+            }
+            let small = nc <= self.dense_max.min(64);
+            if !small && self.large_method == LargeMethod::Cg {
                 stats.cg_components += 1;
                 stats.cg_iterations += self.solve_cg_component(comp, m_diag, f_nc, rows, xdot)?;
+                continue;
+            }
+            // 3c. Components with the same H (e.g. the x, y, z systems of the paper's swarm):
+            // factor once, solve one right-hand side per twin.
+            self.group.clear();
+            self.group.push(comp as u32);
+            let first = self.cols[c0] as usize;
+            for s in 1..=self.twin_shifts {
+                let Some(&t) = self.comp_of_col.get(first + s) else {
+                    break;
+                };
+                if t != NONE
+                    && !self.done[t as usize]
+                    && !self.group.contains(&t)
+                    && self.is_twin(comp, t as usize, s as u32, m_diag, rows)
+                {
+                    self.done[t as usize] = true;
+                    self.group.push(t);
+                }
+            }
+            stats.twin_components += self.group.len() - 1;
+            if small {
+                stats.dense_components += self.group.len();
+                self.factor_small(comp, m_diag, rows)?;
+            } else {
+                stats.sparse_components += self.group.len();
+                let nnz = self.factor_sparse(comp, m_diag, rows)?;
+                stats.sparse_factor_nnz += nnz;
+            }
+            for g in 0..self.group.len() {
+                let t = self.group[g] as usize;
+                let mut rhs = std::mem::take(&mut self.dense_rhs);
+                self.assemble_rhs(t, f_nc, rows, &mut rhs);
+                if small {
+                    ldl_solve_bitmask(
+                        &self.dense,
+                        nc,
+                        &self.order,
+                        &self.lmask,
+                        &self.piv,
+                        &mut rhs,
+                    );
+                } else {
+                    ldl_solve_lists(
+                        &self.sp_order,
+                        &self.l_start,
+                        &self.l_idx,
+                        &self.l_val,
+                        &self.piv,
+                        &mut rhs,
+                    );
+                }
+                let t0 = self.col_start[t] as usize;
+                for (i, &c) in self.cols[t0..t0 + nc].iter().enumerate() {
+                    xdot[c as usize] = rhs[i];
+                }
+                self.dense_rhs = rhs;
             }
         }
 
@@ -426,18 +546,68 @@ impl KktSolver {
         Ok(stats)
     }
 
+    /// Whether component `t` has exactly the matrix `H` of component `b`: its columns are `b`'s
+    /// shifted by `s` (`cols_t[i] = cols_b[i] + s`, same masses), and its rows, in order, are
+    /// `b`'s rows with every column shifted by `s`, the same α and the same values up to one
+    /// sign per row (`b̂` may differ).
+    /// Then the assembled `H` are equal entry for entry (same local numbering, same summation
+    /// order) and one factorization serves both. O(nnz); any mismatch answers `false`.
+    fn is_twin(&self, b: usize, t: usize, s: u32, m_diag: &[f64], rows: &[Row]) -> bool {
+        let (b0, b1) = (self.col_start[b] as usize, self.col_start[b + 1] as usize);
+        let (t0, t1) = (self.col_start[t] as usize, self.col_start[t + 1] as usize);
+        let (rb0, rb1) = (self.row_start[b] as usize, self.row_start[b + 1] as usize);
+        let (rt0, rt1) = (self.row_start[t] as usize, self.row_start[t + 1] as usize);
+        if b1 - b0 != t1 - t0 || rb1 - rb0 != rt1 - rt0 {
+            return false;
+        }
+        let cols_ok = self.cols[b0..b1]
+            .iter()
+            .zip(&self.cols[t0..t1])
+            .all(|(&cb, &ct)| cb + s == ct && m_diag[cb as usize] == m_diag[ct as usize]);
+        if !cols_ok {
+            return false;
+        }
+        self.rows_sorted[rb0..rb1]
+            .iter()
+            .zip(&self.rows_sorted[rt0..rt1])
+            .all(|(&kb, &kt)| {
+                let (rb, rt) = (&rows[kb as usize], &rows[kt as usize]);
+                let len = rb.len as usize;
+                // A row may also be negated (σ = −1: the collision branch differs per axis):
+                // its contribution a aᵀ/α to H is the same, bit for bit (negation is exact).
+                let neg = len > 0 && rt.val[0] == -rb.val[0] && rb.val[0] != 0.0;
+                rb.len == rt.len
+                    && rb.alpha == rt.alpha
+                    && (0..len).all(|e| {
+                        let v = if neg { -rb.val[e] } else { rb.val[e] };
+                        rb.col[e] + s == rt.col[e] && v == rt.val[e]
+                    })
+            })
+    }
+
+    /// Right-hand side `f + Aᵀ D⁻¹ b̂` of one component in its local numbering.
+    fn assemble_rhs(&self, comp: usize, f_nc: &[f64], rows: &[Row], rhs: &mut Vec<f64>) {
+        let c0 = self.col_start[comp] as usize;
+        let c1 = self.col_start[comp + 1] as usize;
+        rhs.clear();
+        rhs.extend(self.cols[c0..c1].iter().map(|&c| f_nc[c as usize]));
+        let r0 = self.row_start[comp] as usize;
+        let r1 = self.row_start[comp + 1] as usize;
+        for &k in &self.rows_sorted[r0..r1] {
+            let r = &rows[k as usize];
+            let wb = r.b_hat / r.alpha;
+            for p in 0..r.len as usize {
+                rhs[self.local[r.col[p] as usize] as usize] += r.val[p] * wb;
+            }
+        }
+    }
+
     /// Sparse LDLᵀ of one small component's `H = M + Aᵀ D⁻¹ A` (at most 64 columns): the
     /// pattern is held as one `u64` bitmask per column, the pivot order is minimum degree (chosen
     /// on the fly, fill included), values sit in a dense `nc × nc` buffer of which only the
     /// pattern is touched. On the tree-like graphs of a swarm the cost is Σ deg², not nc³.
-    fn solve_small_component(
-        &mut self,
-        comp: usize,
-        m_diag: &[f64],
-        f_nc: &[f64],
-        rows: &[Row],
-        xdot: &mut [f64],
-    ) -> Result<(), KktError> {
+    /// Leaves the factor in `dense`, `order`, `lmask`, `piv` for [`ldl_solve_bitmask`].
+    fn factor_small(&mut self, comp: usize, m_diag: &[f64], rows: &[Row]) -> Result<(), KktError> {
         let c0 = self.col_start[comp] as usize;
         let c1 = self.col_start[comp + 1] as usize;
         let nc = c1 - c0;
@@ -445,15 +615,11 @@ impl KktSolver {
         let h = &mut self.dense;
         h.clear();
         h.resize(nc * nc, 0.0);
-        let rhs = &mut self.dense_rhs;
-        rhs.clear();
-        rhs.resize(nc, 0.0);
         let adj = &mut self.adj;
         adj.clear();
         adj.resize(nc, 0);
         for (i, &c) in self.cols[c0..c1].iter().enumerate() {
             h[i * nc + i] = m_diag[c as usize];
-            rhs[i] = f_nc[c as usize];
         }
         let r0 = self.row_start[comp] as usize;
         let r1 = self.row_start[comp + 1] as usize;
@@ -466,7 +632,6 @@ impl KktSolver {
                 let li = self.local[r.col[p] as usize] as usize;
                 mask |= 1u64 << li;
                 let wp = r.val[p] * inv;
-                rhs[li] += wp * r.b_hat;
                 for q in 0..len {
                     let lj = self.local[r.col[q] as usize] as usize;
                     h[li * nc + lj] += wp * r.val[q];
@@ -538,33 +703,116 @@ impl KktSolver {
             lmask.push(nb);
             piv.push(d);
         }
-        // L y = rhs; y /= D; Lᵀ x = y (in elimination order).
-        for s in 0..nc {
-            let k = order[s] as usize;
-            let yk = rhs[k];
-            let mut it = lmask[s];
-            while it != 0 {
-                let i = it.trailing_zeros() as usize;
-                it &= it - 1;
-                rhs[i] -= h[i * nc + k] * yk;
-            }
-            rhs[k] = yk / piv[s];
-        }
-        for s in (0..nc).rev() {
-            let k = order[s] as usize;
-            let mut xk = rhs[k];
-            let mut it = lmask[s];
-            while it != 0 {
-                let i = it.trailing_zeros() as usize;
-                it &= it - 1;
-                xk -= h[i * nc + k] * rhs[i];
-            }
-            rhs[k] = xk;
-        }
-        for (i, &c) in self.cols[c0..c1].iter().enumerate() {
-            xdot[c as usize] = rhs[i];
-        }
         Ok(())
+    }
+
+    /// Sparse LDLᵀ of a large component in minimum-degree order (eq. 12 with λ eliminated): `H`
+    /// is held as one adjacency list of `(neighbour, value)` per local column plus its diagonal;
+    /// the pivot is the remaining column of least current degree (a lazy binary heap), its
+    /// Schur complement update adds the fill to the lists. On the sparse, near-tree graphs of a
+    /// swarm the fill is small, so the cost is Σ deg³ over the pivots, far below CG's. Cholesky
+    /// needs no pivoting for stability on an SPD matrix, whatever the order. Leaves the factor
+    /// in `sp_order`, `l_start`/`l_idx`/`l_val` (L by elimination step) and `piv` for
+    /// [`ldl_solve_lists`]; returns the number of off-diagonal entries of `L`.
+    fn factor_sparse(
+        &mut self,
+        comp: usize,
+        m_diag: &[f64],
+        rows: &[Row],
+    ) -> Result<usize, KktError> {
+        let c0 = self.col_start[comp] as usize;
+        let c1 = self.col_start[comp + 1] as usize;
+        let nc = c1 - c0;
+        if self.sp_adj.len() < nc {
+            self.sp_adj.resize_with(nc, Vec::new);
+        }
+        let adj = &mut self.sp_adj[..nc];
+        adj.iter_mut().for_each(Vec::clear);
+        let diag = &mut self.sp_diag;
+        diag.clear();
+        diag.extend(self.cols[c0..c1].iter().map(|&c| m_diag[c as usize]));
+        let r0 = self.row_start[comp] as usize;
+        let r1 = self.row_start[comp + 1] as usize;
+        for &k in &self.rows_sorted[r0..r1] {
+            let r = &rows[k as usize];
+            let len = r.len as usize;
+            let inv = 1.0 / r.alpha;
+            for p in 0..len {
+                let li = self.local[r.col[p] as usize];
+                let wp = r.val[p] * inv;
+                diag[li as usize] += wp * r.val[p];
+                for q in 0..len {
+                    let lj = self.local[r.col[q] as usize];
+                    if lj != li {
+                        add_entry(&mut adj[li as usize], lj, wp * r.val[q]);
+                    }
+                }
+            }
+        }
+        let heap = &mut self.sp_heap;
+        heap.clear();
+        for (i, a) in adj.iter().enumerate() {
+            heap.push(std::cmp::Reverse((a.len() as u32, i as u32)));
+        }
+        let elim = &mut self.sp_elim;
+        elim.clear();
+        elim.resize(nc, false);
+        let (order, l_start, l_idx, l_val, piv) = (
+            &mut self.sp_order,
+            &mut self.l_start,
+            &mut self.l_idx,
+            &mut self.l_val,
+            &mut self.piv,
+        );
+        order.clear();
+        l_start.clear();
+        l_start.push(0);
+        l_idx.clear();
+        l_val.clear();
+        piv.clear();
+        let nb = &mut self.sp_nb;
+        while let Some(std::cmp::Reverse((deg, k))) = heap.pop() {
+            let ku = k as usize;
+            if elim[ku] || deg as usize != adj[ku].len() {
+                continue; // stale heap entry
+            }
+            elim[ku] = true;
+            let d = diag[ku];
+            if d.is_nan() || d <= 0.0 {
+                return Err(KktError::NotPositiveDefinite {
+                    component: comp,
+                    pivot: d,
+                });
+            }
+            let inv_d = 1.0 / d;
+            nb.clear();
+            nb.append(&mut adj[ku]);
+            for &(i, _) in nb.iter() {
+                let ai = &mut adj[i as usize];
+                if let Some(p) = ai.iter().position(|&(j, _)| j == k) {
+                    ai.swap_remove(p);
+                }
+            }
+            // Schur complement H_ij −= H_ik H_jk / d on the remaining neighbours.
+            for (a, &(i, hik)) in nb.iter().enumerate() {
+                let lik = hik * inv_d;
+                diag[i as usize] -= lik * hik;
+                for &(j, hjk) in &nb[a + 1..] {
+                    let v = -lik * hjk;
+                    add_entry(&mut adj[i as usize], j, v);
+                    add_entry(&mut adj[j as usize], i, v);
+                }
+                l_idx.push(i);
+                l_val.push(lik);
+            }
+            for &(i, _) in nb.iter() {
+                heap.push(std::cmp::Reverse((adj[i as usize].len() as u32, i)));
+            }
+            order.push(k);
+            l_start.push(l_idx.len() as u32);
+            piv.push(d);
+        }
+        Ok(l_idx.len())
     }
 
     /// Jacobi-preconditioned CG on one component, matrix-free; returns the iteration count.
@@ -712,6 +960,79 @@ impl KktSolver {
                 residual: (true_rr.min(rr) / bnorm2).sqrt(),
             })
         }
+    }
+}
+
+/// `list[j] += v`, appending `(j, v)` when `j` is new (the lists are short: node degrees).
+#[inline]
+fn add_entry(list: &mut Vec<(u32, f64)>, j: u32, v: f64) {
+    if let Some(e) = list.iter_mut().find(|e| e.0 == j) {
+        e.1 += v;
+    } else {
+        list.push((j, v));
+    }
+}
+
+/// `H x = rhs` in place from the bitmask LDLᵀ of [`KktSolver::factor_small`]:
+/// `L y = rhs; y /= D; Lᵀ x = y` in elimination order (L's column k is `h[i][k]`, i in `lmask`).
+fn ldl_solve_bitmask(
+    h: &[f64],
+    nc: usize,
+    order: &[u8],
+    lmask: &[u64],
+    piv: &[f64],
+    rhs: &mut [f64],
+) {
+    for s in 0..nc {
+        let k = order[s] as usize;
+        let yk = rhs[k];
+        let mut it = lmask[s];
+        while it != 0 {
+            let i = it.trailing_zeros() as usize;
+            it &= it - 1;
+            rhs[i] -= h[i * nc + k] * yk;
+        }
+        rhs[k] = yk / piv[s];
+    }
+    for s in (0..nc).rev() {
+        let k = order[s] as usize;
+        let mut xk = rhs[k];
+        let mut it = lmask[s];
+        while it != 0 {
+            let i = it.trailing_zeros() as usize;
+            it &= it - 1;
+            xk -= h[i * nc + k] * rhs[i];
+        }
+        rhs[k] = xk;
+    }
+}
+
+/// `H x = rhs` in place from the list LDLᵀ of [`KktSolver::factor_sparse`].
+fn ldl_solve_lists(
+    order: &[u32],
+    l_start: &[u32],
+    l_idx: &[u32],
+    l_val: &[f64],
+    piv: &[f64],
+    rhs: &mut [f64],
+) {
+    for (s, &k) in order.iter().enumerate() {
+        let k = k as usize;
+        let yk = rhs[k];
+        let (e0, e1) = (l_start[s] as usize, l_start[s + 1] as usize);
+        for (&i, &l) in l_idx[e0..e1].iter().zip(&l_val[e0..e1]) {
+            rhs[i as usize] -= l * yk;
+        }
+        rhs[k] = yk / piv[s];
+    }
+    for (s, &k) in order.iter().enumerate().rev() {
+        let k = k as usize;
+        let (e0, e1) = (l_start[s] as usize, l_start[s + 1] as usize);
+        let mut xk = rhs[k];
+        for (&i, &l) in l_idx[e0..e1].iter().zip(&l_val[e0..e1]) {
+            xk -= l * rhs[i as usize];
+        }
+        rhs[k] = xk;
     }
 }
 
@@ -999,7 +1320,9 @@ mod tests {
     fn fast_equals_dense_on_random_block_systems() {
         let mut rng = ChaCha8Rng::seed_from_u64(7);
         let mut solver = KktSolver::new();
-        let (mut saw_dense, mut saw_cg, mut saw_lone) = (false, false, false);
+        let mut cg = KktSolver::new().with_large_method(LargeMethod::Cg);
+        let (mut saw_dense, mut saw_sparse, mut saw_cg, mut saw_lone) =
+            (false, false, false, false);
         for case in 0..40 {
             let mut sizes: Vec<usize> = (0..rng.gen_range(1..8))
                 .map(|_| match rng.gen_range(0..4) {
@@ -1017,18 +1340,30 @@ mod tests {
             assert_eq!(st.components, sizes.len());
             assert_eq!(st.free_columns, free);
             assert_eq!(st.largest_component, *sizes.iter().max().unwrap());
+            assert_eq!(st.cg_components, 0);
+            let big = sizes.iter().filter(|&&s| s > 64).count();
+            assert_eq!(st.sparse_components, big);
+            let st_cg = assert_equal(&s, &mut cg, &format!("cg case {case} sizes {sizes:?}"));
+            assert_eq!(st_cg.cg_components, big);
             saw_dense |= st.dense_components > 0;
-            saw_cg |= st.cg_components > 0;
+            saw_sparse |= st.sparse_components > 0;
+            saw_cg |= st_cg.cg_components > 0;
             saw_lone |= sizes.contains(&1);
         }
-        assert!(saw_dense && saw_cg && saw_lone);
+        assert!(saw_dense && saw_sparse && saw_cg && saw_lone);
     }
 
     #[test]
     fn tall_rank_deficient_rows_both_paths() {
         let mut rng = ChaCha8Rng::seed_from_u64(11);
-        for dense_max in [48, 1] {
-            let mut solver = KktSolver::new().with_dense_max(dense_max);
+        for (dense_max, method) in [
+            (48, LargeMethod::Direct),
+            (1, LargeMethod::Cg),
+            (1, LargeMethod::Direct),
+        ] {
+            let mut solver = KktSolver::new()
+                .with_dense_max(dense_max)
+                .with_large_method(method);
             for case in 0..10 {
                 // 3-5 columns, ~6 rows per column with duplicates and collinear copies.
                 let sz = rng.gen_range(3..6);
@@ -1040,7 +1375,12 @@ mod tests {
                     s.rows.len()
                 );
                 let st = assert_equal(&s, &mut solver, &format!("dm {dense_max} case {case}"));
-                assert_eq!(st.cg_components > 0, dense_max == 1);
+                let large = dense_max == 1;
+                assert_eq!(st.cg_components > 0, large && method == LargeMethod::Cg);
+                assert_eq!(
+                    st.sparse_components > 0,
+                    large && method == LargeMethod::Direct
+                );
             }
         }
     }
@@ -1048,7 +1388,9 @@ mod tests {
     #[test]
     fn cg_path_equals_dense() {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
-        let mut solver = KktSolver::new().with_dense_max(1);
+        let mut solver = KktSolver::new()
+            .with_dense_max(1)
+            .with_large_method(LargeMethod::Cg);
         for case in 0..15 {
             let sizes = [rng.gen_range(2..30), rng.gen_range(2..120), 1];
             let extra = rng.gen_range(0.0..3.0);
@@ -1056,6 +1398,21 @@ mod tests {
             let st = assert_equal(&s, &mut solver, &format!("case {case}"));
             assert_eq!(st.cg_components, 2);
             assert!(st.cg_iterations > 0);
+        }
+    }
+
+    #[test]
+    fn sparse_direct_path_equals_dense() {
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let mut solver = KktSolver::new().with_dense_max(1);
+        for case in 0..15 {
+            // Up to ~250 columns with rows of up to 6 entries: heavy fill for the lists.
+            let sizes = [rng.gen_range(2..30), rng.gen_range(65..250), 1];
+            let extra = rng.gen_range(0.0..3.0);
+            let s = block_system(&mut rng, &sizes, 2, extra);
+            let st = assert_equal(&s, &mut solver, &format!("case {case}"));
+            assert_eq!((st.sparse_components, st.cg_components), (2, 0));
+            assert!(st.sparse_factor_nnz >= sizes[0] + sizes[1] - 2, "{st:?}");
         }
     }
 
@@ -1094,6 +1451,13 @@ mod tests {
             assert_equal(
                 &s,
                 &mut KktSolver::new().with_dense_max(1),
+                &format!("sparse n {n}"),
+            );
+            assert_equal(
+                &s,
+                &mut KktSolver::new()
+                    .with_dense_max(1)
+                    .with_large_method(LargeMethod::Cg),
                 &format!("cg n {n}"),
             );
             assert_equal(
@@ -1171,23 +1535,146 @@ mod tests {
     fn steady_state_does_not_grow_buffers() {
         let mut rng = ChaCha8Rng::seed_from_u64(17);
         let s = block_system(&mut rng, &[1, 2, 5, 70, 30], 4, 1.0);
-        let mut solver = KktSolver::new();
-        let _ = fast(&mut solver, &s);
-        let caps = |v: &KktSolver| {
-            [
-                v.parent.as_ptr() as usize,
-                v.rows_sorted.as_ptr() as usize,
-                v.cols.as_ptr() as usize,
-                v.dense.as_ptr() as usize,
-                v.cg_p.as_ptr() as usize,
-                v.local.as_ptr() as usize,
-            ]
-        };
-        let before = caps(&solver);
-        for _ in 0..3 {
+        for method in [LargeMethod::Direct, LargeMethod::Cg] {
+            let mut solver = KktSolver::new().with_large_method(method);
             let _ = fast(&mut solver, &s);
+            let caps = |v: &KktSolver| {
+                [
+                    v.parent.as_ptr() as usize,
+                    v.rows_sorted.as_ptr() as usize,
+                    v.cols.as_ptr() as usize,
+                    v.dense.as_ptr() as usize,
+                    v.cg_p.as_ptr() as usize,
+                    v.local.as_ptr() as usize,
+                    v.sp_adj.as_ptr() as usize,
+                    v.l_idx.as_ptr() as usize,
+                    v.l_val.as_ptr() as usize,
+                    v.dense_rhs.as_ptr() as usize,
+                    v.sp_adj
+                        .iter()
+                        .map(|a| a.as_ptr() as usize)
+                        .fold(0, usize::wrapping_add),
+                ]
+            };
+            let before = caps(&solver);
+            for _ in 0..3 {
+                let _ = fast(&mut solver, &s);
+            }
+            assert_eq!(before, caps(&solver), "{method:?}");
         }
-        assert_eq!(before, caps(&solver));
+    }
+
+    /// The paper's swarm on all axes: drone i owns columns 4i..4i+3 (M = m, m, m, I_z), three
+    /// tracking rows, and three pair rows per pair within the cuboid `r` (positions uniform in
+    /// a cube of the given edge). `alpha_axis`/`mass_axis` scale α and m per axis to break the
+    /// symmetry between the x, y and z systems.
+    fn swarm3(
+        rng: &mut ChaCha8Rng,
+        n: usize,
+        edge: f64,
+        alpha_axis: [f64; 3],
+        mass_axis: [f64; 3],
+    ) -> System {
+        let (alpha, r) = (1e-4, 1.0);
+        let p: Vec<[f64; 3]> = (0..n)
+            .map(|_| [0, 1, 2].map(|_| rng.gen_range(0.0..edge)))
+            .collect();
+        let mut m = Vec::new();
+        for _ in 0..n {
+            m.extend_from_slice(&[mass_axis[0], mass_axis[1], mass_axis[2], 0.2]);
+        }
+        let f: Vec<f64> = (0..4 * n).map(|_| rng.gen_range(-5.0..5.0)).collect();
+        let mut rows = Vec::new();
+        for i in 0..n {
+            for a in 0..3 {
+                let c = (4 * i + a) as u32;
+                let b = rng.gen_range(-50.0..50.0);
+                rows.push(Row::single(c, 1.0, b, alpha * alpha_axis[a]));
+            }
+        }
+        for i in 0..n {
+            for j in i + 1..n {
+                let d = [0, 1, 2].map(|a| p[i][a] - p[j][a]);
+                if d.iter().all(|v| v.abs() < r) {
+                    for (a, da) in d.iter().enumerate() {
+                        let sgn = if *da >= 0.0 { 1.0 } else { -1.0 };
+                        rows.push(Row::pair(
+                            (4 * i + a) as u32,
+                            (4 * j + a) as u32,
+                            sgn,
+                            rng.gen_range(-80.0..80.0),
+                            alpha * alpha_axis[a],
+                        ));
+                    }
+                }
+            }
+        }
+        System { m, f, rows }
+    }
+
+    #[test]
+    fn identical_axes_share_one_factorization() {
+        let mut rng = ChaCha8Rng::seed_from_u64(21);
+        for (n, edge, dense_max) in [(80, 5.0, 64), (200, 6.0, 64), (200, 5.0, 1)] {
+            let s = swarm3(&mut rng, n, edge, [1.0; 3], [1.0; 3]);
+            let st = assert_equal(
+                &s,
+                &mut KktSolver::new().with_dense_max(dense_max),
+                &format!("twins n {n}"),
+            );
+            let st0 = assert_equal(
+                &s,
+                &mut KktSolver::new()
+                    .with_dense_max(dense_max)
+                    .with_twin_shifts(0),
+                &format!("no twins n {n}"),
+            );
+            // Every non-lone x component has a y and a z twin.
+            let multi = st.dense_components + st.sparse_components;
+            assert!(multi >= 3 && multi % 3 == 0, "{st:?}");
+            assert_eq!(st.twin_components, 2 * multi / 3, "{st:?}");
+            assert_eq!(st0.twin_components, 0);
+            assert_eq!(multi, st0.dense_components + st0.sparse_components);
+            if dense_max == 1 {
+                assert!(st.sparse_components > 0);
+            }
+        }
+    }
+
+    #[test]
+    fn twins_rejected_when_axes_differ() {
+        let mut rng = ChaCha8Rng::seed_from_u64(23);
+        // α differs on z: only x/y twins. Mass differs on y: only x/z twins. Both: none.
+        for (alpha_axis, mass_axis, twins_per_triple) in [
+            ([1.0, 1.0, 3.0], [1.0; 3], 1),
+            ([1.0; 3], [1.0, 2.0, 1.0], 1),
+            ([1.0, 2.0, 3.0], [1.0; 3], 0),
+            ([1.0; 3], [1.0, 2.0, 3.0], 0),
+        ] {
+            for dense_max in [64, 1] {
+                let s = swarm3(&mut rng, 120, 5.0, alpha_axis, mass_axis);
+                let st = assert_equal(
+                    &s,
+                    &mut KktSolver::new().with_dense_max(dense_max),
+                    &format!("{alpha_axis:?} {mass_axis:?} dm {dense_max}"),
+                );
+                let multi = st.dense_components + st.sparse_components;
+                assert!(multi >= 3);
+                assert_eq!(st.twin_components, twins_per_triple * multi / 3, "{st:?}");
+            }
+        }
+        // One pair row with another value on y only: that triple loses its y twin, and the
+        // solution still equals the dense one.
+        let mut s = swarm3(&mut rng, 120, 5.0, [1.0; 3], [1.0; 3]);
+        let st_ref = fast(&mut KktSolver::new(), &s).2;
+        let k = s
+            .rows
+            .iter()
+            .position(|r| r.len == 2 && r.col[0] % 4 == 1)
+            .unwrap();
+        s.rows[k].val[1] *= 1.5;
+        let st = assert_equal(&s, &mut KktSolver::new(), "one changed y value");
+        assert_eq!(st.twin_components + 1, st_ref.twin_components, "{st:?}");
     }
 
     #[test]

@@ -32,5 +32,5 @@ pub mod kkt;
 pub mod tuning;
 
 pub use baumgarte::Baumgarte;
-pub use kkt::{KktError, KktSolution, KktSolver, Row, SolveStats};
+pub use kkt::{KktError, KktSolution, KktSolver, LargeMethod, Row, SolveStats};
 pub use tuning::{peak, tune, TuningBounds, TuningError, TuningResult};
