@@ -3,11 +3,16 @@
 //! three tracking rows per drone and, for every pair of drones whose positions lie within the
 //! cuboid |Δp| < r in all three components, three pair rows (one per axis). Positions are uniform
 //! in a cube sized so that a drone has on average ~2.5 cuboid neighbours (a crowded swarm).
+//!
+//! Environment knobs for comparisons: `KKT_DENSE_MAX` (bitmask/large threshold),
+//! `KKT_TWIN_SHIFTS=0` (no factorization reuse between identical axes), `KKT_CG` (CG instead of
+//! the sparse direct LDLᵀ for large components), `KKT_N=80,1000` (sizes), `KKT_ITERS=k` (no criterion: k solves per N,
+//! for `valgrind --tool=callgrind --toggle-collect='*KktSolver::solve'`).
 
 use criterion::{black_box, criterion_group, criterion_main, BenchmarkId, Criterion};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use swarmctl::ggplc::kkt::{KktSolver, Row};
+use swarmctl::ggplc::kkt::{KktSolver, LargeMethod, Row};
 
 struct Snapshot {
     m: Vec<f64>,
@@ -84,11 +89,21 @@ fn snapshot(n: usize, seed: u64) -> Snapshot {
 
 fn bench_kkt(c: &mut Criterion) {
     let mut group = c.benchmark_group("kkt_solve");
-    for n in [80usize, 1000, 10000] {
+    let sizes: Vec<usize> = match std::env::var("KKT_N") {
+        Ok(v) => v.split(',').filter_map(|x| x.trim().parse().ok()).collect(),
+        Err(_) => vec![80, 1000, 10000],
+    };
+    for n in sizes {
         let s = snapshot(n, 42 + n as u64);
         let mut solver = KktSolver::new();
         if let Ok(v) = std::env::var("KKT_DENSE_MAX") {
             solver.dense_max = v.parse().expect("KKT_DENSE_MAX");
+        }
+        if let Ok(v) = std::env::var("KKT_TWIN_SHIFTS") {
+            solver.twin_shifts = v.parse().expect("KKT_TWIN_SHIFTS");
+        }
+        if std::env::var("KKT_CG").is_ok() {
+            solver.large_method = LargeMethod::Cg;
         }
         let mut x = vec![0.0; s.m.len()];
         let mut l = vec![0.0; s.rows.len()];
@@ -101,6 +116,17 @@ fn bench_kkt(c: &mut Criterion) {
             s.rows.len(),
             s.rows.len() - 3 * n
         );
+        if let Some(iters) = std::env::var("KKT_ITERS")
+            .ok()
+            .and_then(|v| v.parse::<usize>().ok())
+        {
+            // Fixed-count mode for instruction counting (`valgrind --tool=callgrind`).
+            for _ in 0..iters {
+                let st = solver.solve(&s.m, &s.f, &s.rows, &mut x, &mut l);
+                black_box(st.expect("solve"));
+            }
+            continue;
+        }
         group.bench_with_input(BenchmarkId::from_parameter(n), &n, |b, _| {
             b.iter(|| {
                 let st = solver

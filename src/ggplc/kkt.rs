@@ -23,8 +23,9 @@
 //! rows. The solver
 //!
 //! 1. unites the columns of every row (union–find, O(nnz)),
-//! 2. numbers the components in order of first appearance and counting-sorts columns and rows
-//!    into them (no hashing, no sorting by comparison),
+//! 2. compresses every path in one forward pass (a root is the smallest column of its
+//!    component), numbers the components by their smallest column and counting-sorts columns and
+//!    rows into them (no hashing, no sorting by comparison),
 //! 3. solves each component by the cheapest exact means: a column touched by no row gets
 //!    `ẋ = f/m`; a lone column the scalar closed form; up to [`KktSolver::dense_max`] (≤ 64)
 //!    columns a direct sparse LDLᵀ whose pattern is one `u64` bitmask per column, pivoting in
@@ -227,7 +228,6 @@ pub struct KktSolver {
     /// (0 disables the reuse). 3 covers the x/y/z systems of a drone's 4-column block.
     pub twin_shifts: usize,
     parent: Vec<u32>,
-    root_comp: Vec<u32>,
     comp_of_col: Vec<u32>,
     local: Vec<u32>,
     col_start: Vec<u32>,
@@ -276,7 +276,6 @@ impl KktSolver {
             large_method: LargeMethod::Direct,
             twin_shifts: 3,
             parent: Vec::new(),
-            root_comp: Vec::new(),
             comp_of_col: Vec::new(),
             local: Vec::new(),
             col_start: Vec::new(),
@@ -351,22 +350,32 @@ impl KktSolver {
         lambda: &mut [f64],
     ) -> Result<SolveStats, KktError> {
         let n = m_diag.len();
-        validate(m_diag, f_nc, rows, xdot, lambda)?;
+        if !quick_valid(m_diag, f_nc, rows, xdot, lambda) {
+            // The quick branch-free check failed: find the first offender for the error value.
+            validate(m_diag, f_nc, rows, xdot, lambda)?;
+        }
         let mut stats = SolveStats::default();
 
-        // 1. Union–find over the columns of every row.
+        // 1. Union–find over the columns of every row; `comp_of_col` marks touched columns.
         self.parent.clear();
         self.parent.extend(0..n as u32);
+        self.comp_of_col.clear();
+        self.comp_of_col.resize(n, NONE);
         for r in rows {
             let len = r.len as usize;
+            if len == 0 {
+                continue; // 0 · ẋ = b̂: touches nothing, λ = −b̂/α
+            }
+            self.comp_of_col[r.col[0] as usize] = 0;
             if len < 2 {
                 continue;
             }
             let mut a = Self::find(&mut self.parent, r.col[0]);
             for k in 1..len {
+                self.comp_of_col[r.col[k] as usize] = 0;
                 let b = Self::find(&mut self.parent, r.col[k]);
                 if a != b {
-                    // Link the larger index under the smaller one (deterministic).
+                    // Link the larger index under the smaller one: parent[x] ≤ x always.
                     let (lo, hi) = if a < b { (a, b) } else { (b, a) };
                     self.parent[hi as usize] = lo;
                     a = lo;
@@ -374,44 +383,43 @@ impl KktSolver {
             }
         }
 
-        // 2. Number components in order of first appearance in the rows; count rows.
-        self.root_comp.clear();
-        self.root_comp.resize(n, NONE);
-        self.row_start.clear();
-        self.row_start.push(0);
+        // 2. Columns in increasing order: since parent[c] ≤ c, one forward pass compresses every
+        // path fully (parent[c]'s root is already final) and the root — the smallest column of
+        // its component — is met first, so components are numbered by their smallest column.
+        self.col_start.clear();
+        self.col_start.push(0);
         let mut ncomp = 0usize;
+        for c in 0..n {
+            let root = self.parent[self.parent[c] as usize];
+            self.parent[c] = root;
+            if self.comp_of_col[c] == NONE {
+                // 3a. Free column (eq. 12 with no row): ẋ = f / m.
+                xdot[c] = f_nc[c] / m_diag[c];
+                stats.free_columns += 1;
+                continue;
+            }
+            let comp = if root as usize == c {
+                self.col_start.push(0);
+                ncomp += 1;
+                ncomp - 1
+            } else {
+                self.comp_of_col[root as usize] as usize
+            };
+            self.comp_of_col[c] = comp as u32;
+            self.col_start[comp + 1] += 1;
+        }
+        // Rows: component of each, counts.
+        self.row_start.clear();
+        self.row_start.resize(ncomp + 1, 0);
         self.row_comp.clear();
         self.row_comp.resize(rows.len(), NONE);
         for (k, r) in rows.iter().enumerate() {
             if r.len == 0 {
-                continue; // 0 · ẋ = b̂: touches nothing, λ = −b̂/α
+                continue;
             }
-            let root = Self::find(&mut self.parent, r.col[0]) as usize;
-            if self.root_comp[root] == NONE {
-                self.root_comp[root] = ncomp as u32;
-                ncomp += 1;
-                self.row_start.push(0);
-            }
-            let c = self.root_comp[root];
-            self.row_comp[k] = c;
-            self.row_start[c as usize + 1] += 1;
-        }
-        // Columns: component of each, counts.
-        self.comp_of_col.clear();
-        self.comp_of_col.resize(n, NONE);
-        self.col_start.clear();
-        self.col_start.resize(ncomp + 1, 0);
-        for c in 0..n {
-            let root = Self::find(&mut self.parent, c as u32) as usize;
-            let comp = self.root_comp[root];
-            self.comp_of_col[c] = comp;
-            if comp == NONE {
-                // 3a. Free column (eq. 12 with no row): ẋ = f / m.
-                xdot[c] = f_nc[c] / m_diag[c];
-                stats.free_columns += 1;
-            } else {
-                self.col_start[comp as usize + 1] += 1;
-            }
+            let comp = self.comp_of_col[r.col[0] as usize];
+            self.row_comp[k] = comp;
+            self.row_start[comp as usize + 1] += 1;
         }
         for k in 0..ncomp {
             self.col_start[k + 1] += self.col_start[k];
@@ -1034,6 +1042,29 @@ fn ldl_solve_lists(
         }
         rhs[k] = xk;
     }
+}
+
+/// Branch-free acceptance test with exactly the accept set of [`validate`] (which runs only when
+/// this one fails, to name the offender).
+fn quick_valid(m_diag: &[f64], f_nc: &[f64], rows: &[Row], xdot: &[f64], lambda: &[f64]) -> bool {
+    let n = m_diag.len();
+    if f_nc.len() != n || xdot.len() != n || lambda.len() != rows.len() || n >= NONE as usize {
+        return false;
+    }
+    let ok_m = m_diag
+        .iter()
+        .fold(true, |ok, &m| ok & m.is_finite() & (m > 0.0));
+    let ok_f = f_nc.iter().fold(true, |ok, &f| ok & f.is_finite());
+    let ok_r = rows.iter().fold(true, |ok, r| {
+        let len = r.len as usize;
+        let mut o = ok & (len <= MAX_ROW_NNZ) & r.alpha.is_finite() & (r.alpha > 0.0);
+        o &= r.b_hat.is_finite();
+        for e in 0..len.min(MAX_ROW_NNZ) {
+            o &= ((r.col[e] as usize) < n) & r.val[e].is_finite();
+        }
+        o
+    });
+    ok_m & ok_f & ok_r
 }
 
 fn validate(
