@@ -1617,10 +1617,10 @@ mod tests {
         let f: Vec<f64> = (0..4 * n).map(|_| rng.gen_range(-5.0..5.0)).collect();
         let mut rows = Vec::new();
         for i in 0..n {
-            for a in 0..3 {
+            for (a, s) in alpha_axis.iter().enumerate() {
                 let c = (4 * i + a) as u32;
                 let b = rng.gen_range(-50.0..50.0);
-                rows.push(Row::single(c, 1.0, b, alpha * alpha_axis[a]));
+                rows.push(Row::single(c, 1.0, b, alpha * s));
             }
         }
         for i in 0..n {
@@ -1662,7 +1662,7 @@ mod tests {
             );
             // Every non-lone x component has a y and a z twin.
             let multi = st.dense_components + st.sparse_components;
-            assert!(multi >= 3 && multi % 3 == 0, "{st:?}");
+            assert!(multi >= 3 && 3 * (multi / 3) == multi, "{st:?}");
             assert_eq!(st.twin_components, 2 * multi / 3, "{st:?}");
             assert_eq!(st0.twin_components, 0);
             assert_eq!(multi, st0.dense_components + st0.sparse_components);
