@@ -30,10 +30,19 @@
 //!    `ẋ = f/m`; a lone column the scalar closed form; up to [`KktSolver::dense_max`] (≤ 64)
 //!    columns a direct sparse LDLᵀ whose pattern is one `u64` bitmask per column, pivoting in
 //!    minimum-degree order (cost Σ deg² on the tree-like graphs of a swarm, not n³); larger
-//!    components Jacobi-preconditioned conjugate gradients, matrix-free
-//!    (`H p = M p + Aᵀ (D⁻¹ (A p))` over the component's rows), to a relative residual of
-//!    [`KktSolver::cg_tol`] with a true-residual check and restarts,
-//! 4. recovers `λ_k = (a_k · ẋ − b̂_k) / α_k` row by row.
+//!    components a sparse LDLᵀ on adjacency lists, again in minimum-degree order (a lazy heap),
+//!    fill added as it appears — exact, no iteration ([`LargeMethod::Direct`], the default;
+//!    [`LargeMethod::Cg`] keeps the Jacobi-preconditioned, matrix-free CG
+//!    `H p = M p + Aᵀ (D⁻¹ (A p))` to a relative residual of [`KktSolver::cg_tol`]),
+//! 4. before factoring a component, looks for **twins**: components whose columns are its own
+//!    shifted by `s ∈ 1..=`[`KktSolver::twin_shifts`] with equal masses, and whose rows are its
+//!    rows shifted by `s` with equal α and values equal up to one sign per row. Their `H` is
+//!    then bit-for-bit the same (a row's contribution `a aᵀ/α` ignores its sign), so one
+//!    factorization serves all of them and only the right-hand sides `f + Aᵀ D⁻¹ b̂` differ.
+//!    In the paper's swarm (same pairs on x, y, z, coefficients ±1, one α, M = m on each
+//!    axis) every x component has a y and a z twin; anything else (per-axis α or masses,
+//!    safe-mode rows spanning axes) fails the O(nnz) check and is factored on its own,
+//! 5. recovers `λ_k = (a_k · ẋ − b̂_k) / α_k` row by row.
 //!
 //! All buffers live in the solver and only grow, so a steady-state call does not allocate. Every
 //! input is validated (finite, `m > 0`, `α > 0`, columns in range) and failures are values
@@ -489,7 +498,7 @@ impl KktSolver {
                 stats.cg_iterations += self.solve_cg_component(comp, m_diag, f_nc, rows, xdot)?;
                 continue;
             }
-            // 3c. Components with the same H (e.g. the x, y, z systems of the paper's swarm):
+            // 4. Components with the same H (e.g. the x, y, z systems of the paper's swarm):
             // factor once, solve one right-hand side per twin.
             self.group.clear();
             self.group.push(comp as u32);
@@ -547,7 +556,7 @@ impl KktSolver {
             }
         }
 
-        // 4. λ = D⁻¹ (A ẋ − b̂)  (second block row of eq. 12).
+        // 5. λ = D⁻¹ (A ẋ − b̂)  (second block row of eq. 12).
         for (k, r) in rows.iter().enumerate() {
             lambda[k] = (r.dot(xdot) - r.b_hat) / r.alpha;
         }
