@@ -22,8 +22,14 @@ fn root() -> PathBuf {
 }
 
 fn sitl_bin() -> PathBuf {
-    let p = std::env::var_os("SWARM_SITL_BIN").map(PathBuf::from).unwrap_or_else(|| root().join("target/release/swarm-sitl"));
-    assert!(p.exists(), "{} not found: build it first with `cargo build --release --workspace`", p.display());
+    let p = std::env::var_os("SWARM_SITL_BIN")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| root().join("target/release/swarm-sitl"));
+    assert!(
+        p.exists(),
+        "{} not found: build it first with `cargo build --release --workspace`",
+        p.display()
+    );
     p
 }
 
@@ -43,7 +49,10 @@ fn config_with(base: &str, dir: &Path, edit: impl Fn(String) -> String) -> Confi
 }
 
 fn rt() -> tokio::runtime::Runtime {
-    tokio::runtime::Builder::new_multi_thread().enable_all().build().unwrap()
+    tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .unwrap()
 }
 
 /// `armed` in the last truth row of every vehicle.
@@ -97,15 +106,27 @@ fn swap8_paper_mode_over_udp_matches_the_ideal_simulator() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let out = scratch("swap8-paper");
     let cfg = config_with("swap8-sitl.toml", &out, paper_mode);
-    let r = rt().block_on(demo(cfg, &out, &sitl_bin(), &[], std::future::pending())).expect("demo runs");
+    let r = rt()
+        .block_on(demo(cfg, &out, &sitl_bin(), &[], std::future::pending()))
+        .expect("demo runs");
     let s = &r.summary;
     println!("{}", swarmctl::service::demo::human(s));
-    assert!(s.success, "every vehicle flew, landed and disarmed: {:?}", s.outcomes);
+    assert!(
+        s.success,
+        "every vehicle flew, landed and disarmed: {:?}",
+        s.outcomes
+    );
     let truth = s.truth.min_pair_distance_m.unwrap();
     let sim = s.sim_min_pair_distance_m.unwrap();
-    assert!(truth >= sim - 0.2, "ground-truth closest approach {truth:.3} m vs in-process {sim:.3} m");
+    assert!(
+        truth >= sim - 0.2,
+        "ground-truth closest approach {truth:.3} m vs in-process {sim:.3} m"
+    );
     for (id, e) in &s.truth_goal_error_m {
-        assert!(*e < 0.10, "vehicle {id} came within {e:.3} m of its goal only");
+        assert!(
+            *e < 0.10,
+            "vehicle {id} came within {e:.3} m of its goal only"
+        );
     }
 }
 
@@ -114,16 +135,31 @@ fn swap8_over_udp_takes_off_swaps_and_lands() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let out = scratch("swap8");
     let cfg = config::load(root().join("configs/swap8-sitl.toml")).unwrap();
-    let r = rt().block_on(demo(cfg, &out, &sitl_bin(), &[], std::future::pending())).expect("demo runs");
+    let r = rt()
+        .block_on(demo(cfg, &out, &sitl_bin(), &[], std::future::pending()))
+        .expect("demo runs");
     let s = &r.summary;
     println!("{}", swarmctl::service::demo::human(s));
-    assert!(s.success, "every vehicle flew, landed and disarmed: {:?}", s.outcomes);
+    assert!(
+        s.success,
+        "every vehicle flew, landed and disarmed: {:?}",
+        s.outcomes
+    );
     let truth = s.truth.min_pair_distance_m.unwrap();
-    assert!(truth >= SAFE_MIN_SEPARATION_M, "ground-truth closest approach {truth:.3} m");
+    assert!(
+        truth >= SAFE_MIN_SEPARATION_M,
+        "ground-truth closest approach {truth:.3} m"
+    );
     for (id, e) in &s.truth_goal_error_m {
-        assert!(*e < 0.10, "vehicle {id} came within {e:.3} m of its goal only");
+        assert!(
+            *e < 0.10,
+            "vehicle {id} came within {e:.3} m of its goal only"
+        );
     }
-    assert!(armed_at_end(&out.join("truth.csv")).values().all(|a| !a), "all disarmed at the end");
+    assert!(
+        armed_at_end(&out.join("truth.csv")).values().all(|a| !a),
+        "all disarmed at the end"
+    );
     // The .tlog replays: every record parses.
     let recs = swarmctl::link::tlog::read_file(out.join("flight.tlog")).expect("tlog parses");
     assert!(recs.len() > 10_000, "{} packets recorded", recs.len());
@@ -134,7 +170,9 @@ fn spiral10_over_udp_flies_the_spiral_and_lands() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let out = scratch("spiral10");
     let cfg = config::load(root().join("configs/spiral10-sitl.toml")).unwrap();
-    let r = rt().block_on(demo(cfg, &out, &sitl_bin(), &[], std::future::pending())).expect("demo runs");
+    let r = rt()
+        .block_on(demo(cfg, &out, &sitl_bin(), &[], std::future::pending()))
+        .expect("demo runs");
     println!("{}", swarmctl::service::demo::human(&r.summary));
     assert!(r.summary.success, "{:?}", r.summary.outcomes);
     // The swarm went up the spiral: every vehicle reached well above its start height (6 m + 8 m
@@ -144,7 +182,11 @@ fn spiral10_over_udp_flies_the_spiral_and_lands() {
     }
     // No divergence: the time series stays finite and the swarm's centroid tracked the leader.
     let s = r.run.recorder.summary(&r.run.leader_of);
-    assert!(s.max_tilt_deg.is_finite() && s.max_tilt_deg < 90.0, "tilt {}", s.max_tilt_deg);
+    assert!(
+        s.max_tilt_deg.is_finite() && s.max_tilt_deg < 90.0,
+        "tilt {}",
+        s.max_tilt_deg
+    );
 }
 
 #[test]
@@ -157,15 +199,23 @@ fn robust_to_latency_slow_telemetry_mass_error_and_wind() {
             "[sitl]\ntelemetry_hz = 50.0\nlatency_s = 0.03\nmass_scale = 1.2\nwind = [2.0, 0.0, 0.0]",
         )
     });
-    let r = rt().block_on(demo(cfg, &out, &sitl_bin(), &[], std::future::pending())).expect("demo runs");
+    let r = rt()
+        .block_on(demo(cfg, &out, &sitl_bin(), &[], std::future::pending()))
+        .expect("demo runs");
     let s = &r.summary;
     println!("{}", swarmctl::service::demo::human(s));
     assert!(s.success, "{:?}", s.outcomes);
     for (id, e) in &s.truth_goal_error_m {
-        assert!(*e < 0.10, "vehicle {id}: {e:.3} m from its goal (the disturbance observer at work)");
+        assert!(
+            *e < 0.10,
+            "vehicle {id}: {e:.3} m from its goal (the disturbance observer at work)"
+        );
     }
     let truth = s.truth.min_pair_distance_m.unwrap();
-    assert!(truth >= SAFE_MIN_SEPARATION_M, "separation kept: {truth:.2} m");
+    assert!(
+        truth >= SAFE_MIN_SEPARATION_M,
+        "separation kept: {truth:.2} m"
+    );
 }
 
 /// A UDP relay between swarmctl and one SITL vehicle that can be cut.
@@ -215,11 +265,21 @@ fn a_cut_link_mid_flight_is_flown_around_and_its_vehicle_fails_safe() {
     let truth_csv = out.join("truth.csv");
     let rt = rt();
     let (report, cut_vehicle) = rt.block_on(async {
-        let sitl = SitlProcess::start(&sitl_bin(), &cfg.file, Some(&truth_csv), &[], &out.join("sitl.log")).await.unwrap();
+        let sitl = SitlProcess::start(
+            &sitl_bin(),
+            &cfg.file,
+            Some(&truth_csv),
+            &[],
+            &out.join("sitl.log"),
+        )
+        .await
+        .unwrap();
         sitl.wire(&mut cfg).unwrap();
         // Vehicle 3 talks through a relay that is cut 12 s into the run (mid-swap).
         let victim = 2usize;
-        let Some(Endpoint::UdpOut(real)) = cfg.vehicles[victim].endpoint else { unreachable!() };
+        let Some(Endpoint::UdpOut(real)) = cfg.vehicles[victim].endpoint else {
+            unreachable!()
+        };
         let relay = relay(real).await;
         cfg.vehicles[victim].endpoint = Some(Endpoint::UdpOut(relay.addr));
         let cut = relay.cut.clone();
@@ -227,41 +287,78 @@ fn a_cut_link_mid_flight_is_flown_around_and_its_vehicle_fails_safe() {
             tokio::time::sleep(Duration::from_secs(12)).await;
             cut.store(true, Ordering::Relaxed);
         });
-        let report = run(&cfg, RunOptions::default(), std::future::pending()).await.expect("the others fly on");
+        let report = run(&cfg, RunOptions::default(), std::future::pending())
+            .await
+            .expect("the others fly on");
         // Give the cut vehicle's failsafe time to finish: 1 s loss timeout + 5 s hold + descent.
         tokio::time::sleep(Duration::from_secs(8)).await;
         sitl.stop().await;
         (report, cfg.vehicles[victim].sysid)
     });
     for o in &report.outcomes {
-        println!("{} sysid {}: lost {} landed {} disarmed {} {:?}", o.name, o.sysid, o.was_lost, o.landed, o.disarmed, o.events);
+        println!(
+            "{} sysid {}: lost {} landed {} disarmed {} {:?}",
+            o.name, o.sysid, o.was_lost, o.landed, o.disarmed, o.events
+        );
     }
-    assert!(!report.success(), "a lost vehicle makes the run fail (non-zero exit)");
-    let victim = report.outcomes.iter().find(|o| o.sysid == cut_vehicle).unwrap();
+    assert!(
+        !report.success(),
+        "a lost vehicle makes the run fail (non-zero exit)"
+    );
+    let victim = report
+        .outcomes
+        .iter()
+        .find(|o| o.sysid == cut_vehicle)
+        .unwrap();
     assert!(victim.was_lost, "the cut vehicle is reported lost");
     for o in report.outcomes.iter().filter(|o| o.sysid != cut_vehicle) {
-        assert!(!o.was_lost && o.landed && o.disarmed, "{} finished the mission: {o:?}", o.name);
+        assert!(
+            !o.was_lost && o.landed && o.disarmed,
+            "{} finished the mission: {o:?}",
+            o.name
+        );
     }
     // Ground truth: the lost vehicle went to its failsafe and came down; the others kept clear.
     let tracks = truth::read(&truth_csv).unwrap();
     let v = &tracks[&cut_vehicle];
     let last = v.last().unwrap().1;
-    assert!(last.z < 0.3, "the lost vehicle landed (final z {:.2} m)", last.z);
+    assert!(
+        last.z < 0.3,
+        "the lost vehicle landed (final z {:.2} m)",
+        last.z
+    );
     assert!(!armed_at_end(&truth_csv)[&cut_vehicle], "and disarmed");
     let s = truth::summarize(&tracks, 0.5);
-    println!("closest approach with a lost vehicle: {:?} between {:?}", s.min_pair_distance_m, s.pair);
-    assert!(s.min_pair_distance_m.unwrap() >= SAFE_MIN_SEPARATION_M, "nobody hit anybody: {:?}", s.min_pair_distance_m);
+    println!(
+        "closest approach with a lost vehicle: {:?} between {:?}",
+        s.min_pair_distance_m, s.pair
+    );
+    assert!(
+        s.min_pair_distance_m.unwrap() >= SAFE_MIN_SEPARATION_M,
+        "nobody hit anybody: {:?}",
+        s.min_pair_distance_m
+    );
 }
 
 #[test]
 fn a_vehicle_that_never_answers_stops_the_start_with_a_clear_error() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let out = scratch("silent");
-    let mut cfg = config_with("swap8-sitl.toml", &out, |t| t.replace("[link]\n", "[link]\nheartbeat_timeout_s = 2.0\n"));
+    let mut cfg = config_with("swap8-sitl.toml", &out, |t| {
+        t.replace("[link]\n", "[link]\nheartbeat_timeout_s = 2.0\n")
+    });
     let truth_csv = out.join("truth.csv");
     let rt = rt();
     let (err, elapsed) = rt.block_on(async {
-        let sitl = SitlProcess::start(&sitl_bin(), &cfg.file, Some(&truth_csv), &[], &out.join("sitl.log")).await.unwrap();
+        let sitl = SitlProcess::start(
+            &sitl_bin(),
+            &cfg.file,
+            Some(&truth_csv),
+            &[],
+            &out.join("sitl.log"),
+        )
+        .await
+        .unwrap();
         sitl.wire(&mut cfg).unwrap();
         // drone5 points at a socket that never answers.
         let silent = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
@@ -276,9 +373,18 @@ fn a_vehicle_that_never_answers_stops_the_start_with_a_clear_error() {
     });
     let msg = err.to_string();
     println!("{msg}");
-    assert!(matches!(err, ServiceError::NoHeartbeat(ref v) if v.len() == 1), "{msg}");
-    assert!(msg.contains("drone5") && msg.contains("sysid 5") && msg.contains("udpout:127.0.0.1:"), "{msg}");
-    assert!(elapsed < Duration::from_secs(6), "error within the timeout, took {elapsed:?}");
+    assert!(
+        matches!(err, ServiceError::NoHeartbeat(ref v) if v.len() == 1),
+        "{msg}"
+    );
+    assert!(
+        msg.contains("drone5") && msg.contains("sysid 5") && msg.contains("udpout:127.0.0.1:"),
+        "{msg}"
+    );
+    assert!(
+        elapsed < Duration::from_secs(6),
+        "error within the timeout, took {elapsed:?}"
+    );
     assert!(!any_armed_ever(&truth_csv), "nothing was armed");
 }
 
@@ -289,11 +395,20 @@ fn ctrl_c_in_flight_lands_every_vehicle() {
     let cfg = config::load(root().join("configs/swap8-sitl.toml")).unwrap();
     // The interrupt arrives 14 s in: the swarm is mid-swap.
     let interrupt = async { tokio::time::sleep(Duration::from_secs(14)).await };
-    let r = rt().block_on(demo(cfg, &out, &sitl_bin(), &[], interrupt)).expect("demo runs");
+    let r = rt()
+        .block_on(demo(cfg, &out, &sitl_bin(), &[], interrupt))
+        .expect("demo runs");
     assert!(r.run.interrupted);
-    assert!(!r.summary.success, "an interrupted mission is not a success");
+    assert!(
+        !r.summary.success,
+        "an interrupted mission is not a success"
+    );
     for o in &r.run.outcomes {
-        assert!(o.landed && o.disarmed, "{} landed and disarmed after Ctrl-C: {o:?}", o.name);
+        assert!(
+            o.landed && o.disarmed,
+            "{} landed and disarmed after Ctrl-C: {o:?}",
+            o.name
+        );
     }
     assert!(armed_at_end(&out.join("truth.csv")).values().all(|a| !a));
 }

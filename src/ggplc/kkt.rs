@@ -233,6 +233,11 @@ pub struct KktSolver {
     pub cg_max_iter_factor: usize,
     /// Method for components larger than `dense_max`.
     pub large_method: LargeMethod,
+    /// With [`LargeMethod::Direct`], components above this many columns still use CG: on the
+    /// dense 3-D clusters of a crowded swarm the fill of a direct factorization grows much faster
+    /// than the nonzeros (measured on the Table I set-up: 216 ms vs 4.9 ms per step at N = 1000).
+    /// Default 256.
+    pub direct_max: usize,
     /// Column shifts `1..=twin_shifts` tried when looking for a component with the same `H`
     /// (0 disables the reuse). 3 covers the x/y/z systems of a drone's 4-column block.
     pub twin_shifts: usize,
@@ -280,9 +285,10 @@ impl KktSolver {
     pub fn new() -> Self {
         Self {
             dense_max: 64,
-            cg_tol: 1e-13,
+            cg_tol: 1e-14,
             cg_max_iter_factor: 20,
             large_method: LargeMethod::Direct,
+            direct_max: 256,
             twin_shifts: 3,
             parent: Vec::new(),
             comp_of_col: Vec::new(),
@@ -493,7 +499,7 @@ impl KktSolver {
                 continue;
             }
             let small = nc <= self.dense_max.min(64);
-            if !small && self.large_method == LargeMethod::Cg {
+            if !small && (self.large_method == LargeMethod::Cg || nc > self.direct_max) {
                 stats.cg_components += 1;
                 stats.cg_iterations += self.solve_cg_component(comp, m_diag, f_nc, rows, xdot)?;
                 continue;

@@ -275,7 +275,10 @@ fn ideal_closest(cfg: &Config, start: Option<&Vec<[f64; 3]>>) -> Option<f64> {
         }
     }
     let lo = sc.leader_of.clone();
-    crate::sim::run(sc, crate::sim::RunOptions::default()).ok()?.summary(&lo).min_pair_distance_m
+    crate::sim::run(sc, crate::sim::RunOptions::default())
+        .ok()?
+        .summary(&lo)
+        .min_pair_distance_m
 }
 
 /// summary.json, timeseries.csv, plots (from telemetry); truth_summary.json and

@@ -671,7 +671,8 @@ pub async fn run(
             if map != prev_map {
                 // The law keeps per-index memory (safe mode's activation hysteresis): when the
                 // set of controlled vehicles changes, their indices shift, so start it afresh.
-                law = SwarmLaw::new(LawSettings::from_config(&cfg.control)).with_safe(scenario.safe.clone());
+                law = SwarmLaw::new(LawSettings::from_config(&cfg.control))
+                    .with_safe(scenario.safe.clone());
                 prev_map.clone_from(&map);
             }
             law.set_leader_groups(&groups);
