@@ -9,8 +9,16 @@ use nalgebra::Vector3;
 use crate::leader::{Leader, LeaderError, LeaderState};
 
 /// Where the swarm is in its flight.
+///
+/// With `[mission] wait_for_gcs` the flight starts in [`Phase::Idle`]: MAV_CMD_COMPONENT_ARM_DISARM
+/// leads through [`Phase::BringUp`] to [`Phase::Ready`], MAV_CMD_NAV_TAKEOFF (from either) to
+/// [`Phase::Takeoff`] and then [`Phase::Mission`], which lasts until MAV_CMD_NAV_LAND.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Phase {
+    /// On the ground, disarmed, waiting for the GCS.
+    Idle,
+    /// Armed in OFFBOARD on the ground, waiting for MAV_CMD_NAV_TAKEOFF.
+    Ready,
     /// Streaming setpoints, switching to OFFBOARD and arming.
     BringUp,
     /// Climbing to the start points since `t0`.
@@ -33,6 +41,8 @@ pub enum Phase {
 impl Phase {
     pub fn name(&self) -> &'static str {
         match self {
+            Phase::Idle => "idle",
+            Phase::Ready => "ready",
             Phase::BringUp => "bring-up",
             Phase::Takeoff { .. } => "take-off",
             Phase::Mission { .. } => "mission",

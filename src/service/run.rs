@@ -16,14 +16,20 @@ use tokio::sync::{mpsc, watch};
 use tokio::time::{Instant, MissedTickBehavior};
 use tracing::{error, info, warn};
 
+use mavlink::dialects::common::{
+    MavFrame, MavMessage, MavSeverity, PositionTargetTypemask, MISSION_CURRENT_DATA,
+    MISSION_ITEM_REACHED_DATA, POSITION_TARGET_LOCAL_NED_DATA,
+};
+
 use super::follower::{Follower, FollowerSettings, Measurement};
+use super::gcs::{self, GcsLink, Request, SwarmCommand, View, Waypoint};
 use super::mission::{Phase, Transfer};
 use super::settings::ServiceSettings;
 use crate::config::{Config, ConfigError, VehicleConfig};
 use crate::leader::{Leader, LeaderState};
 use crate::link::{
-    self, LinkError, LinkHandle, LinkSettings, MavLandedState, Px4Mode, RateSetpoint, Tlog,
-    VehicleTarget,
+    self, LinkError, LinkHandle, LinkSettings, MavCmd, MavLandedState, MavResult, Px4Mode,
+    RateSetpoint, Tlog, VehicleTarget,
 };
 use crate::model::quadrotor::tilt;
 use crate::model::{frames, Params};
@@ -51,6 +57,8 @@ pub enum ServiceError {
     BringUp(String),
     #[error("leader `{0}`: {1}")]
     Leader(String, String),
+    #[error(transparent)]
+    Gcs(#[from] gcs::GcsError),
     #[error("tlog {path}: {source}")]
     Tlog {
         path: PathBuf,
@@ -149,6 +157,49 @@ enum Event {
     LandSent(usize, Result<(), LinkError>),
 }
 
+/// A leader as the GCS drives it (see [`super::gcs`]).
+#[derive(Debug, Default)]
+struct LeaderCtl {
+    /// The last accepted set-point (ENU).
+    goal: Option<Vector3<f64>>,
+    mission: Option<MissionRun>,
+    paused: bool,
+}
+
+/// A running waypoint mission: go to `items[idx]`, wait until every vehicle of the leader is
+/// within the acceptance radius, hold, next.
+#[derive(Debug)]
+struct MissionRun {
+    items: Vec<Waypoint>,
+    /// Mission sequence number of `items[0]`.
+    seq0: usize,
+    idx: usize,
+    reached_at: Option<f64>,
+}
+
+/// How long past the planned arrival a waypoint may take to be reached before moving on.
+const WAYPOINT_GRACE_S: f64 = 15.0;
+
+/// Pending long commands, answered with a final COMMAND_ACK when done.
+#[derive(Debug, Default)]
+struct Pending {
+    arm: bool,
+    takeoff: bool,
+    land: bool,
+}
+
+fn say(g: &Option<GcsLink>, severity: MavSeverity, text: &str) {
+    if let Some(g) = g {
+        g.text(severity, text);
+    }
+}
+
+fn ack(g: &Option<GcsLink>, cmd: MavCmd, result: MavResult) {
+    if let Some(g) = g {
+        g.ack_swarm(cmd, result);
+    }
+}
+
 fn percentile(v: &mut [f64], q: f64) -> f64 {
     if v.is_empty() {
         return f64::NAN;
@@ -164,7 +215,7 @@ pub async fn run(
     interrupt: impl Future<Output = ()> + Send + 'static,
 ) -> Result<RunReport, ServiceError> {
     let settings = ServiceSettings::from_config(cfg)?;
-    let leaders: Vec<Leader> = cfg
+    let mut leaders: Vec<Leader> = cfg
         .leaders
         .iter()
         .map(|l| match l.trajectory {
@@ -247,6 +298,39 @@ pub async fn run(
         });
     }
 
+    // The GCS face: up before the vehicles answer, so a GCS sees swarmctl during start-up.
+    let mut gcs_link: Option<GcsLink> = if settings.gcs.enabled {
+        let ground_z: Vec<f64> = (0..cfg.leaders.len())
+            .map(|k| {
+                cfg.vehicles
+                    .iter()
+                    .filter(|v| v.leader == k)
+                    .map(|v| v.spawn[2])
+                    .fold(f64::INFINITY, f64::min)
+            })
+            .map(|z| if z.is_finite() { z } else { 0.0 })
+            .collect();
+        let geofence = match (settings.safety.geofence_min, settings.safety.geofence_max) {
+            (Some(lo), Some(hi)) => Some((lo, hi)),
+            _ => None,
+        };
+        Some(gcs::spawn(gcs::GcsSetup {
+            settings: settings.gcs.clone(),
+            endpoint: settings.gcs_endpoint,
+            own_sysid: settings.link.own_sysid,
+            leader_names: cfg.leaders.iter().map(|l| l.name.clone()).collect(),
+            limits: gcs::Limits {
+                geofence,
+                ground_z,
+                min_height_m: settings.gcs.min_height_m,
+                max_range_m: settings.gcs.max_range_m,
+            },
+            links: vehicles.iter().map(|v| v.link.clone()).collect(),
+        })?)
+    } else {
+        None
+    };
+
     // Heartbeats, all at once; any silent vehicle stops the start-up before anything is armed.
     let hb_timeout = settings.link.heartbeat_timeout();
     let waits = vehicles.iter().map(|v| {
@@ -308,7 +392,26 @@ pub async fn run(
     let mut groups: Vec<usize> = Vec::new();
     let mission = &settings.mission;
     let duration = mission.duration_s.unwrap_or(cfg.t_end);
-    let mut phase = Phase::BringUp;
+    let mut phase = if mission.wait_for_gcs {
+        Phase::Idle
+    } else {
+        Phase::BringUp
+    };
+    let mut ctl: Vec<LeaderCtl> = (0..leaders.len()).map(|_| LeaderCtl::default()).collect();
+    let mut pending = Pending::default();
+    let mut takeoff_height: Option<f64> = None;
+    let mut last_phase = "";
+    let mut next_view = 0.0;
+    let ground_z: Vec<f64> = (0..leaders.len())
+        .map(|k| {
+            cfg.vehicles
+                .iter()
+                .filter(|v| v.leader == k)
+                .map(|v| v.spawn[2])
+                .fold(f64::INFINITY, f64::min)
+        })
+        .map(|z| if z.is_finite() { z } else { 0.0 })
+        .collect();
     let mut interrupted = false;
     let start = Instant::now();
     let mut ticker = tokio::time::interval(Duration::from_secs_f64(dt));
@@ -381,11 +484,262 @@ pub async fn run(
             }
         }
 
+        // GCS requests (validated by the GCS task; never waits).
+        while let Some(req) = gcs_link.as_mut().and_then(|g| g.try_recv()) {
+            match req {
+                Request::Swarm(c) => {
+                    let cmd = c.mav_cmd();
+                    let r = |x| ack(&gcs_link, cmd, x);
+                    use MavResult::*;
+                    match (c, phase) {
+                        (SwarmCommand::Arm, Phase::Idle) => {
+                            phase = Phase::BringUp;
+                            pending.arm = true;
+                            r(MAV_RESULT_IN_PROGRESS);
+                        }
+                        (SwarmCommand::Arm, Phase::BringUp) => {
+                            pending.arm = true;
+                            r(MAV_RESULT_IN_PROGRESS);
+                        }
+                        (
+                            SwarmCommand::Arm,
+                            Phase::Ready | Phase::Takeoff { .. } | Phase::Mission { .. },
+                        ) => r(MAV_RESULT_ACCEPTED),
+                        (SwarmCommand::Arm, _) => r(MAV_RESULT_DENIED),
+                        (SwarmCommand::Takeoff { height }, Phase::Idle | Phase::BringUp) => {
+                            takeoff_height = Some(height);
+                            phase = Phase::BringUp;
+                            pending.takeoff = true;
+                            r(MAV_RESULT_IN_PROGRESS);
+                        }
+                        (SwarmCommand::Takeoff { height }, Phase::Ready) => {
+                            takeoff_height = Some(height);
+                            start_takeoff(&mut vehicles, t, takeoff_height, mission)?;
+                            phase = Phase::Takeoff { t0: t };
+                            pending.takeoff = true;
+                            r(MAV_RESULT_IN_PROGRESS);
+                        }
+                        (SwarmCommand::Takeoff { height }, Phase::Mission { t0 }) => {
+                            let mut ok = true;
+                            for k in 0..leaders.len() {
+                                let p = leaders[k].eval(t - t0).p[0];
+                                let goal = Vector3::new(p.x, p.y, ground_z[k] + height);
+                                if let Err(e) =
+                                    replan(&mut leaders, k, t - t0, goal, &settings.gcs)
+                                {
+                                    ok = false;
+                                    say(&gcs_link, MavSeverity::MAV_SEVERITY_WARNING, &e);
+                                }
+                                ctl[k] = LeaderCtl {
+                                    goal: Some(goal),
+                                    ..LeaderCtl::default()
+                                };
+                            }
+                            r(if ok {
+                                MAV_RESULT_ACCEPTED
+                            } else {
+                                MAV_RESULT_FAILED
+                            });
+                        }
+                        (SwarmCommand::Takeoff { .. }, _) => r(MAV_RESULT_TEMPORARILY_REJECTED),
+                        (SwarmCommand::Land, Phase::Idle | Phase::Done) => {
+                            phase = Phase::Done;
+                            r(MAV_RESULT_ACCEPTED);
+                        }
+                        (SwarmCommand::Land, Phase::BringUp | Phase::Ready) => {
+                            abort_bring_up(&vehicles).await;
+                            phase = Phase::Done;
+                            r(MAV_RESULT_ACCEPTED);
+                        }
+                        (SwarmCommand::Land, Phase::Takeoff { .. } | Phase::Mission { .. }) => {
+                            let t0 = match phase {
+                                Phase::Mission { t0 } => t0,
+                                _ => t,
+                            };
+                            start_approach(&mut vehicles, &leaders, mission, t, t0)?;
+                            phase = Phase::Approach { t0: t };
+                            pending.land = true;
+                            r(MAV_RESULT_IN_PROGRESS);
+                        }
+                        (SwarmCommand::Land, _) => {
+                            pending.land = true;
+                            r(MAV_RESULT_IN_PROGRESS);
+                        }
+                        (SwarmCommand::Disarm { .. }, Phase::Idle) => r(MAV_RESULT_ACCEPTED),
+                        (SwarmCommand::Disarm { .. }, Phase::BringUp) => {
+                            r(MAV_RESULT_TEMPORARILY_REJECTED)
+                        }
+                        (SwarmCommand::Disarm { .. }, Phase::Ready) => {
+                            abort_bring_up(&vehicles).await;
+                            for v in vehicles.iter_mut() {
+                                if v.status == Status::Controlled {
+                                    v.status = Status::Streaming;
+                                }
+                            }
+                            bring_up_started = false;
+                            brought_up = 0;
+                            takeoff_height = None;
+                            phase = Phase::Idle;
+                            r(MAV_RESULT_ACCEPTED);
+                        }
+                        (SwarmCommand::Disarm { force }, _) => {
+                            let on_ground = vehicles.iter().all(|v| v.outcome.landed);
+                            if force || on_ground {
+                                warn!(force, "GCS: disarm every vehicle");
+                                for v in vehicles.iter_mut() {
+                                    let l = v.link.clone();
+                                    tokio::spawn(async move {
+                                        let _ = l.disarm(force).await;
+                                    });
+                                    if !matches!(v.status, Status::Lost { .. }) {
+                                        v.status = Status::Landing;
+                                    }
+                                    v.outcome.events.push(format!("disarmed by the GCS (force {force})"));
+                                }
+                                if phase != Phase::Landing {
+                                    phase = Phase::Landing;
+                                    landing_since = Some(t);
+                                }
+                                r(MAV_RESULT_ACCEPTED);
+                            } else {
+                                say(
+                                    &gcs_link,
+                                    MavSeverity::MAV_SEVERITY_WARNING,
+                                    "disarm refused in flight (param2 21196 forces it)",
+                                );
+                                r(MAV_RESULT_DENIED);
+                            }
+                        }
+                        (SwarmCommand::Pause, Phase::Mission { t0 }) => {
+                            for (k, c) in ctl.iter_mut().enumerate() {
+                                match leaders[k].hold_at(t - t0) {
+                                    Ok(l) => leaders[k] = l,
+                                    Err(e) => warn!("pause: {e}"),
+                                }
+                                c.paused = true;
+                            }
+                            say(&gcs_link, MavSeverity::MAV_SEVERITY_INFO, "paused: leaders hold");
+                            r(MAV_RESULT_ACCEPTED);
+                        }
+                        (SwarmCommand::Continue, Phase::Mission { t0 }) => {
+                            for (k, c) in ctl.iter_mut().enumerate() {
+                                if !c.paused {
+                                    continue;
+                                }
+                                c.paused = false;
+                                let goal = match c.mission.as_mut() {
+                                    Some(m) => {
+                                        m.reached_at = None;
+                                        Some(m.items[m.idx].p)
+                                    }
+                                    None => c.goal,
+                                };
+                                if let Some(g) = goal {
+                                    if let Err(e) = replan(&mut leaders, k, t - t0, g, &settings.gcs) {
+                                        say(&gcs_link, MavSeverity::MAV_SEVERITY_WARNING, &e);
+                                    }
+                                }
+                            }
+                            say(&gcs_link, MavSeverity::MAV_SEVERITY_INFO, "continue");
+                            r(MAV_RESULT_ACCEPTED);
+                        }
+                        (SwarmCommand::Pause | SwarmCommand::Continue, _) => {
+                            say(
+                                &gcs_link,
+                                MavSeverity::MAV_SEVERITY_WARNING,
+                                &format!("pause/continue only in the mission (now {})", phase.name()),
+                            );
+                            r(MAV_RESULT_DENIED);
+                        }
+                    }
+                }
+                Request::Goto { leader: k, p } => {
+                    let name = &cfg.leaders[k].name;
+                    let Some(g) = &gcs_link else { continue };
+                    let compid = g.leader_compid(k).unwrap_or(g.swarm_compid());
+                    match phase {
+                        Phase::Mission { t0 } => {
+                            match replan(&mut leaders, k, t - t0, p, &settings.gcs) {
+                                Ok(()) => {
+                                    info!(leader = %name, goal = ?p, "GCS set-point");
+                                    ctl[k] = LeaderCtl {
+                                        goal: Some(p),
+                                        ..LeaderCtl::default()
+                                    };
+                                    g.leader_msg(k, position_target(p, t));
+                                }
+                                Err(e) => g.text_from(compid, MavSeverity::MAV_SEVERITY_WARNING, &e),
+                            }
+                        }
+                        _ => g.text_from(
+                            compid,
+                            MavSeverity::MAV_SEVERITY_WARNING,
+                            &format!("{name}: set-point ignored, swarm is {}", phase.name()),
+                        ),
+                    }
+                }
+                Request::StartMission {
+                    compid,
+                    first,
+                    missions,
+                } => {
+                    let Some(g) = &gcs_link else { continue };
+                    let cmd = MavCmd::MAV_CMD_MISSION_START;
+                    let Phase::Mission { t0 } = phase else {
+                        g.text_from(
+                            compid,
+                            MavSeverity::MAV_SEVERITY_WARNING,
+                            &format!("MISSION_START: swarm is {}, take off first", phase.name()),
+                        );
+                        g.ack(compid, cmd, MavResult::MAV_RESULT_TEMPORARILY_REJECTED);
+                        continue;
+                    };
+                    let mut ok = true;
+                    for (k, items) in missions {
+                        match replan(&mut leaders, k, t - t0, items[0].p, &settings.gcs) {
+                            Ok(()) => {
+                                info!(leader = %cfg.leaders[k].name, items = items.len(), "mission start");
+                                g.leader_msg(
+                                    k,
+                                    MavMessage::MISSION_CURRENT(MISSION_CURRENT_DATA {
+                                        seq: first as u16,
+                                    }),
+                                );
+                                ctl[k] = LeaderCtl {
+                                    goal: None,
+                                    mission: Some(MissionRun {
+                                        items,
+                                        seq0: first,
+                                        idx: 0,
+                                        reached_at: None,
+                                    }),
+                                    paused: false,
+                                };
+                            }
+                            Err(e) => {
+                                ok = false;
+                                g.text_from(compid, MavSeverity::MAV_SEVERITY_WARNING, &e);
+                            }
+                        }
+                    }
+                    g.ack(
+                        compid,
+                        cmd,
+                        if ok {
+                            MavResult::MAV_RESULT_ACCEPTED
+                        } else {
+                            MavResult::MAV_RESULT_FAILED
+                        },
+                    );
+                }
+            }
+        }
+
         // Interrupt: land everything that flies (or disarm during bring-up).
         if *int_rx.borrow() && !interrupted {
             interrupted = true;
             warn!("interrupted: landing every flying vehicle");
-            if phase == Phase::BringUp {
+            if matches!(phase, Phase::BringUp | Phase::Idle | Phase::Ready) {
                 abort_bring_up(&vehicles).await;
                 phase = Phase::Done;
             } else {
@@ -414,6 +768,11 @@ pub async fn run(
                 Status::Lost { .. } if !lost => {
                     let offboard = s.heartbeat.is_some_and(|h| h.offboard && h.armed);
                     info!(vehicle = %v.cfg.name, offboard, "link back");
+                    say(
+                        &gcs_link,
+                        MavSeverity::MAV_SEVERITY_NOTICE,
+                        &format!("{} (sysid {}): link back", v.cfg.name, v.cfg.sysid),
+                    );
                     v.outcome.events.push(format!("t = {t:.1} s: link back"));
                     v.status = if offboard
                         && matches!(
@@ -428,6 +787,11 @@ pub async fn run(
                 }
                 Status::Streaming | Status::Controlled if lost => {
                     warn!(vehicle = %v.cfg.name, sysid = v.cfg.sysid, "link lost: kept clear of as an obstacle");
+                    say(
+                        &gcs_link,
+                        MavSeverity::MAV_SEVERITY_CRITICAL,
+                        &format!("{} (sysid {}): link lost", v.cfg.name, v.cfg.sysid),
+                    );
                     v.outcome.was_lost = true;
                     v.outcome.events.push(format!("t = {t:.1} s: link lost"));
                     v.status = Status::Lost { since: t };
@@ -442,6 +806,7 @@ pub async fn run(
 
         // Phase transitions.
         match phase {
+            Phase::Idle | Phase::Ready => {}
             Phase::BringUp => {
                 if !bring_up_started && t > 1.2 {
                     bring_up_started = true;
@@ -459,21 +824,22 @@ pub async fn run(
                     }
                 }
                 if brought_up == vehicles.len() {
-                    info!("all vehicles armed in OFFBOARD: take-off");
-                    for v in vehicles.iter_mut() {
-                        let from = v.transfer.as_ref().map_or(v.last_p, |tr| tr.goal);
-                        v.transfer = Some(
-                            Transfer::from_rest(
-                                t,
-                                from,
-                                Vector3::from(v.cfg.position),
-                                mission.takeoff_speed,
-                                mission.takeoff_accel,
-                            )
-                            .map_err(|e| ServiceError::Leader(v.cfg.name.clone(), e.to_string()))?,
+                    if pending.arm {
+                        pending.arm = false;
+                        ack(
+                            &gcs_link,
+                            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                            MavResult::MAV_RESULT_ACCEPTED,
                         );
                     }
-                    phase = Phase::Takeoff { t0: t };
+                    if mission.wait_for_gcs && takeoff_height.is_none() {
+                        info!("all vehicles armed in OFFBOARD: waiting for take-off");
+                        phase = Phase::Ready;
+                    } else {
+                        info!("all vehicles armed in OFFBOARD: take-off");
+                        start_takeoff(&mut vehicles, t, takeoff_height, mission)?;
+                        phase = Phase::Takeoff { t0: t };
+                    }
                 }
             }
             Phase::Takeoff { t0 } => {
@@ -504,9 +870,28 @@ pub async fn run(
                 }
                 if arrived || late {
                     info!(t_s = t, "at the start points: the leaders start");
+                    // A leader flown by one vehicle that holds (a hold leader, or every leader
+                    // under GCS control) becomes a stationary leader at that vehicle's point, so
+                    // the GCS can re-plan it; a hold leader shared by several vehicles keeps one
+                    // hold per vehicle.
+                    for (k, l) in leaders.iter_mut().enumerate() {
+                        let mine: Vec<&Vehicle> =
+                            vehicles.iter().filter(|v| v.cfg.leader == k).collect();
+                        if mine.len() == 1 && (mission.wait_for_gcs || hold_leader[k]) {
+                            let v = mine[0];
+                            let p = match (&v.transfer, mission.wait_for_gcs) {
+                                (Some(tr), true) => tr.goal,
+                                _ => v.last_p,
+                            };
+                            *l = Leader::stationary(p).with_name(cfg.leaders[k].name.clone());
+                        }
+                    }
                     for v in vehicles.iter_mut() {
+                        let shared_hold = hold_leader[v.cfg.leader]
+                            && cfg.vehicles.iter().filter(|w| w.leader == v.cfg.leader).count()
+                                > 1;
                         v.transfer = None;
-                        if hold_leader[v.cfg.leader] {
+                        if shared_hold {
                             v.transfer = Some(
                                 Transfer::from_rest(t, v.last_p, v.last_p, 1.0, 1.0).map_err(
                                     |e| ServiceError::Leader(v.cfg.name.clone(), e.to_string()),
@@ -514,38 +899,31 @@ pub async fn run(
                             );
                         }
                     }
+                    if pending.takeoff {
+                        pending.takeoff = false;
+                        ack(
+                            &gcs_link,
+                            MavCmd::MAV_CMD_NAV_TAKEOFF,
+                            MavResult::MAV_RESULT_ACCEPTED,
+                        );
+                    }
                     phase = Phase::Mission { t0: t };
                 }
             }
             Phase::Mission { t0 } => {
-                if mission.land && t - t0 >= duration {
+                run_missions(
+                    &mut ctl,
+                    &mut leaders,
+                    &vehicles,
+                    &gcs_link,
+                    &settings.gcs,
+                    &cfg.leaders,
+                    t,
+                    t0,
+                );
+                if !mission.wait_for_gcs && mission.land && t - t0 >= duration {
                     info!(t_s = t, "mission over: approach to the landing slots");
-                    let slots: Vec<Vector3<f64>> = vehicles
-                        .iter()
-                        .map(|v| Vector3::from(v.cfg.spawn))
-                        .collect();
-                    let here: Vec<Vector3<f64>> = vehicles.iter().map(|v| v.last_p).collect();
-                    let slot_of = super::mission::assign_slots(&here, &slots);
-                    for (i, v) in vehicles.iter_mut().enumerate() {
-                        let (cur, off) = match &v.transfer {
-                            Some(tr) => (tr.leader.clone(), tr.offset),
-                            None => (leaders[v.cfg.leader].clone(), t0),
-                        };
-                        let s = slots[slot_of[i]];
-                        let goal = Vector3::new(s.x, s.y, s.z + mission.land_approach_height_m);
-                        v.approach_done_at = None;
-                        v.transfer = Some(
-                            Transfer::from_leader(
-                                &cur,
-                                t,
-                                off,
-                                goal,
-                                mission.takeoff_speed,
-                                mission.takeoff_accel,
-                            )
-                            .map_err(|e| ServiceError::Leader(v.cfg.name.clone(), e.to_string()))?,
-                        );
-                    }
+                    start_approach(&mut vehicles, &leaders, mission, t, t0)?;
                     phase = Phase::Approach { t0: t };
                 }
             }
@@ -582,11 +960,36 @@ pub async fn run(
                 if down || t - landing_since.unwrap_or(t) > mission.land_timeout_s {
                     if !down {
                         warn!("land timeout: not every vehicle reported landed and disarmed");
+                        say(
+                            &gcs_link,
+                            MavSeverity::MAV_SEVERITY_WARNING,
+                            "land timeout: not every vehicle landed and disarmed",
+                        );
+                    }
+                    if pending.land {
+                        pending.land = false;
+                        ack(
+                            &gcs_link,
+                            MavCmd::MAV_CMD_NAV_LAND,
+                            if down {
+                                MavResult::MAV_RESULT_ACCEPTED
+                            } else {
+                                MavResult::MAV_RESULT_FAILED
+                            },
+                        );
                     }
                     phase = Phase::Done;
                 }
             }
             Phase::Done => {}
+        }
+        if phase.name() != last_phase {
+            last_phase = phase.name();
+            say(
+                &gcs_link,
+                MavSeverity::MAV_SEVERITY_INFO,
+                &format!("swarm: {last_phase}"),
+            );
         }
         if phase == Phase::Done {
             break;
@@ -598,6 +1001,11 @@ pub async fn run(
                 let p = v.last_p;
                 if v.status == Status::Controlled && (0..3).any(|a| p[a] < lo[a] || p[a] > hi[a]) {
                     error!(vehicle = %v.cfg.name, "left the geofence at {p:?}: landing it");
+                    say(
+                        &gcs_link,
+                        MavSeverity::MAV_SEVERITY_CRITICAL,
+                        &format!("{}: geofence breach, landing it", v.cfg.name),
+                    );
                     send_land(i, v, &ev_tx, "geofence");
                 }
             }
@@ -712,6 +1120,32 @@ pub async fn run(
                 loop_us.last().copied().unwrap_or(0.0),
             ));
         }
+        if let Some(g) = &gcs_link {
+            if t >= next_view {
+                next_view = t + 0.05;
+                let leader_refs = (0..leaders.len())
+                    .map(|k| {
+                        match vehicles.iter().find(|v| v.cfg.leader == k) {
+                            Some(v) => v.target_now,
+                            None => mission_t0.map(|t0| leaders[k].eval(t - t0)),
+                        }
+                        .map(|s| (s.p[0], s.p[1]))
+                    })
+                    .collect();
+                g.publish(View {
+                    phase: phase.name(),
+                    leaders: leader_refs,
+                    closest_m: recorder.samples.last().map_or(f64::NAN, |s| s.closest),
+                    collision_rows: stats.collision_rows,
+                    loop_ms: loop_us.last().copied().unwrap_or(0.0) * 1e-3,
+                    flying: vehicles
+                        .iter()
+                        .filter(|v| v.status == Status::Controlled)
+                        .count(),
+                    active: !matches!(phase, Phase::Idle | Phase::Done),
+                });
+            }
+        }
         if t >= next_status {
             next_status = t + 2.0;
             let flying = vehicles
@@ -731,7 +1165,10 @@ pub async fn run(
         }
     }
 
-    // Down: stop the links and flush the log.
+    // Down: let the last acks out, stop the links and flush the log.
+    if let Some(g) = gcs_link.take() {
+        g.close().await;
+    }
     let _ = stop_tx.send(true);
     for v in &vehicles {
         v.link.join().await;
@@ -758,6 +1195,197 @@ pub async fn run(
         loop_us_p50,
         loop_us_p99,
     })
+}
+
+/// Take-off transfers: from where each vehicle holds to its start point, or (GCS take-off) to
+/// `height` above its spawn point.
+fn start_takeoff(
+    vehicles: &mut [Vehicle],
+    t: f64,
+    height: Option<f64>,
+    mission: &super::settings::Mission,
+) -> Result<(), ServiceError> {
+    for v in vehicles.iter_mut() {
+        let from = v.transfer.as_ref().map_or(v.last_p, |tr| tr.goal);
+        let goal = match height {
+            Some(h) => Vector3::new(v.cfg.spawn[0], v.cfg.spawn[1], v.cfg.spawn[2] + h),
+            None => Vector3::from(v.cfg.position),
+        };
+        v.transfer = Some(
+            Transfer::from_rest(t, from, goal, mission.takeoff_speed, mission.takeoff_accel)
+                .map_err(|e| ServiceError::Leader(v.cfg.name.clone(), e.to_string()))?,
+        );
+    }
+    Ok(())
+}
+
+/// Approach transfers to the landing slots (the spawn points, assigned nearest first).
+fn start_approach(
+    vehicles: &mut [Vehicle],
+    leaders: &[Leader],
+    mission: &super::settings::Mission,
+    t: f64,
+    t0: f64,
+) -> Result<(), ServiceError> {
+    let slots: Vec<Vector3<f64>> = vehicles
+        .iter()
+        .map(|v| Vector3::from(v.cfg.spawn))
+        .collect();
+    let here: Vec<Vector3<f64>> = vehicles.iter().map(|v| v.last_p).collect();
+    let slot_of = super::mission::assign_slots(&here, &slots);
+    for (i, v) in vehicles.iter_mut().enumerate() {
+        let (cur, off) = match &v.transfer {
+            Some(tr) => (tr.leader.clone(), tr.offset),
+            None => (leaders[v.cfg.leader].clone(), t0),
+        };
+        let s = slots[slot_of[i]];
+        let goal = Vector3::new(s.x, s.y, s.z + mission.land_approach_height_m);
+        v.approach_done_at = None;
+        v.transfer = Some(
+            Transfer::from_leader(
+                &cur,
+                t,
+                off,
+                goal,
+                mission.takeoff_speed,
+                mission.takeoff_accel,
+            )
+            .map_err(|e| ServiceError::Leader(v.cfg.name.clone(), e.to_string()))?,
+        );
+    }
+    Ok(())
+}
+
+/// Re-plan leader `k` (mission clock `tm`) to rest at `p` with the GCS limits, C⁴ from its
+/// current state (`Leader::goto`).
+fn replan(
+    leaders: &mut [Leader],
+    k: usize,
+    tm: f64,
+    p: Vector3<f64>,
+    g: &super::settings::Gcs,
+) -> Result<(), String> {
+    let now = leaders[k].eval(tm);
+    if (now.p[0] - p).norm() < 1e-6 && now.is_at_rest(1e-9) {
+        return Ok(());
+    }
+    leaders[k] = leaders[k]
+        .goto(tm, p, g.speed, g.accel)
+        .map_err(|e| format!("{}: re-plan failed: {e}", leaders[k].name()))?;
+    Ok(())
+}
+
+/// POSITION_TARGET_LOCAL_NED echoing an accepted set-point (position only).
+fn position_target(p: Vector3<f64>, t: f64) -> MavMessage {
+    let ned = frames::enu_to_ned(p);
+    MavMessage::POSITION_TARGET_LOCAL_NED(POSITION_TARGET_LOCAL_NED_DATA {
+        time_boot_ms: (t * 1e3) as u32,
+        x: ned.x as f32,
+        y: ned.y as f32,
+        z: ned.z as f32,
+        vx: 0.0,
+        vy: 0.0,
+        vz: 0.0,
+        afx: 0.0,
+        afy: 0.0,
+        afz: 0.0,
+        yaw: 0.0,
+        yaw_rate: 0.0,
+        type_mask: PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VX_IGNORE
+            | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VY_IGNORE
+            | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VZ_IGNORE
+            | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AX_IGNORE
+            | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AY_IGNORE
+            | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AZ_IGNORE
+            | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_IGNORE
+            | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE,
+        coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
+    })
+}
+
+/// Advance every running waypoint mission: a waypoint is reached once the leader's plan has
+/// arrived and every controlled vehicle of the leader is within the acceptance radius (or
+/// [`WAYPOINT_GRACE_S`] later, with a warning); after its hold the leader goes on to the next.
+#[allow(clippy::too_many_arguments)]
+fn run_missions(
+    ctl: &mut [LeaderCtl],
+    leaders: &mut [Leader],
+    vehicles: &[Vehicle],
+    g: &Option<GcsLink>,
+    gs: &super::settings::Gcs,
+    names: &[crate::config::LeaderConfig],
+    t: f64,
+    t0: f64,
+) {
+    let tm = t - t0;
+    for (k, c) in ctl.iter_mut().enumerate() {
+        if c.paused {
+            continue;
+        }
+        let Some(run) = c.mission.as_mut() else {
+            continue;
+        };
+        let wp = run.items[run.idx];
+        let seq = (run.seq0 + run.idx) as u16;
+        match run.reached_at {
+            None => {
+                let end = leaders[k].end_time();
+                if tm < end {
+                    continue;
+                }
+                let near = vehicles
+                    .iter()
+                    .filter(|v| v.cfg.leader == k && v.status == Status::Controlled)
+                    .all(|v| (v.last_p - wp.p).norm() <= wp.accept_m);
+                let late = tm - end > WAYPOINT_GRACE_S;
+                if near || late {
+                    if !near {
+                        say(
+                            g,
+                            MavSeverity::MAV_SEVERITY_WARNING,
+                            &format!("{}: waypoint {seq} not reached, going on", names[k].name),
+                        );
+                    }
+                    info!(leader = %names[k].name, seq, "waypoint reached");
+                    run.reached_at = Some(t);
+                    if let Some(g) = g {
+                        g.leader_msg(
+                            k,
+                            MavMessage::MISSION_ITEM_REACHED(MISSION_ITEM_REACHED_DATA { seq }),
+                        );
+                    }
+                }
+            }
+            Some(t1) if t - t1 >= wp.hold_s => {
+                run.idx += 1;
+                if run.idx == run.items.len() {
+                    info!(leader = %names[k].name, "mission complete");
+                    say(
+                        g,
+                        MavSeverity::MAV_SEVERITY_INFO,
+                        &format!("{}: mission complete", names[k].name),
+                    );
+                    c.goal = Some(wp.p);
+                    c.mission = None;
+                    continue;
+                }
+                run.reached_at = None;
+                let next = run.items[run.idx].p;
+                if let Err(e) = replan(leaders, k, tm, next, gs) {
+                    say(g, MavSeverity::MAV_SEVERITY_WARNING, &e);
+                    c.mission = None;
+                    continue;
+                }
+                if let Some(g) = g {
+                    g.leader_msg(
+                        k,
+                        MavMessage::MISSION_CURRENT(MISSION_CURRENT_DATA { seq: seq + 1 }),
+                    );
+                }
+            }
+            Some(_) => {}
+        }
+    }
 }
 
 fn send_setpoint(v: &mut Vehicle, sp: super::follower::Setpoint) {

@@ -1,4 +1,4 @@
-//! The service's sections of a config: `[mission]`, `[safety]`, `[link]`.
+//! The service's sections of a config: `[mission]`, `[safety]`, `[link]`, `[gcs]`.
 //!
 //! They are carried raw by [`crate::config::RawConfig`] and validated here, with the same rules:
 //! unknown keys are errors, and every error names the file and the field.
@@ -30,6 +30,11 @@ pub struct Mission {
     pub land_approach_height_m: f64,
     /// How long to wait for every vehicle to be landed and disarmed (s). Default 30.
     pub land_timeout_s: f64,
+    /// Wait on the ground for the GCS (MAV_CMD_COMPONENT_ARM_DISARM / MAV_CMD_NAV_TAKEOFF) instead
+    /// of flying the configured mission; the flight then lasts until MAV_CMD_NAV_LAND (or
+    /// Ctrl-C), and `duration_s`/`land` are not used. Every leader starts as a hold at its
+    /// vehicle's take-off point. Default false.
+    pub wait_for_gcs: bool,
 }
 
 impl Default for Mission {
@@ -43,6 +48,7 @@ impl Default for Mission {
             land: true,
             land_approach_height_m: 0.6,
             land_timeout_s: 30.0,
+            wait_for_gcs: false,
         }
     }
 }
@@ -118,12 +124,81 @@ impl Link {
     }
 }
 
+/// `[gcs]`: the ground-station face (see [`crate::service::gcs`]).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Gcs {
+    /// Open the GCS endpoint at all. Default true.
+    pub enabled: bool,
+    /// `udpout:HOST:PORT` (send to a listening GCS, the default `udpout:127.0.0.1:14550`) or
+    /// `udpin:HOST:PORT` (listen; answer whoever spoke last).
+    pub endpoint: String,
+    /// Component id of swarmctl itself (swarm commands, status). Default 191
+    /// (MAV_COMP_ID_ONBOARD_COMPUTER). The system id is `[link] own_sysid`.
+    pub compid: u8,
+    /// Leader k is component `leader_compid_base + k`. Default 100.
+    pub leader_compid_base: u8,
+    /// Rate at which each vehicle's telemetry is forwarded (Hz, at most one sample of each kind
+    /// per period: the newest). 0 = every sample as it arrives. Default 25.
+    pub forward_hz: f64,
+    /// Rate of each leader's LOCAL_POSITION_NED (Hz). Default 10.
+    pub leader_position_hz: f64,
+    /// Speed and acceleration limits of the transitions planned for GCS set-points and
+    /// waypoints (m/s, m/s²). Defaults 2.0 and 1.5.
+    pub speed: f64,
+    pub accel: f64,
+    /// Set-points and waypoints lower than this above the leader's vehicles' ground (spawn)
+    /// height are rejected (m). Default 0.5.
+    pub min_height_m: f64,
+    /// Set-points farther than this from the origin are rejected (m); the geofence, when
+    /// configured, applies too. Default 1000.
+    pub max_range_m: f64,
+    /// Most waypoints of one uploaded mission. Default 500.
+    pub max_mission_items: u16,
+}
+
+impl Default for Gcs {
+    fn default() -> Self {
+        Gcs {
+            enabled: true,
+            endpoint: "udpout:127.0.0.1:14550".into(),
+            compid: 191,
+            leader_compid_base: 100,
+            forward_hz: 25.0,
+            leader_position_hz: 10.0,
+            speed: 2.0,
+            accel: 1.5,
+            min_height_m: 0.5,
+            max_range_m: 1000.0,
+            max_mission_items: 500,
+        }
+    }
+}
+
 /// All service settings of one config.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone)]
 pub struct ServiceSettings {
     pub mission: Mission,
     pub safety: Safety,
     pub link: Link,
+    pub gcs: Gcs,
+    /// `[gcs] endpoint`, parsed.
+    pub gcs_endpoint: crate::config::Endpoint,
+}
+
+impl Default for ServiceSettings {
+    fn default() -> Self {
+        let gcs = Gcs::default();
+        let gcs_endpoint = crate::config::Endpoint::parse(&gcs.endpoint)
+            .expect("the default GCS endpoint parses");
+        ServiceSettings {
+            mission: Mission::default(),
+            safety: Safety::default(),
+            link: Link::default(),
+            gcs,
+            gcs_endpoint,
+        }
+    }
 }
 
 fn section<T: for<'de> Deserialize<'de> + Default>(
@@ -146,15 +221,20 @@ fn section<T: for<'de> Deserialize<'de> + Default>(
 
 impl ServiceSettings {
     pub fn from_config(c: &Config) -> Result<Self, ConfigError> {
-        let s = ServiceSettings {
-            mission: section(&c.file, "mission", &c.raw.mission)?,
-            safety: section(&c.file, "safety", &c.raw.safety)?,
-            link: section(&c.file, "link", &c.raw.link)?,
-        };
         let bad = |field: &str, message: String| ConfigError::Invalid {
             file: c.file.clone(),
             field: field.into(),
             message,
+        };
+        let gcs: Gcs = section(&c.file, "gcs", &c.raw.gcs)?;
+        let gcs_endpoint = crate::config::Endpoint::parse(&gcs.endpoint)
+            .map_err(|m| bad("gcs.endpoint", m))?;
+        let s = ServiceSettings {
+            mission: section(&c.file, "mission", &c.raw.mission)?,
+            safety: section(&c.file, "safety", &c.raw.safety)?,
+            link: section(&c.file, "link", &c.raw.link)?,
+            gcs,
+            gcs_endpoint,
         };
         let pos = |field: &str, v: f64| {
             if v.is_finite() && v > 0.0 {
@@ -170,6 +250,25 @@ impl ServiceSettings {
         pos("safety.link_loss_timeout_s", s.safety.link_loss_timeout_s)?;
         pos("link.heartbeat_timeout_s", s.link.heartbeat_timeout_s)?;
         pos("link.telemetry_hz", s.link.telemetry_hz)?;
+        pos("gcs.speed", s.gcs.speed)?;
+        pos("gcs.accel", s.gcs.accel)?;
+        pos("gcs.max_range_m", s.gcs.max_range_m)?;
+        pos("gcs.leader_position_hz", s.gcs.leader_position_hz)?;
+        if !(s.gcs.forward_hz.is_finite() && s.gcs.forward_hz >= 0.0) {
+            return Err(bad(
+                "gcs.forward_hz",
+                format!("must be >= 0, got {}", s.gcs.forward_hz),
+            ));
+        }
+        if !s.gcs.min_height_m.is_finite() {
+            return Err(bad("gcs.min_height_m", "must be finite".into()));
+        }
+        if s.gcs.compid == 0 {
+            return Err(bad("gcs.compid", "0 is the broadcast id".into()));
+        }
+        if s.gcs.leader_compid_base == 0 {
+            return Err(bad("gcs.leader_compid_base", "0 is the broadcast id".into()));
+        }
         if s.link.own_sysid == 0 {
             return Err(bad("link.own_sysid", "0 is the broadcast id".into()));
         }
