@@ -383,7 +383,20 @@ pub async fn run(
     });
     let (ev_tx, mut ev_rx) = mpsc::channel::<Event>(4 * vehicles.len() + 4);
     let dt = 1.0 / cfg.control.rate_hz;
-    let scenario = crate::sim::Scenario::from_config(cfg)
+    // The scenario (law settings, recorder layout) needs concrete leaders: a hold leader stands
+    // for its (first) vehicle's start point there.
+    let mut scenario_cfg = cfg.clone();
+    for (k, l) in scenario_cfg.leaders.iter_mut().enumerate() {
+        if matches!(l.trajectory, crate::config::Trajectory::Hold) {
+            let position = cfg
+                .vehicles
+                .iter()
+                .find(|v| v.leader == k)
+                .map_or([0.0; 3], |v| v.position);
+            l.trajectory = crate::config::Trajectory::Stationary { position };
+        }
+    }
+    let scenario = crate::sim::Scenario::from_config(&scenario_cfg)
         .map_err(|e| ServiceError::Leader("scenario".into(), e.to_string()))?;
     let mut law =
         SwarmLaw::new(LawSettings::from_config(&cfg.control)).with_safe(scenario.safe.clone());

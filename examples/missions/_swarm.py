@@ -1,0 +1,117 @@
+"""Small pymavlink helpers shared by the example missions (copy this file along with them).
+
+swarmctl is MAVLink system 250 (its `[link] own_sysid`): component 191 takes swarm commands,
+component 100 + k is leader k (config order). Every vehicle is visible with its own sysid.
+"""
+import os
+import time
+
+os.environ.setdefault("MAVLINK20", "1")  # MAVLink 2, before pymavlink is imported
+
+from pymavlink import mavutil  # noqa: E402
+
+SWARM_SYSID, SWARM_COMPID, LEADER_COMPID_BASE = 250, 191, 100
+IN_PROGRESS = mavutil.mavlink.MAV_RESULT_IN_PROGRESS
+
+
+def connect(url, timeout=30.0):
+    """Open `url` (e.g. udpin:0.0.0.0:14550) and wait for swarmctl's heartbeat."""
+    m = mavutil.mavlink_connection(url, source_system=255, source_component=190, dialect="common")
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        hb = m.recv_match(type="HEARTBEAT", blocking=True, timeout=1.0)
+        if hb and hb.get_srcSystem() == SWARM_SYSID and hb.get_srcComponent() == SWARM_COMPID:
+            print(f"swarmctl is up (sysid {SWARM_SYSID})", flush=True)
+            return m
+    raise SystemExit(f"no swarmctl heartbeat on {url} within {timeout} s")
+
+
+def show(msg):
+    if msg.get_type() == "STATUSTEXT" and msg.get_srcSystem() == SWARM_SYSID:
+        print(f"  swarmctl[{msg.get_srcComponent()}]: {msg.text}", flush=True)
+
+
+def command(m, cmd, *params, compid=SWARM_COMPID, timeout=90.0):
+    """COMMAND_LONG to swarmctl; returns the final COMMAND_ACK result (after IN_PROGRESS)."""
+    p = list(params) + [0.0] * (7 - len(params))
+    m.mav.command_long_send(SWARM_SYSID, compid, cmd, 0, *p)
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        msg = m.recv_match(type=["COMMAND_ACK", "STATUSTEXT"], blocking=True, timeout=1.0)
+        if msg is None:
+            continue
+        show(msg)
+        if msg.get_type() == "COMMAND_ACK" and msg.command == cmd and msg.get_srcSystem() == SWARM_SYSID:
+            if msg.result != IN_PROGRESS:
+                return msg.result
+    raise SystemExit(f"command {cmd}: no final COMMAND_ACK within {timeout} s")
+
+
+def takeoff(m, height):
+    r = command(m, mavutil.mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, height)
+    if r != mavutil.mavlink.MAV_RESULT_ACCEPTED:
+        raise SystemExit(f"take-off refused: result {r}")
+    print(f"airborne at {height} m", flush=True)
+
+
+def land(m):
+    r = command(m, mavutil.mavlink.MAV_CMD_NAV_LAND, timeout=120.0)
+    if r != mavutil.mavlink.MAV_RESULT_ACCEPTED:
+        raise SystemExit(f"landing failed: result {r}")
+    print("landed and disarmed", flush=True)
+
+
+def wait(m, seconds):
+    """Keep reading (and printing status texts) for `seconds`."""
+    t0 = time.time()
+    while time.time() - t0 < seconds:
+        msg = m.recv_match(type="STATUSTEXT", blocking=True, timeout=0.2)
+        if msg:
+            show(msg)
+
+
+def leader_positions(m, timeout=5.0):
+    """{leader index: (x, y, z) NED} from the leaders' LOCAL_POSITION_NED."""
+    out = {}
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        msg = m.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=0.5)
+        if msg and msg.get_srcSystem() == SWARM_SYSID:
+            out[msg.get_srcComponent() - LEADER_COMPID_BASE] = (msg.x, msg.y, msg.z)
+        if out and time.time() - t0 > 1.5:
+            break
+    return out
+
+
+def goto(m, leader, ned):
+    """SET_POSITION_TARGET_LOCAL_NED (position only) to leader `leader`."""
+    ignore_all_but_pos = 0b0000_1101_1111_1000  # vel, acc, yaw, yaw rate ignored
+    m.mav.set_position_target_local_ned_send(
+        0, SWARM_SYSID, LEADER_COMPID_BASE + leader, mavutil.mavlink.MAV_FRAME_LOCAL_NED,
+        ignore_all_but_pos, ned[0], ned[1], ned[2], 0, 0, 0, 0, 0, 0, 0, 0,
+    )
+
+
+def wait_leaders_at(m, goals, tol=0.05, timeout=60.0):
+    """Wait until every leader in `goals` ({k: ned}) rests at its goal (its reference)."""
+    t0 = time.time()
+    at = set()
+    while time.time() - t0 < timeout:
+        msg = m.recv_match(type=["LOCAL_POSITION_NED", "STATUSTEXT"], blocking=True, timeout=0.5)
+        if msg is None:
+            continue
+        show(msg)
+        if msg.get_type() != "LOCAL_POSITION_NED" or msg.get_srcSystem() != SWARM_SYSID:
+            continue
+        k = msg.get_srcComponent() - LEADER_COMPID_BASE
+        if k in goals:
+            g = goals[k]
+            d = ((msg.x - g[0]) ** 2 + (msg.y - g[1]) ** 2 + (msg.z - g[2]) ** 2) ** 0.5
+            v = (msg.vx ** 2 + msg.vy ** 2 + msg.vz ** 2) ** 0.5
+            if d < tol and v < 0.01:
+                at.add(k)
+            else:
+                at.discard(k)
+        if at == set(goals):
+            return
+    raise SystemExit(f"leaders {sorted(set(goals) - at)} did not reach their goals")
