@@ -115,3 +115,35 @@ def wait_leaders_at(m, goals, tol=0.05, timeout=60.0):
         if at == set(goals):
             return
     raise SystemExit(f"leaders {sorted(set(goals) - at)} did not reach their goals")
+
+
+def vehicle_positions(m, timeout=3.0):
+    """{sysid: (x, y, z) NED} from the vehicles' forwarded LOCAL_POSITION_NED."""
+    out = {}
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        msg = m.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=0.5)
+        if msg and msg.get_srcSystem() != SWARM_SYSID:
+            out[msg.get_srcSystem()] = (msg.x, msg.y, msg.z)
+    return out
+
+
+def dist(a, b):
+    return sum((x - y) ** 2 for x, y in zip(a, b)) ** 0.5
+
+
+def wait_vehicles_at(m, goals, tol=0.05, timeout=120.0):
+    """Wait until every vehicle in `goals` ({sysid: ned}) is within `tol` of its goal."""
+    t0 = time.time()
+    at = set()
+    while time.time() - t0 < timeout:
+        msg = m.recv_match(type=["LOCAL_POSITION_NED", "STATUSTEXT"], blocking=True, timeout=0.5)
+        if msg is None:
+            continue
+        show(msg)
+        s = msg.get_srcSystem()
+        if msg.get_type() == "LOCAL_POSITION_NED" and s in goals:
+            (at.add if dist((msg.x, msg.y, msg.z), goals[s]) < tol else at.discard)(s)
+        if at == set(goals):
+            return
+    raise SystemExit(f"vehicles {sorted(set(goals) - at)} did not reach their goals")

@@ -43,10 +43,10 @@ use std::time::Duration;
 
 use mavlink::dialects::common::{
     MavAutopilot, MavCmd, MavFrame, MavMessage, MavMissionResult, MavModeFlag, MavResult,
-    MavSeverity, MavState, MavType, MavVtolState, PositionTargetTypemask,
-    ATTITUDE_QUATERNION_DATA, COMMAND_ACK_DATA, EXTENDED_SYS_STATE_DATA, HEARTBEAT_DATA,
-    LOCAL_POSITION_NED_DATA, MISSION_ACK_DATA, MISSION_COUNT_DATA, MISSION_ITEM_INT_DATA,
-    MISSION_REQUEST_INT_DATA, NAMED_VALUE_FLOAT_DATA, STATUSTEXT_DATA,
+    MavSeverity, MavState, MavType, MavVtolState, PositionTargetTypemask, ATTITUDE_QUATERNION_DATA,
+    COMMAND_ACK_DATA, EXTENDED_SYS_STATE_DATA, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA,
+    MISSION_ACK_DATA, MISSION_COUNT_DATA, MISSION_ITEM_INT_DATA, MISSION_REQUEST_INT_DATA,
+    NAMED_VALUE_FLOAT_DATA, STATUSTEXT_DATA,
 };
 use mavlink::{MAVLinkMessageRaw, MAVLinkV2MessageRaw, MavHeader, MavlinkReader, Message};
 use nalgebra::Vector3;
@@ -117,7 +117,10 @@ pub struct Waypoint {
 pub enum Request {
     Swarm(SwarmCommand),
     /// Leader `leader` to go to `p` (ENU).
-    Goto { leader: usize, p: Vector3<f64> },
+    Goto {
+        leader: usize,
+        p: Vector3<f64>,
+    },
     /// MAV_CMD_MISSION_START received by component `compid`: run these missions (leader,
     /// waypoints from the start item on).
     StartMission {
@@ -347,7 +350,9 @@ pub fn spawn(setup: GcsSetup) -> Result<GcsLink, GcsError> {
     std_sock
         .set_nonblocking(true)
         .map_err(|e| sock_err("set non-blocking", e))?;
-    let local_addr = std_sock.local_addr().map_err(|e| sock_err("read the local address", e))?;
+    let local_addr = std_sock
+        .local_addr()
+        .map_err(|e| sock_err("read the local address", e))?;
     let sock = UdpSocket::from_std(std_sock).map_err(|e| sock_err("register with tokio", e))?;
 
     let s = &setup.settings;
@@ -905,7 +910,11 @@ impl Task {
     }
 
     fn send_item(&mut self, k: usize, compid: u8, seq: u16, to_sys: u8, to_comp: u8) {
-        let Some(w) = self.missions[k].as_ref().and_then(|m| m.get(seq as usize)).copied() else {
+        let Some(w) = self.missions[k]
+            .as_ref()
+            .and_then(|m| m.get(seq as usize))
+            .copied()
+        else {
             return self.mission_ack(compid, MavMissionResult::MAV_MISSION_INVALID_SEQUENCE);
         };
         let ned = frames::enu_to_ned(w.p);
@@ -992,7 +1001,10 @@ impl Task {
         let fail = |t: &mut Task, r: MavMissionResult, why: String| {
             t.uploads[k] = None;
             t.mission_ack(compid, r);
-            t.reject(compid, &format!("{name}: mission item {} rejected: {why}", it.seq));
+            t.reject(
+                compid,
+                &format!("{name}: mission item {} rejected: {why}", it.seq),
+            );
         };
         if it.command != MavCmd::MAV_CMD_NAV_WAYPOINT {
             return fail(
@@ -1119,14 +1131,16 @@ impl Task {
                     || h < self.limits.min_height_m
                     || (0..self.limits.ground_z.len()).any(|k| {
                         let g = self.limits.ground_z[k];
-                        self.limits
-                            .check(k, Vector3::new(0.0, 0.0, g + h))
-                            .is_err()
+                        self.limits.check(k, Vector3::new(0.0, 0.0, g + h)).is_err()
                     });
                 if bad {
                     return denied(self, format!("NAV_TAKEOFF: height {h} out of range"));
                 }
-                self.request(reply, Some(cmd), Request::Swarm(SwarmCommand::Takeoff { height: h }));
+                self.request(
+                    reply,
+                    Some(cmd),
+                    Request::Swarm(SwarmCommand::Takeoff { height: h }),
+                );
             }
             (None, MavCmd::MAV_CMD_NAV_LAND) => {
                 self.request(reply, Some(cmd), Request::Swarm(SwarmCommand::Land));
@@ -1184,12 +1198,21 @@ mod tests {
         assert!(l.check(0, Vector3::new(1.0, 2.0, 3.0)).is_ok());
         assert!(l.check(0, Vector3::new(f64::NAN, 2.0, 3.0)).is_err());
         assert!(l.check(0, Vector3::new(1.0, 2.0, 0.2)).is_err(), "too low");
-        assert!(l.check(1, Vector3::new(1.0, 2.0, 1.2)).is_err(), "low over raised ground");
-        assert!(l.check(0, Vector3::new(30.0, 0.0, 3.0)).is_err(), "geofence");
+        assert!(
+            l.check(1, Vector3::new(1.0, 2.0, 1.2)).is_err(),
+            "low over raised ground"
+        );
+        assert!(
+            l.check(0, Vector3::new(30.0, 0.0, 3.0)).is_err(),
+            "geofence"
+        );
         let mut no_fence = l.clone();
         no_fence.geofence = None;
         assert!(no_fence.check(0, Vector3::new(30.0, 0.0, 3.0)).is_ok());
-        assert!(no_fence.check(0, Vector3::new(300.0, 0.0, 3.0)).is_err(), "range");
+        assert!(
+            no_fence.check(0, Vector3::new(300.0, 0.0, 3.0)).is_err(),
+            "range"
+        );
     }
 
     #[test]

@@ -537,8 +537,7 @@ pub async fn run(
                             for k in 0..leaders.len() {
                                 let p = leaders[k].eval(t - t0).p[0];
                                 let goal = Vector3::new(p.x, p.y, ground_z[k] + height);
-                                if let Err(e) =
-                                    replan(&mut leaders, k, t - t0, goal, &settings.gcs)
+                                if let Err(e) = replan(&mut leaders, k, t - t0, goal, &settings.gcs)
                                 {
                                     ok = false;
                                     say(&gcs_link, MavSeverity::MAV_SEVERITY_WARNING, &e);
@@ -607,7 +606,9 @@ pub async fn run(
                                     if !matches!(v.status, Status::Lost { .. }) {
                                         v.status = Status::Landing;
                                     }
-                                    v.outcome.events.push(format!("disarmed by the GCS (force {force})"));
+                                    v.outcome
+                                        .events
+                                        .push(format!("disarmed by the GCS (force {force})"));
                                 }
                                 if phase != Phase::Landing {
                                     phase = Phase::Landing;
@@ -631,7 +632,11 @@ pub async fn run(
                                 }
                                 c.paused = true;
                             }
-                            say(&gcs_link, MavSeverity::MAV_SEVERITY_INFO, "paused: leaders hold");
+                            say(
+                                &gcs_link,
+                                MavSeverity::MAV_SEVERITY_INFO,
+                                "paused: leaders hold",
+                            );
                             r(MAV_RESULT_ACCEPTED);
                         }
                         (SwarmCommand::Continue, Phase::Mission { t0 }) => {
@@ -648,7 +653,9 @@ pub async fn run(
                                     None => c.goal,
                                 };
                                 if let Some(g) = goal {
-                                    if let Err(e) = replan(&mut leaders, k, t - t0, g, &settings.gcs) {
+                                    if let Err(e) =
+                                        replan(&mut leaders, k, t - t0, g, &settings.gcs)
+                                    {
                                         say(&gcs_link, MavSeverity::MAV_SEVERITY_WARNING, &e);
                                     }
                                 }
@@ -660,7 +667,10 @@ pub async fn run(
                             say(
                                 &gcs_link,
                                 MavSeverity::MAV_SEVERITY_WARNING,
-                                &format!("pause/continue only in the mission (now {})", phase.name()),
+                                &format!(
+                                    "pause/continue only in the mission (now {})",
+                                    phase.name()
+                                ),
                             );
                             r(MAV_RESULT_DENIED);
                         }
@@ -681,7 +691,9 @@ pub async fn run(
                                     };
                                     g.leader_msg(k, position_target(p, t));
                                 }
-                                Err(e) => g.text_from(compid, MavSeverity::MAV_SEVERITY_WARNING, &e),
+                                Err(e) => {
+                                    g.text_from(compid, MavSeverity::MAV_SEVERITY_WARNING, &e)
+                                }
                             }
                         }
                         _ => g.text_from(
@@ -901,7 +913,11 @@ pub async fn run(
                     }
                     for v in vehicles.iter_mut() {
                         let shared_hold = hold_leader[v.cfg.leader]
-                            && cfg.vehicles.iter().filter(|w| w.leader == v.cfg.leader).count()
+                            && cfg
+                                .vehicles
+                                .iter()
+                                .filter(|w| w.leader == v.cfg.leader)
+                                .count()
                                 > 1;
                         v.transfer = None;
                         if shared_hold {

@@ -189,8 +189,8 @@ pub struct ServiceSettings {
 impl Default for ServiceSettings {
     fn default() -> Self {
         let gcs = Gcs::default();
-        let gcs_endpoint = crate::config::Endpoint::parse(&gcs.endpoint)
-            .expect("the default GCS endpoint parses");
+        let gcs_endpoint =
+            crate::config::Endpoint::parse(&gcs.endpoint).expect("the default GCS endpoint parses");
         ServiceSettings {
             mission: Mission::default(),
             safety: Safety::default(),
@@ -227,8 +227,8 @@ impl ServiceSettings {
             message,
         };
         let gcs: Gcs = section(&c.file, "gcs", &c.raw.gcs)?;
-        let gcs_endpoint = crate::config::Endpoint::parse(&gcs.endpoint)
-            .map_err(|m| bad("gcs.endpoint", m))?;
+        let gcs_endpoint =
+            crate::config::Endpoint::parse(&gcs.endpoint).map_err(|m| bad("gcs.endpoint", m))?;
         let s = ServiceSettings {
             mission: section(&c.file, "mission", &c.raw.mission)?,
             safety: section(&c.file, "safety", &c.raw.safety)?,
@@ -267,7 +267,10 @@ impl ServiceSettings {
             return Err(bad("gcs.compid", "0 is the broadcast id".into()));
         }
         if s.gcs.leader_compid_base == 0 {
-            return Err(bad("gcs.leader_compid_base", "0 is the broadcast id".into()));
+            return Err(bad(
+                "gcs.leader_compid_base",
+                "0 is the broadcast id".into(),
+            ));
         }
         if s.link.own_sysid == 0 {
             return Err(bad("link.own_sysid", "0 is the broadcast id".into()));

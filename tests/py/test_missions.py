@@ -23,7 +23,9 @@ from conftest import ROOT, Sitl  # noqa: E402
 SWARMCTL = os.environ.get("SWARMCTL_BIN", str(ROOT / "target" / "release" / "swarmctl"))
 CONFIG = ROOT / "configs" / "missions-sitl.toml"
 EXAMPLES = ROOT / "examples" / "missions"
-D_SAFE = 2.0  # [collision] d_safe and [safety] safety_distance_m of configs/missions-sitl.toml
+# The separation the flight's config states ([safety] safety_distance_m; the law's
+# [collision] d_safe is set above it).
+D_SAFE = float(re.search(r"^safety_distance_m = ([0-9.]+)", CONFIG.read_text(), re.M).group(1))
 PY = sys.executable
 
 
@@ -146,3 +148,143 @@ def test_takeoff_hover_land(flight):
         assert top < sp[i][2] + 3.3, f"vehicle {i} overshot to {top:.2f}"
         assert rows[-1][3] - sp[i][2] < 0.1, f"vehicle {i} did not land"
     assert closest_pair(tr) >= D_SAFE
+
+
+def test_swap(flight):
+    f = flight()
+    r = f.script("swap.py", "--height", "3", "--settle", "3")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert f.finish() == 0
+    tr = f.truth_rows()
+    sp = spawn_of(tr)
+    # Vehicles 1 and 3 swap (end for end), 2 stays: goals 3 m above the other's spawn point.
+    goal = {1: sp[3], 2: sp[2], 3: sp[1]}
+    for i, rows in tr.items():
+        g = (goal[i][0], goal[i][1], goal[i][2] + 3.0)
+        near = [r for r in rows if math.dist(r[1:], g) < 0.1]
+        assert near, f"vehicle {i} never within 10 cm of its goal {g}"
+        assert near[-1][0] - near[0][0] > 2.0, f"vehicle {i} did not stay at its goal"
+        assert math.dist(rows[-1][1:3], goal[i][:2]) < 0.5, f"vehicle {i} landed away from its goal"
+    assert closest_pair(tr) >= D_SAFE
+
+
+def read_wpl(path):
+    pts = []
+    for ln in open(path).read().split("\n")[1:]:
+        if ln.strip():
+            f = ln.split()
+            x, y, z = float(f[8]), float(f[9]), float(f[10])
+            pts.append((y, x, -z))  # NED -> ENU
+    return pts
+
+
+def test_waypoints(flight):
+    f = flight()
+    wpl = EXAMPLES / "square.waypoints"
+    r = f.script("waypoints.py", str(wpl), "--leader", "0", "--height", "3")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert f.finish() == 0
+    tr = f.truth_rows()
+    rows = tr[1]  # leader 0 is drone1's
+    pts = read_wpl(wpl)
+    # Every waypoint visited within 10 cm, in order.
+    t_prev = -1.0
+    for k, p in enumerate(pts):
+        hits = [r[0] for r in rows if r[0] > t_prev and math.dist(r[1:], p) < 0.1]
+        assert hits, f"waypoint {k} {p} not visited (after t = {t_prev:.1f})"
+        t_prev = hits[0]
+    assert closest_pair(tr) >= D_SAFE
+
+
+def test_listening_gcs_sees_everything(flight):
+    f = flight()
+    m = mavutil.mavlink_connection(f.connect, source_system=255, source_component=190, dialect="common")
+    seen_hb, seen_pos, seen_att, leader_pos = set(), set(), set(), set()
+    swarm_hb = None
+    t0 = time.time()
+    while time.time() - t0 < 15:
+        msg = m.recv_match(blocking=True, timeout=0.5)
+        if msg is None:
+            continue
+        s, c, ty = msg.get_srcSystem(), msg.get_srcComponent(), msg.get_type()
+        if ty == "HEARTBEAT" and s == 250 and c == 191:
+            swarm_hb = msg
+        elif ty == "HEARTBEAT" and s in (1, 2, 3):
+            seen_hb.add(s)
+        elif ty == "LOCAL_POSITION_NED" and s in (1, 2, 3):
+            seen_pos.add(s)
+        elif ty == "ATTITUDE_QUATERNION" and s in (1, 2, 3):
+            seen_att.add(s)
+        elif ty == "LOCAL_POSITION_NED" and s == 250:
+            leader_pos.add(c)
+        if swarm_hb and len(seen_hb) == len(seen_pos) == len(seen_att) == 3 and len(leader_pos) == 3:
+            break
+    assert swarm_hb is not None
+    assert swarm_hb.type == mavutil.mavlink.MAV_TYPE_ONBOARD_CONTROLLER
+    assert seen_hb == seen_pos == seen_att == {1, 2, 3}
+    assert leader_pos == {100, 101, 102}
+    # Forwarded positions are the vehicles' own (on the ground, NED z ~ 0, matching the SITL).
+    p = m.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=2,
+                     condition="LOCAL_POSITION_NED.z > -0.2")
+    assert p is not None
+
+
+def collect(m, seconds, types):
+    out = []
+    t0 = time.time()
+    while time.time() - t0 < seconds:
+        msg = m.recv_match(type=types, blocking=True, timeout=0.2)
+        if msg is not None and msg.get_srcSystem() == 250:
+            out.append(msg)
+    return out
+
+
+def test_wrong_target_and_bad_setpoints(flight):
+    f = flight()
+    sys.path.insert(0, str(EXAMPLES))
+    import _swarm  # noqa: E402
+
+    m = _swarm.connect(f.connect)
+    # A take-off to another system is ignored: no ACK, the swarm stays on the ground.
+    m.mav.command_long_send(42, 191, mavutil.mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0, 3)
+    m.mav.command_long_send(250, 77, mavutil.mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0, 3)
+    acks = collect(m, 2.0, ["COMMAND_ACK"])
+    assert acks == []
+    # Out-of-range take-off: DENIED.
+    r = _swarm.command(m, mavutil.mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 500.0, timeout=5)
+    assert r == mavutil.mavlink.MAV_RESULT_DENIED
+    _swarm.takeoff(m, 3.0)
+    start = _swarm.leader_positions(m)
+    bad = [
+        (0, (float("nan"), 0.0, -3.0)),   # non-finite
+        (0, (0.0, 0.0, 1e9)),            # absurd
+        (1, (0.0, 4.0, 5.0)),            # below the ground (NED z > 0)
+        (2, (100.0, 0.0, -3.0)),         # outside the geofence
+    ]
+    for k, ned in bad:
+        _swarm.goto(m, k, ned)
+    # Velocity-only set-point (position ignored) and a wrong-frame set-point.
+    m.mav.set_position_target_local_ned_send(0, 250, 100, mavutil.mavlink.MAV_FRAME_LOCAL_NED,
+                                             0b111, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0, 0)
+    m.mav.set_position_target_local_ned_send(0, 250, 100, mavutil.mavlink.MAV_FRAME_BODY_FRD,
+                                             0b110111111000, 1, 0, -3, 0, 0, 0, 0, 0, 0, 0, 0)
+    # A good set-point to a wrong system: ignored.
+    m.mav.set_position_target_local_ned_send(0, 42, 100, mavutil.mavlink.MAV_FRAME_LOCAL_NED,
+                                             0b110111111000, 2, 2, -3, 0, 0, 0, 0, 0, 0, 0, 0)
+    msgs = collect(m, 3.0, ["STATUSTEXT", "POSITION_TARGET_LOCAL_NED", "LOCAL_POSITION_NED"])
+    texts = [x.text for x in msgs if x.get_type() == "STATUSTEXT" and "rejected" in x.text]
+    assert len(texts) == 6, texts
+    assert not [x for x in msgs if x.get_type() == "POSITION_TARGET_LOCAL_NED"]
+    # Leaders did not move.
+    now = {x.get_srcComponent() - 100: (x.x, x.y, x.z) for x in msgs if x.get_type() == "LOCAL_POSITION_NED"}
+    for k, p in start.items():
+        assert math.dist(now[k], p) < 0.01, f"leader {k} moved after rejected set-points"
+    # Disarm in flight without force: DENIED.
+    r = _swarm.command(m, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, timeout=5)
+    assert r == mavutil.mavlink.MAV_RESULT_DENIED
+    _swarm.land(m)
+    assert f.finish() == 0
+    tr = f.truth_rows()
+    for i, rows in tr.items():
+        top = max(r[3] for r in rows)
+        assert top < rows[0][3] + 3.3
