@@ -1485,7 +1485,7 @@ fn sample(
     for i in 0..pos.len() {
         for j in i + 1..pos.len() {
             let d = pos[i] - pos[j];
-            if !(d.norm() >= closest) {
+            if closest.is_nan() || d.norm() < closest {
                 closest = d.norm();
                 closest_dxyz = [d.x.abs(), d.y.abs(), d.z.abs()];
             }
