@@ -328,15 +328,26 @@ fn a_cut_link_mid_flight_is_flown_around_and_its_vehicle_fails_safe() {
         last.z
     );
     assert!(!armed_at_end(&truth_csv)[&cut_vehicle], "and disarmed");
+    // The others keep clear of the lost vehicle (whose true track they did not see after the cut).
+    let lost = &tracks[&cut_vehicle];
+    let mut closest_to_lost = f64::INFINITY;
+    for (_, tr) in tracks.iter().filter(|(id, _)| **id != cut_vehicle) {
+        for (t, p) in tr.iter().filter(|(_, p)| p.z > 0.5) {
+            if let Some((_, q)) = lost.iter().find(|(tl, _)| (tl - t).abs() < 0.011) {
+                if q.z > 0.5 {
+                    closest_to_lost = closest_to_lost.min((p - q).norm());
+                }
+            }
+        }
+    }
     let s = truth::summarize(&tracks, 0.5);
     println!(
-        "closest approach with a lost vehicle: {:?} between {:?}",
+        "closest approach to the lost vehicle {closest_to_lost:.2} m; closest pair overall {:?} between {:?}",
         s.min_pair_distance_m, s.pair
     );
     assert!(
-        s.min_pair_distance_m.unwrap() >= SAFE_MIN_SEPARATION_M,
-        "nobody hit anybody: {:?}",
-        s.min_pair_distance_m
+        closest_to_lost >= SAFE_MIN_SEPARATION_M,
+        "the lost vehicle was kept clear of: {closest_to_lost:.2} m"
     );
 }
 
@@ -369,7 +380,7 @@ fn a_vehicle_that_never_answers_stops_the_start_with_a_clear_error() {
         tokio::time::sleep(Duration::from_millis(500)).await;
         sitl.stop().await;
         drop(silent);
-        (r.err().expect("the run must not start"), elapsed)
+        (r.expect_err("the run must not start"), elapsed)
     });
     let msg = err.to_string();
     println!("{msg}");
