@@ -239,6 +239,7 @@ fn sphere_law(priority: f64, d_safe: f64) -> SwarmLaw {
             braking_time: 1.0,
             priority,
             gains: Baumgarte::from_beta([1558.5, 982.3, 233.73, 24.882]),
+            max_snap: collision::DEFAULT_MAX_SNAP,
             sidestep: None,
         },
         envelope: None,

@@ -63,6 +63,10 @@ pub struct RawCollision {
     pub priority: Option<f64>,
     /// Baumgarte gains of the separation rows [`control.collision`].
     pub gains: Option<RawGains>,
+    /// Largest relative snap along `n` a separation row may demand, m/s⁴ [500]: `b` is
+    /// capped there (a pair that starts deep inside `d_safe`, or nearly coincident, otherwise
+    /// asks for ~10⁴ m/s⁴ and flips both drones over).
+    pub max_snap: Option<f64>,
     /// Keep-right sidestep against deadlock [on, see `sidestep`].
     pub sidestep: Option<RawSidestep>,
 }
@@ -78,11 +82,16 @@ pub struct CollisionSettings {
     /// `α_c / α_t = 1 / priority`.
     pub priority: f64,
     pub gains: Baumgarte,
+    /// Cap on the separation rows' `b` (m/s⁴).
+    pub max_snap: f64,
     pub sidestep: Option<SidestepSettings>,
 }
 
 /// Default `priority` of the collision rows (weight 10³ over tracking, as in the study).
 pub const DEFAULT_COLLISION_PRIORITY: f64 = 1e3;
+
+/// Default cap on a separation row's `b` (m/s⁴).
+pub const DEFAULT_MAX_SNAP: f64 = 500.0;
 
 impl CollisionSettings {
     /// Parse and validate `config.raw.collision`; `None` when the section is absent.
@@ -127,6 +136,7 @@ impl CollisionSettings {
             Some(g) => gains_from_raw(c, "collision.gains", g)?,
             None => Baumgarte::from_gains(&c.control.collision),
         };
+        let max_snap = positive("max_snap", raw.max_snap.unwrap_or(DEFAULT_MAX_SNAP))?;
         let sidestep = SidestepSettings::from_raw(c, raw.sidestep.as_ref(), d_safe)?;
         Ok(Some(CollisionSettings {
             model: raw.model.unwrap_or(CollisionModel::Sphere),
@@ -135,6 +145,7 @@ impl CollisionSettings {
             braking_time,
             priority,
             gains,
+            max_snap,
             sidestep,
         }))
     }
@@ -188,6 +199,35 @@ pub fn separation_row(
         b,
         dist,
     })
+}
+
+/// Below this distance (m) two centres count as coincident: the row takes the deterministic
+/// direction `n = e3` (i, the lower index, upwards).
+pub const COINCIDENT_M: f64 = 1e-6;
+
+/// The row the law uses: [`separation_row`] with `b` capped at `max_snap`, and for (nearly)
+/// coincident centres the deterministic direction `n = e3` with `b = max_snap`. Near `|Δp| → 0`
+/// the exact row's `b ∝ 1/|Δp|` blows up (two random starts 0.39 m apart with d_safe = 2 m ask
+/// for 7700 m/s⁴, flip both drones and diverge within 0.14 s); the cap keeps the demand within
+/// what the envelope can deliver, and the pair still separates at `max_snap`.
+pub fn limited_row(
+    d: &[Vector3<f64>; 4],
+    d_safe: f64,
+    gains: &Baumgarte,
+    max_snap: f64,
+) -> SeparationRow {
+    let dist = d[0].norm();
+    match separation_row(d, d_safe, gains) {
+        Some(r) if dist > COINCIDENT_M => SeparationRow {
+            b: r.b.min(max_snap),
+            ..r
+        },
+        _ => SeparationRow {
+            n: Vector3::z(),
+            b: max_snap,
+            dist,
+        },
+    }
 }
 
 impl CollisionSettings {

@@ -120,6 +120,7 @@ impl SafeSettings {
                     braking_time: 0.0,
                     priority: 1.0,
                     gains: Baumgarte::from_gains(&c.control.collision),
+                    max_snap: collision::DEFAULT_MAX_SNAP,
                     sidestep: None,
                 })
             }
@@ -167,6 +168,11 @@ fn snap_row(i: usize, a: &Vector3<f64>, b: f64, alpha: f64) -> Row {
         b,
         alpha,
     )
+}
+
+/// Drone i's snap in an `ẋ` (4 columns per drone).
+fn snap_of(xdot: &[f64], i: usize) -> Vector3<f64> {
+    Vector3::new(xdot[4 * i], xdot[4 * i + 1], xdot[4 * i + 2])
 }
 
 /// Number of elements in exactly one of two sorted lists.
@@ -319,6 +325,8 @@ impl SwarmLaw {
             }
         }
         let tracking_rows = self.rows.len();
+        // The last tick's command is a predictor only for the same swarm.
+        let have_prev = self.xdot.len() == 4 * n && st.prev_n == n;
         st.keys.clear();
         self.pairs.clear();
 
@@ -330,12 +338,19 @@ impl SwarmLaw {
                 if d[0].norm() >= col.candidate_distance(&d) {
                     continue;
                 }
-                let Some(r) = collision::separation_row(&d, col.d_safe, &col.gains) else {
-                    continue;
-                };
+                let r = collision::limited_row(&d, col.d_safe, &col.gains, col.max_snap);
                 let key = pair_key(K_SEP, iu, ju);
                 let pushing = st.pushing.binary_search(&key).is_ok();
-                if !collision::switch_on(&r, &(st.pred[iu] - st.pred[ju]), pushing) {
+                // Two predictors: tracking alone (s⁰) and the last tick's command (what the other
+                // rows made of tracking; s⁰ alone missed pairs that the crowd pushed together).
+                // The last command only for rows that were off: an on row's own (soft equality)
+                // solution violates it again as soon as b grows, latching a pulling row on.
+                let was_on = st.active_prev.binary_search(&key).is_ok();
+                let last = (have_prev && !was_on)
+                    .then(|| snap_of(&self.xdot, iu) - snap_of(&self.xdot, ju));
+                if !collision::switch_on(&r, &(st.pred[iu] - st.pred[ju]), pushing)
+                    && !last.is_some_and(|x| collision::switch_on(&r, &x, false))
+                {
                     continue;
                 }
                 let nn = r.n;
@@ -387,12 +402,14 @@ impl SwarmLaw {
                     if d[0].norm() >= col.candidate_distance(&d) {
                         continue;
                     }
-                    let Some(r) = collision::separation_row(&d, col.d_safe, &col.gains) else {
-                        continue;
-                    };
+                    let r = collision::limited_row(&d, col.d_safe, &col.gains, col.max_snap);
                     let key = pair_key(K_OBS, o_idx, i);
                     let pushing = st.pushing.binary_search(&key).is_ok();
-                    if collision::switch_on(&r, &st.pred[i], pushing) {
+                    let was_on = st.active_prev.binary_search(&key).is_ok();
+                    let last = (have_prev && !was_on).then(|| snap_of(&self.xdot, i));
+                    if collision::switch_on(&r, &st.pred[i], pushing)
+                        || last.is_some_and(|x| collision::switch_on(&r, &x, false))
+                    {
                         self.rows.push(snap_row(i, &r.n, r.b, alpha_c));
                         st.keys.push(key);
                     }
@@ -413,7 +430,6 @@ impl SwarmLaw {
         // Envelope rows.
         let (mut thrust_rows, mut tilt_rows, mut rate_rows) = (0, 0, 0);
         if let Some(env) = &safe.envelope {
-            let have_prev = self.xdot.len() == 4 * n && st.prev_n == n;
             let alpha_e = s.alpha / env.priority;
             for (i, (k, par)) in drones.iter().zip(params).enumerate() {
                 let f_ut = &st.f_ut[i];
@@ -422,7 +438,7 @@ impl SwarmLaw {
                 // get once separation rows act: with it, rows switched on wrongly, drove the
                 // drone to its limits and diverged with 0.3 m start offsets.
                 let prev = if have_prev {
-                    Vector3::new(self.xdot[4 * i], self.xdot[4 * i + 1], self.xdot[4 * i + 2])
+                    snap_of(&self.xdot, i)
                 } else {
                     st.pred[i]
                 };
