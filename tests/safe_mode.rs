@@ -240,6 +240,7 @@ fn sphere_law(priority: f64, d_safe: f64) -> SwarmLaw {
             priority,
             gains: Baumgarte::from_beta([1558.5, 982.3, 233.73, 24.882]),
             max_snap: collision::DEFAULT_MAX_SNAP,
+            contact_hysteresis: collision::DEFAULT_CONTACT_HYSTERESIS,
             sidestep: None,
         },
         envelope: None,

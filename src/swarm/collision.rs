@@ -67,6 +67,9 @@ pub struct RawCollision {
     /// capped there (a pair that starts deep inside `d_safe`, or nearly coincident, otherwise
     /// asks for ~10⁴ m/s⁴ and flips both drones over).
     pub max_snap: Option<f64>,
+    /// Contact hysteresis, m/s⁴ [5]: a row between two drones of one formation (same leader)
+    /// within 2 % of `d_safe` stays on while it pulls by less than this (`α_c λ`); 0 disables.
+    pub contact_hysteresis: Option<f64>,
     /// Keep-right sidestep against deadlock [on, see `sidestep`].
     pub sidestep: Option<RawSidestep>,
 }
@@ -84,6 +87,8 @@ pub struct CollisionSettings {
     pub gains: Baumgarte,
     /// Cap on the separation rows' `b` (m/s⁴).
     pub max_snap: f64,
+    /// Contact hysteresis (m/s⁴), see [`RawCollision::contact_hysteresis`].
+    pub contact_hysteresis: f64,
     pub sidestep: Option<SidestepSettings>,
 }
 
@@ -92,6 +97,12 @@ pub const DEFAULT_COLLISION_PRIORITY: f64 = 1e3;
 
 /// Default cap on a separation row's `b` (m/s⁴).
 pub const DEFAULT_MAX_SNAP: f64 = 500.0;
+
+/// Default contact hysteresis (m/s⁴).
+pub const DEFAULT_CONTACT_HYSTERESIS: f64 = 5.0;
+
+/// A formation pair counts as in contact within `(1 + CONTACT_BAND) d_safe`.
+pub const CONTACT_BAND: f64 = 0.02;
 
 impl CollisionSettings {
     /// Parse and validate `config.raw.collision`; `None` when the section is absent.
@@ -137,6 +148,13 @@ impl CollisionSettings {
             None => Baumgarte::from_gains(&c.control.collision),
         };
         let max_snap = positive("max_snap", raw.max_snap.unwrap_or(DEFAULT_MAX_SNAP))?;
+        let contact_hysteresis = raw.contact_hysteresis.unwrap_or(DEFAULT_CONTACT_HYSTERESIS);
+        if !(contact_hysteresis.is_finite() && contact_hysteresis >= 0.0) {
+            return Err(err(
+                "contact_hysteresis",
+                format!("must be a finite number >= 0, got {contact_hysteresis}"),
+            ));
+        }
         let sidestep = SidestepSettings::from_raw(c, raw.sidestep.as_ref(), d_safe)?;
         Ok(Some(CollisionSettings {
             model: raw.model.unwrap_or(CollisionModel::Sphere),
@@ -146,6 +164,7 @@ impl CollisionSettings {
             priority,
             gains,
             max_snap,
+            contact_hysteresis,
             sidestep,
         }))
     }

@@ -121,6 +121,7 @@ impl SafeSettings {
                     priority: 1.0,
                     gains: Baumgarte::from_gains(&c.control.collision),
                     max_snap: collision::DEFAULT_MAX_SNAP,
+                    contact_hysteresis: collision::DEFAULT_CONTACT_HYSTERESIS,
                     sidestep: None,
                 })
             }
@@ -209,6 +210,11 @@ pub(crate) struct SafeState {
     keys: Vec<u64>,
     /// Rows that pushed (λ < 0) last tick, sorted.
     pushing: Vec<u64>,
+    /// Separation/obstacle rows that pulled (λ > 0) when last on and have been off since, sorted:
+    /// only the last command may switch them on again (module docs).
+    blocked: Vec<u64>,
+    blocked_next: Vec<u64>,
+    weak: Vec<u64>,
     active: Vec<u64>,
     active_prev: Vec<u64>,
     att: Vec<(EnvRow, f64)>,
@@ -328,6 +334,7 @@ impl SwarmLaw {
         // The last tick's command is a predictor only for the same swarm.
         let have_prev = self.xdot.len() == 4 * n && st.prev_n == n;
         st.keys.clear();
+        st.blocked_next.clear();
         self.pairs.clear();
 
         // Collision rows.
@@ -346,11 +353,27 @@ impl SwarmLaw {
                 // The last command only for rows that were off: an on row's own (soft equality)
                 // solution violates it again as soon as b grows, latching a pulling row on.
                 let was_on = st.active_prev.binary_search(&key).is_ok();
+                let blocked = st.blocked.binary_search(&key).is_ok();
                 let last = (have_prev && !was_on)
                     .then(|| snap_of(&self.xdot, iu) - snap_of(&self.xdot, ju));
-                if !collision::switch_on(&r, &(st.pred[iu] - st.pred[ju]), pushing)
-                    && !last.is_some_and(|x| collision::switch_on(&r, &x, false))
-                {
+                // Contact hysteresis: two drones of one formation (same leader) end at rest in
+                // contact, where λ hovers around 0; such a row stays on while it pulls weakly.
+                let same = match &st.groups {
+                    Some(g) if g.len() == n => g[iu] == g[ju],
+                    _ => targets[iu] == targets[ju],
+                };
+                let keep = was_on
+                    && same
+                    && r.dist < col.d_safe * (1.0 + collision::CONTACT_BAND)
+                    && st.weak.binary_search(&key).is_ok();
+                let on = pushing
+                    || keep
+                    || (!blocked && collision::switch_on(&r, &(st.pred[iu] - st.pred[ju]), false))
+                    || last.is_some_and(|x| collision::switch_on(&r, &x, false));
+                if !on {
+                    if blocked {
+                        st.blocked_next.push(key);
+                    }
                     continue;
                 }
                 let nn = r.n;
@@ -527,14 +550,25 @@ impl SwarmLaw {
             )
             .map_err(LawError::Kkt)?;
 
-        // Memory for the next tick: rows that pushed (λ < 0: −Aᵀλ acts along +a).
+        // Memory for the next tick: rows that pushed (λ < 0: −Aᵀλ acts along +a), and separation
+        // rows that pulled (blocked from the s⁰ test until the last command asks for them).
         st.pushing.clear();
+        st.weak.clear();
         for (key, l) in st.keys.iter().zip(&self.lambda[tracking_rows..]) {
             if *l < 0.0 {
                 st.pushing.push(*key);
+            } else if *l > 0.0 && key >> 60 == K_SEP >> 60 {
+                st.blocked_next.push(*key);
+                if *l * alpha_c < col.contact_hysteresis {
+                    st.weak.push(*key);
+                }
             }
         }
         st.pushing.sort_unstable();
+        st.weak.sort_unstable();
+        st.blocked_next.sort_unstable();
+        std::mem::swap(&mut st.blocked, &mut st.blocked_next);
+        st.blocked_next.clear();
         st.active.clear();
         st.active.extend_from_slice(&st.keys);
         st.active.sort_unstable();
