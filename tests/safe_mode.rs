@@ -414,11 +414,12 @@ fn swap8_safe_with_offsets_never_deadlocks() {
 
 #[test]
 fn spiral10_safe_over_seeds() {
+    // The issue's 20 seeds.
     let cfg = load("spiral10-safe.toml");
     let report = sim::sweep::sweep(
         &cfg,
         sim::sweep::SweepOptions {
-            seeds: 12,
+            seeds: 20,
             offset: 0.0,
         },
     );
@@ -432,12 +433,91 @@ fn spiral10_safe_over_seeds() {
         "{} seeds still switch rows",
         s.chatter_runs
     );
-    // The issue asks for no tilt above 51°; one solve does not always hold it: seed 3 peaks at
-    // 52.9° (and seed 12, outside this test, at 62.9°). Assert what holds: at most one seed in
-    // twelve above 51°, none above 55°.
-    let over = report.runs.iter().filter(|r| r.max_tilt_deg > 51.0).count();
-    assert!(over <= 1, "{over} seeds tilt above 51°");
-    assert!(s.max_tilt_deg.as_ref().unwrap().max <= 55.0);
+    assert!(
+        s.max_tilt_deg.as_ref().unwrap().max <= 51.0,
+        "tilt {:?}",
+        s.max_tilt_deg
+    );
+}
+
+/// Regression: random starts 0.39 m apart (d_safe = 2 m) made the exact row ask for 7700 m/s⁴;
+/// seeds 34 and 78 of the spiral diverged within 0.14 s. `b` is now capped at `max_snap`.
+#[test]
+fn near_coincident_starts_do_not_diverge() {
+    let cfg = load("spiral10-safe.toml");
+    for seed in [34, 78] {
+        let r = sim::sweep::run_one(&cfg, seed, 0.0);
+        println!("{r:?}");
+        assert!(r.error.is_none(), "seed {seed}: {:?}", r.error);
+        assert!(r.settled, "seed {seed}");
+        assert!(r.closest_after_1s_m.unwrap() >= 1.0, "seed {seed}");
+        assert!(
+            r.max_tilt_deg <= 51.0,
+            "seed {seed}: tilt {}",
+            r.max_tilt_deg
+        );
+    }
+    // The row itself: at rest 0.39 m apart the exact b exceeds the cap, the law's row holds it;
+    // coincident centres get the deterministic direction e3.
+    let gains = Baumgarte::from_beta([1558.5, 982.3, 233.73, 24.882]);
+    let z = Vector3::zeros();
+    let d = [Vector3::new(0.39, 0.0, 0.0), z, z, z];
+    let exact = collision::separation_row(&d, 2.0, &gains).unwrap();
+    let cap = collision::DEFAULT_MAX_SNAP;
+    assert!(exact.b > 10.0 * cap, "{}", exact.b);
+    let lim = collision::limited_row(&d, 2.0, &gains, cap);
+    assert_eq!((lim.n, lim.b), (exact.n, cap));
+    let far = [Vector3::new(2.5, 0.0, 0.0), z, z, z];
+    assert_eq!(
+        collision::limited_row(&far, 2.0, &gains, cap),
+        collision::separation_row(&far, 2.0, &gains).unwrap()
+    );
+    let same = collision::limited_row(&[z, z, z, z], 2.0, &gains, cap);
+    assert_eq!((same.n, same.b), (Vector3::z(), cap));
+}
+
+/// Regression: in the swap crowd the tracking-only predictor missed a pair that the other rows
+/// pushed together (seed 83: 0.6 m apart, then diverged at 6.4 s), and switched on rows that
+/// then pulled pairs together as soft equalities (seed 41: a drone flipped to 72° at
+/// 17000 m/s⁴). Separation rows now also test the last command, and rows that pulled are kept
+/// from the s⁰ test.
+#[test]
+fn swap_crowd_seeds_hold_separation_and_tilt() {
+    let cfg = load("swap8-safe.toml");
+    for seed in [41, 83] {
+        let r = sim::sweep::run_one(&cfg, seed, 0.3);
+        println!("{r:?}");
+        assert!(r.error.is_none(), "seed {seed}: {:?}", r.error);
+        assert!(r.settled, "seed {seed}");
+        assert!(
+            r.closest_m.unwrap() >= 3.0,
+            "seed {seed}: {:?}",
+            r.closest_m
+        );
+        assert!(
+            r.max_tilt_deg <= 51.0,
+            "seed {seed}: tilt {}",
+            r.max_tilt_deg
+        );
+        assert_eq!(r.chatter, 0, "seed {seed}");
+    }
+}
+
+/// Regression: the last command as a predictor for a row that was already on latched pulling
+/// rows on (their own soft-equality solution violates them as soon as `b` grows): the swap ring
+/// ended 0.9 m short of its goals with 7 rows pulling, in every seed. The last command is now a
+/// predictor only for rows that were off.
+#[test]
+fn pulling_rows_do_not_latch_at_the_goals() {
+    let cfg = load("swap8-safe.toml");
+    let sc = sim::sweep::scenario_for_seed(&cfg, 0, 0.3).unwrap();
+    let leader_of = sc.leader_of.clone();
+    let rec = sim::run(sc, sim::RunOptions::default()).unwrap();
+    let s = rec.summary(&leader_of);
+    for (i, e) in s.final_tracking_error_m.iter().enumerate() {
+        assert!(*e < 0.05, "drone {i} is {e} m from its goal at 20 s");
+    }
+    assert_eq!(s.active_set_changes_last_5s, 0);
 }
 
 #[test]

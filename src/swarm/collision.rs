@@ -19,7 +19,12 @@
 //! on when the tracking-only command `s⁰` (what eq. 12 would give with the tracking rows alone)
 //! would violate it, `n·(s⁰_i − s⁰_j) < b`, or when it was on in the previous tick with a
 //! multiplier that pushed the pair apart (`λ < 0`: the force `−Aᵀλ` is `+n` on i). A row therefore
-//! never pulls two drones together, and it cannot chatter at a geometric boundary.
+//! never stays on pulling two drones together, and it cannot chatter at a geometric boundary.
+//! The law adds a second predictor (the last command) and a few memory rules, see
+//! [`safe`](super::safe) step 4.
+//!
+//! **Cap.** The law uses [`limited_row`]: `b ≤ max_snap`, and coincident centres get the
+//! deterministic direction `e3`. Near `|Δp| → 0`, `b ∝ 1/|Δp|` otherwise blows up.
 
 // `!(x > y)` is deliberate: it is true for NaN as well.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]

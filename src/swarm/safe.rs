@@ -8,8 +8,20 @@
 //!    tracking targets of pairs that must pass each other;
 //! 3. tracking rows (eq. 22, 26) with `α_t = control.alpha`, and from them the tracking-only
 //!    predictor `s⁰ = (α_t f_nc + b̂)/(α_t m + 1)` per axis (eq. 12 with those rows alone);
-//! 4. separation rows ([`collision`](super::collision)) with `α_c = α_t / priority_c`, switched on
-//!    when `s⁰` violates them or when they pushed apart last tick;
+//! 4. separation rows ([`collision`](super::collision)) with `α_c = α_t / priority_c` and `b`
+//!    capped at `max_snap` ([`collision::limited_row`]). A candidate row is on when
+//!    * it pushed apart last tick (λ < 0), or
+//!    * the tracking-only `s⁰` violates it — unless the row *pulled* (λ > 0) when last on and has
+//!      been off since: in a crowd `s⁰` (the paper's gains ask for ~10⁴ m/s⁴) is far from the
+//!      real command, and rows it switched on were over-satisfied by their neighbours and then
+//!      pulled pairs together as soft equalities (a drone flipped to 72°), or
+//!    * it was off last tick and the last command violates it (`s⁰` alone missed pairs the crowd
+//!      pushed together: 0.6 m apart with d_safe = 6 m, then divergence). Not for rows that were
+//!      on: an on row's own soft-equality solution violates it as soon as `b` grows, which
+//!      latched pulling rows on and left the swap ring 0.9 m short of its goals, or
+//!    * (contact hysteresis) it was on, pulled by less than `contact_hysteresis` (`α_c λ`), and
+//!      joins two drones of one formation within 2 % of `d_safe` (they end at rest in contact,
+//!      where λ hovers around 0);
 //! 5. envelope rows ([`envelope`](super::envelope)) with `α_e = α_t / priority_e`, switched on
 //!    when the *last tick's command* violates them (or they pushed last tick), tilt gated to
 //!    `θ > θ_max − gate`, at most two (non-collinear) of tilt/p/q per drone. Measured: with the
