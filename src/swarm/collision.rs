@@ -19,7 +19,12 @@
 //! on when the tracking-only command `s⁰` (what eq. 12 would give with the tracking rows alone)
 //! would violate it, `n·(s⁰_i − s⁰_j) < b`, or when it was on in the previous tick with a
 //! multiplier that pushed the pair apart (`λ < 0`: the force `−Aᵀλ` is `+n` on i). A row therefore
-//! never pulls two drones together, and it cannot chatter at a geometric boundary.
+//! never stays on pulling two drones together, and it cannot chatter at a geometric boundary.
+//! The law adds a second predictor (the last command) and a few memory rules, see
+//! [`safe`](super::safe) step 4.
+//!
+//! **Cap.** The law uses [`limited_row`]: `b ≤ max_snap`, and coincident centres get the
+//! deterministic direction `e3`. Near `|Δp| → 0`, `b ∝ 1/|Δp|` otherwise blows up.
 
 // `!(x > y)` is deliberate: it is true for NaN as well.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
@@ -63,6 +68,13 @@ pub struct RawCollision {
     pub priority: Option<f64>,
     /// Baumgarte gains of the separation rows [`control.collision`].
     pub gains: Option<RawGains>,
+    /// Largest relative snap along `n` a separation row may demand, m/s⁴ [500]: `b` is
+    /// capped there (a pair that starts deep inside `d_safe`, or nearly coincident, otherwise
+    /// asks for ~10⁴ m/s⁴ and flips both drones over).
+    pub max_snap: Option<f64>,
+    /// Contact hysteresis, m/s⁴ [5]: a row between two drones of one formation (same leader)
+    /// within 2 % of `d_safe` stays on while it pulls by less than this (`α_c λ`); 0 disables.
+    pub contact_hysteresis: Option<f64>,
     /// Keep-right sidestep against deadlock [on, see `sidestep`].
     pub sidestep: Option<RawSidestep>,
 }
@@ -78,11 +90,24 @@ pub struct CollisionSettings {
     /// `α_c / α_t = 1 / priority`.
     pub priority: f64,
     pub gains: Baumgarte,
+    /// Cap on the separation rows' `b` (m/s⁴).
+    pub max_snap: f64,
+    /// Contact hysteresis (m/s⁴), see [`RawCollision::contact_hysteresis`].
+    pub contact_hysteresis: f64,
     pub sidestep: Option<SidestepSettings>,
 }
 
 /// Default `priority` of the collision rows (weight 10³ over tracking, as in the study).
 pub const DEFAULT_COLLISION_PRIORITY: f64 = 1e3;
+
+/// Default cap on a separation row's `b` (m/s⁴).
+pub const DEFAULT_MAX_SNAP: f64 = 500.0;
+
+/// Default contact hysteresis (m/s⁴).
+pub const DEFAULT_CONTACT_HYSTERESIS: f64 = 5.0;
+
+/// A formation pair counts as in contact within `(1 + CONTACT_BAND) d_safe`.
+pub const CONTACT_BAND: f64 = 0.02;
 
 impl CollisionSettings {
     /// Parse and validate `config.raw.collision`; `None` when the section is absent.
@@ -127,6 +152,14 @@ impl CollisionSettings {
             Some(g) => gains_from_raw(c, "collision.gains", g)?,
             None => Baumgarte::from_gains(&c.control.collision),
         };
+        let max_snap = positive("max_snap", raw.max_snap.unwrap_or(DEFAULT_MAX_SNAP))?;
+        let contact_hysteresis = raw.contact_hysteresis.unwrap_or(DEFAULT_CONTACT_HYSTERESIS);
+        if !(contact_hysteresis.is_finite() && contact_hysteresis >= 0.0) {
+            return Err(err(
+                "contact_hysteresis",
+                format!("must be a finite number >= 0, got {contact_hysteresis}"),
+            ));
+        }
         let sidestep = SidestepSettings::from_raw(c, raw.sidestep.as_ref(), d_safe)?;
         Ok(Some(CollisionSettings {
             model: raw.model.unwrap_or(CollisionModel::Sphere),
@@ -135,6 +168,8 @@ impl CollisionSettings {
             braking_time,
             priority,
             gains,
+            max_snap,
+            contact_hysteresis,
             sidestep,
         }))
     }
@@ -188,6 +223,35 @@ pub fn separation_row(
         b,
         dist,
     })
+}
+
+/// Below this distance (m) two centres count as coincident: the row takes the deterministic
+/// direction `n = e3` (i, the lower index, upwards).
+pub const COINCIDENT_M: f64 = 1e-6;
+
+/// The row the law uses: [`separation_row`] with `b` capped at `max_snap`, and for (nearly)
+/// coincident centres the deterministic direction `n = e3` with `b = max_snap`. Near `|Δp| → 0`
+/// the exact row's `b ∝ 1/|Δp|` blows up (two random starts 0.39 m apart with d_safe = 2 m ask
+/// for 7700 m/s⁴, flip both drones and diverge within 0.14 s); the cap keeps the demand within
+/// what the envelope can deliver, and the pair still separates at `max_snap`.
+pub fn limited_row(
+    d: &[Vector3<f64>; 4],
+    d_safe: f64,
+    gains: &Baumgarte,
+    max_snap: f64,
+) -> SeparationRow {
+    let dist = d[0].norm();
+    match separation_row(d, d_safe, gains) {
+        Some(r) if dist > COINCIDENT_M => SeparationRow {
+            b: r.b.min(max_snap),
+            ..r
+        },
+        _ => SeparationRow {
+            n: Vector3::z(),
+            b: max_snap,
+            dist,
+        },
+    }
 }
 
 impl CollisionSettings {

@@ -8,8 +8,20 @@
 //!    tracking targets of pairs that must pass each other;
 //! 3. tracking rows (eq. 22, 26) with `α_t = control.alpha`, and from them the tracking-only
 //!    predictor `s⁰ = (α_t f_nc + b̂)/(α_t m + 1)` per axis (eq. 12 with those rows alone);
-//! 4. separation rows ([`collision`](super::collision)) with `α_c = α_t / priority_c`, switched on
-//!    when `s⁰` violates them or when they pushed apart last tick;
+//! 4. separation rows ([`collision`](super::collision)) with `α_c = α_t / priority_c` and `b`
+//!    capped at `max_snap` ([`collision::limited_row`]). A candidate row is on when
+//!    * it pushed apart last tick (λ < 0), or
+//!    * the tracking-only `s⁰` violates it — unless the row *pulled* (λ > 0) when last on and has
+//!      been off since: in a crowd `s⁰` (the paper's gains ask for ~10⁴ m/s⁴) is far from the
+//!      real command, and rows it switched on were over-satisfied by their neighbours and then
+//!      pulled pairs together as soft equalities (a drone flipped to 72°), or
+//!    * it was off last tick and the last command violates it (`s⁰` alone missed pairs the crowd
+//!      pushed together: 0.6 m apart with d_safe = 6 m, then divergence). Not for rows that were
+//!      on: an on row's own soft-equality solution violates it as soon as `b` grows, which
+//!      latched pulling rows on and left the swap ring 0.9 m short of its goals, or
+//!    * (contact hysteresis) it was on, pulled by less than `contact_hysteresis` (`α_c λ`), and
+//!      joins two drones of one formation within 2 % of `d_safe` (they end at rest in contact,
+//!      where λ hovers around 0);
 //! 5. envelope rows ([`envelope`](super::envelope)) with `α_e = α_t / priority_e`, switched on
 //!    when the *last tick's command* violates them (or they pushed last tick), tilt gated to
 //!    `θ > θ_max − gate`, at most two (non-collinear) of tilt/p/q per drone. Measured: with the
@@ -120,6 +132,8 @@ impl SafeSettings {
                     braking_time: 0.0,
                     priority: 1.0,
                     gains: Baumgarte::from_gains(&c.control.collision),
+                    max_snap: collision::DEFAULT_MAX_SNAP,
+                    contact_hysteresis: collision::DEFAULT_CONTACT_HYSTERESIS,
                     sidestep: None,
                 })
             }
@@ -169,6 +183,11 @@ fn snap_row(i: usize, a: &Vector3<f64>, b: f64, alpha: f64) -> Row {
     )
 }
 
+/// Drone i's snap in an `ẋ` (4 columns per drone).
+fn snap_of(xdot: &[f64], i: usize) -> Vector3<f64> {
+    Vector3::new(xdot[4 * i], xdot[4 * i + 1], xdot[4 * i + 2])
+}
+
 /// Number of elements in exactly one of two sorted lists.
 fn symmetric_difference(a: &[u64], b: &[u64]) -> usize {
     let (mut i, mut j, mut n) = (0, 0, 0);
@@ -203,6 +222,11 @@ pub(crate) struct SafeState {
     keys: Vec<u64>,
     /// Rows that pushed (λ < 0) last tick, sorted.
     pushing: Vec<u64>,
+    /// Separation/obstacle rows that pulled (λ > 0) when last on and have been off since, sorted:
+    /// only the last command may switch them on again (module docs).
+    blocked: Vec<u64>,
+    blocked_next: Vec<u64>,
+    weak: Vec<u64>,
     active: Vec<u64>,
     active_prev: Vec<u64>,
     att: Vec<(EnvRow, f64)>,
@@ -319,7 +343,10 @@ impl SwarmLaw {
             }
         }
         let tracking_rows = self.rows.len();
+        // The last tick's command is a predictor only for the same swarm.
+        let have_prev = self.xdot.len() == 4 * n && st.prev_n == n;
         st.keys.clear();
+        st.blocked_next.clear();
         self.pairs.clear();
 
         // Collision rows.
@@ -330,12 +357,35 @@ impl SwarmLaw {
                 if d[0].norm() >= col.candidate_distance(&d) {
                     continue;
                 }
-                let Some(r) = collision::separation_row(&d, col.d_safe, &col.gains) else {
-                    continue;
-                };
+                let r = collision::limited_row(&d, col.d_safe, &col.gains, col.max_snap);
                 let key = pair_key(K_SEP, iu, ju);
                 let pushing = st.pushing.binary_search(&key).is_ok();
-                if !collision::switch_on(&r, &(st.pred[iu] - st.pred[ju]), pushing) {
+                // Two predictors: tracking alone (s⁰) and the last tick's command (what the other
+                // rows made of tracking; s⁰ alone missed pairs that the crowd pushed together).
+                // The last command only for rows that were off: an on row's own (soft equality)
+                // solution violates it again as soon as b grows, latching a pulling row on.
+                let was_on = st.active_prev.binary_search(&key).is_ok();
+                let blocked = st.blocked.binary_search(&key).is_ok();
+                let last = (have_prev && !was_on)
+                    .then(|| snap_of(&self.xdot, iu) - snap_of(&self.xdot, ju));
+                // Contact hysteresis: two drones of one formation (same leader) end at rest in
+                // contact, where λ hovers around 0; such a row stays on while it pulls weakly.
+                let same = match &st.groups {
+                    Some(g) if g.len() == n => g[iu] == g[ju],
+                    _ => targets[iu] == targets[ju],
+                };
+                let keep = was_on
+                    && same
+                    && r.dist < col.d_safe * (1.0 + collision::CONTACT_BAND)
+                    && st.weak.binary_search(&key).is_ok();
+                let on = pushing
+                    || keep
+                    || (!blocked && collision::switch_on(&r, &(st.pred[iu] - st.pred[ju]), false))
+                    || last.is_some_and(|x| collision::switch_on(&r, &x, false));
+                if !on {
+                    if blocked {
+                        st.blocked_next.push(key);
+                    }
                     continue;
                 }
                 let nn = r.n;
@@ -387,12 +437,14 @@ impl SwarmLaw {
                     if d[0].norm() >= col.candidate_distance(&d) {
                         continue;
                     }
-                    let Some(r) = collision::separation_row(&d, col.d_safe, &col.gains) else {
-                        continue;
-                    };
+                    let r = collision::limited_row(&d, col.d_safe, &col.gains, col.max_snap);
                     let key = pair_key(K_OBS, o_idx, i);
                     let pushing = st.pushing.binary_search(&key).is_ok();
-                    if collision::switch_on(&r, &st.pred[i], pushing) {
+                    let was_on = st.active_prev.binary_search(&key).is_ok();
+                    let last = (have_prev && !was_on).then(|| snap_of(&self.xdot, i));
+                    if collision::switch_on(&r, &st.pred[i], pushing)
+                        || last.is_some_and(|x| collision::switch_on(&r, &x, false))
+                    {
                         self.rows.push(snap_row(i, &r.n, r.b, alpha_c));
                         st.keys.push(key);
                     }
@@ -413,7 +465,6 @@ impl SwarmLaw {
         // Envelope rows.
         let (mut thrust_rows, mut tilt_rows, mut rate_rows) = (0, 0, 0);
         if let Some(env) = &safe.envelope {
-            let have_prev = self.xdot.len() == 4 * n && st.prev_n == n;
             let alpha_e = s.alpha / env.priority;
             for (i, (k, par)) in drones.iter().zip(params).enumerate() {
                 let f_ut = &st.f_ut[i];
@@ -422,7 +473,7 @@ impl SwarmLaw {
                 // get once separation rows act: with it, rows switched on wrongly, drove the
                 // drone to its limits and diverged with 0.3 m start offsets.
                 let prev = if have_prev {
-                    Vector3::new(self.xdot[4 * i], self.xdot[4 * i + 1], self.xdot[4 * i + 2])
+                    snap_of(&self.xdot, i)
                 } else {
                     st.pred[i]
                 };
@@ -511,14 +562,25 @@ impl SwarmLaw {
             )
             .map_err(LawError::Kkt)?;
 
-        // Memory for the next tick: rows that pushed (λ < 0: −Aᵀλ acts along +a).
+        // Memory for the next tick: rows that pushed (λ < 0: −Aᵀλ acts along +a), and separation
+        // rows that pulled (blocked from the s⁰ test until the last command asks for them).
         st.pushing.clear();
+        st.weak.clear();
         for (key, l) in st.keys.iter().zip(&self.lambda[tracking_rows..]) {
             if *l < 0.0 {
                 st.pushing.push(*key);
+            } else if *l > 0.0 && key >> 60 == K_SEP >> 60 {
+                st.blocked_next.push(*key);
+                if *l * alpha_c < col.contact_hysteresis {
+                    st.weak.push(*key);
+                }
             }
         }
         st.pushing.sort_unstable();
+        st.weak.sort_unstable();
+        st.blocked_next.sort_unstable();
+        std::mem::swap(&mut st.blocked, &mut st.blocked_next);
+        st.blocked_next.clear();
         st.active.clear();
         st.active.extend_from_slice(&st.keys);
         st.active.sort_unstable();
