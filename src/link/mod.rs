@@ -105,6 +105,10 @@ pub struct LinkSettings {
     pub arm_backoff: Duration,
     /// Default 2 s.
     pub arm_backoff_max: Duration,
+    /// Optional tap: every valid frame from the vehicle's system id is copied here unchanged
+    /// (bounded; a full tap drops frames rather than slowing the link). The GCS forwarder uses it
+    /// to relay telemetry byte for byte, as mavlink-router does. Default none.
+    pub tap: Option<tokio::sync::mpsc::Sender<Vec<u8>>>,
 }
 
 impl Default for LinkSettings {
@@ -123,6 +127,7 @@ impl Default for LinkSettings {
             arm_attempts: 6,
             arm_backoff: Duration::from_millis(250),
             arm_backoff_max: Duration::from_secs(2),
+            tap: None,
         }
     }
 }
@@ -399,6 +404,9 @@ async fn receiver_task(
                 tlog.record(f.bytes);
             }
             if f.header.system_id == sysid as u32 {
+                if let Some(tap) = &shared.settings.tap {
+                    let _ = tap.try_send(f.bytes.to_vec());
+                }
                 frames.push((f.message, f.header.component_id));
             } else {
                 ignored += 1;

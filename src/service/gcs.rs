@@ -29,10 +29,11 @@
 //! * **loop → GCS**: the loop publishes a [`View`] (leader references, status figures) into a
 //!   `watch` slot (latest wins) and queues acks and texts on a bounded channel with
 //!   `try_send` (dropped and counted when full). Neither ever waits.
-//! * **vehicles → GCS**: the task reads every vehicle link's snapshot at `[gcs] forward_hz` and
-//!   sends the newest sample of each kind it has not sent yet, converted back to NED/FRD with
-//!   [`crate::model::frames`]. (The link layer has no raw-frame tap; with one, forwarding would
-//!   be byte-for-byte.)
+//! * **vehicles → GCS**: every valid frame a vehicle sends reaches the task unchanged through the
+//!   links' bounded tap (`LinkSettings::tap`) and is relayed byte for byte, as mavlink-router
+//!   would, with the vehicle's own sysid, component and sequence numbers. Without a tap the task
+//!   falls back to re-encoding each link's newest snapshot at `[gcs] forward_hz` (HEARTBEAT,
+//!   LOCAL_POSITION_NED, ATTITUDE_QUATERNION, EXTENDED_SYS_STATE) through [`crate::model::frames`].
 //!
 //! Sends use `try_send_to` on a non-blocking socket: a GCS that is gone costs nothing.
 
@@ -211,6 +212,9 @@ pub struct GcsSetup {
     pub limits: Limits,
     /// Vehicle links whose telemetry is forwarded.
     pub links: Vec<LinkHandle>,
+    /// Raw frames of every vehicle (the links' tap): forwarded unchanged. Without it, telemetry is
+    /// re-encoded from the links' snapshots.
+    pub tap: Option<mpsc::Receiver<Vec<u8>>>,
 }
 
 /// The loop's side of the GCS link. Dropping it stops the task.
@@ -389,6 +393,7 @@ pub fn spawn(setup: GcsSetup) -> Result<GcsLink, GcsError> {
         limits: setup.limits,
         settings: setup.settings,
         links: setup.links,
+        tap: setup.tap,
         req_tx,
         counters: counters.clone(),
         start: Instant::now(),
@@ -454,6 +459,7 @@ struct Task {
     limits: Limits,
     settings: GcsSettings,
     links: Vec<LinkHandle>,
+    tap: Option<mpsc::Receiver<Vec<u8>>>,
     req_tx: mpsc::Sender<Request>,
     counters: Arc<GcsCounters>,
     start: Instant,
@@ -463,6 +469,14 @@ struct Task {
     missions: Vec<Option<Vec<Waypoint>>>,
     uploads: Vec<Option<Upload>>,
     last_bad_text: Option<Instant>,
+}
+
+/// The next raw frame of the tap; pending forever without one.
+async fn recv_tap(tap: &mut Option<mpsc::Receiver<Vec<u8>>>) -> Option<Vec<u8>> {
+    match tap {
+        Some(rx) => rx.recv().await,
+        None => std::future::pending().await,
+    }
 }
 
 fn interval(period: Duration) -> tokio::time::Interval {
@@ -507,13 +521,28 @@ impl Task {
                     self.leader_positions(&v);
                     self.upload_retries();
                 }
-                _ = fwd_tick.tick() => self.forward(),
+                f = recv_tap(&mut self.tap) => match f {
+                    Some(bytes) => self.send_raw(&bytes),
+                    None => self.tap = None,
+                },
+                _ = fwd_tick.tick(), if self.tap.is_none() => self.forward(),
             }
         }
     }
 
     fn time_boot_ms(&self) -> u32 {
         self.start.elapsed().as_millis() as u32
+    }
+
+    /// A vehicle's frame, relayed byte for byte.
+    fn send_raw(&self, bytes: &[u8]) {
+        let Some(peer) = self.peer else {
+            return;
+        };
+        match self.sock.try_send_to(bytes, peer) {
+            Ok(_) => self.counters.sent.fetch_add(1, Ordering::Relaxed),
+            Err(_) => self.counters.dropped.fetch_add(1, Ordering::Relaxed),
+        };
     }
 
     fn send_frame(&self, header: MavHeader, msg: &MavMessage) {

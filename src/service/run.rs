@@ -244,7 +244,15 @@ pub async fn run(
         None => None,
     };
     let (stop_tx, stop_rx) = watch::channel(false);
+    // Raw vehicle frames for the GCS forwarder (bounded: a slow GCS loses frames, not the loop).
+    let (tap_tx, tap_rx) = if settings.gcs.enabled {
+        let (tx, rx) = mpsc::channel::<Vec<u8>>(1024 + 64 * cfg.vehicles.len());
+        (Some(tx), Some(rx))
+    } else {
+        (None, None)
+    };
     let link_settings = LinkSettings {
+        tap: tap_tx,
         own_sysid: settings.link.own_sysid,
         own_compid: settings.link.own_compid,
         heartbeat_timeout: settings.link.heartbeat_timeout(),
@@ -328,6 +336,7 @@ pub async fn run(
                 max_range_m: settings.gcs.max_range_m,
             },
             links: vehicles.iter().map(|v| v.link.clone()).collect(),
+            tap: tap_rx,
         })?)
     } else {
         None

@@ -200,6 +200,7 @@ def test_listening_gcs_sees_everything(flight):
     f = flight()
     m = mavutil.mavlink_connection(f.connect, source_system=255, source_component=190, dialect="common")
     seen_hb, seen_pos, seen_att, leader_pos = set(), set(), set(), set()
+    seen_sys_status = set()  # only a byte-for-byte relay forwards it (no re-encoding of it exists)
     swarm_hb = None
     t0 = time.time()
     while time.time() - t0 < 15:
@@ -217,12 +218,16 @@ def test_listening_gcs_sees_everything(flight):
             seen_att.add(s)
         elif ty == "LOCAL_POSITION_NED" and s == 250:
             leader_pos.add(c)
-        if swarm_hb and len(seen_hb) == len(seen_pos) == len(seen_att) == 3 and len(leader_pos) == 3:
+        elif ty == "SYS_STATUS" and s in (1, 2, 3):
+            seen_sys_status.add(s)
+        if (swarm_hb and len(seen_hb) == len(seen_pos) == len(seen_att) == 3 and len(leader_pos) == 3
+                and len(seen_sys_status) == 3):
             break
     assert swarm_hb is not None
     assert swarm_hb.type == mavutil.mavlink.MAV_TYPE_ONBOARD_CONTROLLER
     assert seen_hb == seen_pos == seen_att == {1, 2, 3}
     assert leader_pos == {100, 101, 102}
+    assert seen_sys_status == {1, 2, 3}, "every vehicle frame is relayed unchanged, SYS_STATUS too"
     # Forwarded positions are the vehicles' own (on the ground, NED z ~ 0, matching the SITL).
     p = m.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=2,
                      condition="LOCAL_POSITION_NED.z > -0.2")
