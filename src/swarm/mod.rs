@@ -246,20 +246,7 @@ impl SwarmLaw {
                 &mut self.lambda,
             )
             .map_err(LawError::Kkt)?;
-        // f_c = −Aᵀλ, then u = B⁻¹ f_c per drone.
-        self.fc.clear();
-        self.fc.resize(4 * n, 0.0);
-        for (r, l) in self.rows.iter().zip(&self.lambda) {
-            for k in 0..r.len as usize {
-                self.fc[r.col[k] as usize] -= r.val[k] * l;
-            }
-        }
-        self.inputs.clear();
-        for (i, (k, par)) in drones.iter().zip(params).enumerate() {
-            let f = Vector3::new(self.fc[4 * i], self.fc[4 * i + 1], self.fc[4 * i + 2]);
-            self.inputs
-                .push(input_from_control_force(k, par, f, self.fc[4 * i + 3]));
-        }
+        self.controls_from_lambda(drones, params);
         self.stats = StepStats {
             tracking_rows,
             collision_rows,
@@ -284,6 +271,24 @@ impl SwarmLaw {
     /// Safe-mode settings, if on.
     pub fn safe_settings(&self) -> Option<&safe::SafeSettings> {
         self.safe_settings.as_ref()
+    }
+
+    /// `f_c = −Aᵀλ` from the last solve, then `u = B⁻¹ f_c` per drone (§III-E).
+    fn controls_from_lambda(&mut self, drones: &[Kinematics], params: &[Params]) {
+        let n = drones.len();
+        self.fc.clear();
+        self.fc.resize(4 * n, 0.0);
+        for (r, l) in self.rows.iter().zip(&self.lambda) {
+            for k in 0..r.len as usize {
+                self.fc[r.col[k] as usize] -= r.val[k] * l;
+            }
+        }
+        self.inputs.clear();
+        for (i, (k, par)) in drones.iter().zip(params).enumerate() {
+            let f = Vector3::new(self.fc[4 * i], self.fc[4 * i + 1], self.fc[4 * i + 2]);
+            self.inputs
+                .push(input_from_control_force(k, par, f, self.fc[4 * i + 3]));
+        }
     }
 
     pub fn stats(&self) -> StepStats {

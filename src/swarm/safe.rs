@@ -45,7 +45,7 @@ use serde::de::DeserializeOwned;
 use crate::config::{Config, RawGains};
 use crate::ggplc::{Baumgarte, Row};
 use crate::leader::LeaderState;
-use crate::model::quadrotor::{f_nc, input_from_control_force};
+use crate::model::quadrotor::f_nc;
 use crate::model::{Kinematics, Params};
 
 use super::collision::{self, CollisionModel, CollisionSettings};
@@ -588,20 +588,7 @@ impl SwarmLaw {
         std::mem::swap(&mut st.active, &mut st.active_prev);
         st.prev_n = n;
 
-        // f_c = −Aᵀλ, then u = B⁻¹ f_c per drone.
-        self.fc.clear();
-        self.fc.resize(4 * n, 0.0);
-        for (r, l) in self.rows.iter().zip(&self.lambda) {
-            for k in 0..r.len as usize {
-                self.fc[r.col[k] as usize] -= r.val[k] * l;
-            }
-        }
-        self.inputs.clear();
-        for (i, (k, par)) in drones.iter().zip(params).enumerate() {
-            let f = Vector3::new(self.fc[4 * i], self.fc[4 * i + 1], self.fc[4 * i + 2]);
-            self.inputs
-                .push(input_from_control_force(k, par, f, self.fc[4 * i + 3]));
-        }
+        self.controls_from_lambda(drones, params);
         self.stats = StepStats {
             tracking_rows,
             collision_rows,
