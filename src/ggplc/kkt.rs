@@ -27,21 +27,31 @@
 //!    component), numbers the components by their smallest column and counting-sorts columns and
 //!    rows into them (no hashing, no sorting by comparison),
 //! 3. solves each component by the cheapest exact means: a column touched by no row gets
-//!    `ẋ = f/m`; a lone column the scalar closed form; up to [`KktSolver::dense_max`] (≤ 64)
-//!    columns a direct sparse LDLᵀ whose pattern is one `u64` bitmask per column, pivoting in
+//!    `ẋ = f/m`; a lone column the scalar closed form; up to [`KktSolver::dense_max`] (≤ 128)
+//!    columns a direct sparse LDLᵀ whose pattern is one `u128` bitmask per column, pivoting in
 //!    minimum-degree order (cost Σ deg² on the tree-like graphs of a swarm, not n³); larger
-//!    components a sparse LDLᵀ on adjacency lists, again in minimum-degree order (a lazy heap),
-//!    fill added as it appears — exact, no iteration ([`LargeMethod::Direct`], the default;
-//!    [`LargeMethod::Cg`] keeps the Jacobi-preconditioned, matrix-free CG
-//!    `H p = M p + Aᵀ (D⁻¹ (A p))` to a relative residual of [`KktSolver::cg_tol`]),
-//! 4. before factoring a component, looks for **twins**: components whose columns are its own
+//!    components up to [`KktSolver::direct_max`] (default 256), and any component whose rows
+//!    mix priorities (α spread > [`KktSolver::cg_alpha_spread`]: CG stalls on them), a sparse
+//!    LDLᵀ on adjacency lists (minimum degree by a lazy heap, fill added as it appears through
+//!    a scatter map): exact; the rest Jacobi-preconditioned CG ([`LargeMethod::Cg`] sends every
+//!    large component there) to a relative residual of [`KktSolver::cg_tol`], falling back to
+//!    the list LDLᵀ if it stalls.
+//!    CG applies `H` matrix-free from a compact copy of the component: masses plus one-entry
+//!    rows as a diagonal, rows `v ẋ_i − v ẋ_j` as Laplacian edges of weight `v²/α` (the
+//!    paper's pair rows, 16 bytes each), other rows in CSR; it starts from the `ẋ` handed in
+//!    (the previous tick's, [`KktSolver::warm_start`]) when that beats the Jacobi guess.
+//!    (On the dense 3-D clusters of a crowded swarm the fill of the list LDLᵀ explodes, which
+//!    is why CG takes the large single-priority components.)
+//! 4. before solving a component, looks for **twins**: components whose columns are its own
 //!    shifted by `s ∈ 1..=`[`KktSolver::twin_shifts`] with equal masses, and whose rows are its
 //!    rows shifted by `s` with equal α and values equal up to one sign per row. Their `H` is
 //!    then bit-for-bit the same (a row's contribution `a aᵀ/α` ignores its sign), so one
-//!    factorization serves all of them and only the right-hand sides `f + Aᵀ D⁻¹ b̂` differ.
+//!    factorization serves all of them and only the right-hand sides `f + Aᵀ D⁻¹ b̂` differ;
+//!    on the CG path the twins run side by side (up to four right-hand sides interleaved, one
+//!    pass over the rows per iteration for all of them).
 //!    In the paper's swarm (same pairs on x, y, z, coefficients ±1, one α, M = m on each
 //!    axis) every x component has a y and a z twin; anything else (per-axis α or masses,
-//!    safe-mode rows spanning axes) fails the O(nnz) check and is factored on its own,
+//!    safe-mode rows spanning axes) fails the O(nnz) check and is solved on its own,
 //! 5. recovers `λ_k = (a_k · ẋ − b̂_k) / α_k` row by row.
 //!
 //! All buffers live in the solver and only grow, so a steady-state call does not allocate. Every
@@ -197,6 +207,8 @@ pub struct SolveStats {
     pub sparse_components: usize,
     /// Off-diagonal entries of `L` summed over the sparse components that were factored.
     pub sparse_factor_nnz: usize,
+    /// CG groups that did not converge and were solved by the list LDLᵀ instead.
+    pub cg_fallbacks: usize,
     /// Components that reused the factorization of an identical one (counted also in
     /// `dense_components` / `sparse_components`).
     pub twin_components: usize,
@@ -221,11 +233,16 @@ pub struct KktSolution {
 
 const NONE: u32 = u32::MAX;
 
+/// Pattern of one column in the small-component LDLᵀ: one bit per local column.
+type Mask = u128;
+/// Largest component the bitmask LDLᵀ takes.
+const MASK_BITS: usize = Mask::BITS as usize;
+
 /// Reusable workspace of the fast diagonal-M solve. See the module doc.
 #[derive(Clone, Debug)]
 pub struct KktSolver {
-    /// Largest component solved by the direct sparse LDLᵀ (at most 64, the bitmask width);
-    /// larger ones use CG.
+    /// Largest component solved by the bitmask LDLᵀ (at most 128, the mask width; default 128);
+    /// larger ones go to [`KktSolver::large_method`].
     pub dense_max: usize,
     /// Relative residual `‖f − H ẋ‖ / ‖f‖` at which CG stops.
     pub cg_tol: f64,
@@ -235,12 +252,20 @@ pub struct KktSolver {
     pub large_method: LargeMethod,
     /// With [`LargeMethod::Direct`], components above this many columns still use CG: on the
     /// dense 3-D clusters of a crowded swarm the fill of a direct factorization grows much faster
-    /// than the nonzeros (measured on the Table I set-up: 216 ms vs 4.9 ms per step at N = 1000).
+    /// than the nonzeros (measured on the Table I set-up: 216 ms vs 4.9 ms per step at N = 1000;
+    /// and between 129 and 256 columns CG with x/y/z side by side beats the list LDLᵀ).
     /// Default 256.
     pub direct_max: usize,
+    /// Components above `direct_max` whose rows' α span more than this factor (rows of several
+    /// priorities, safe mode) are factored exactly instead of by CG. Default 10.
+    pub cg_alpha_spread: f64,
     /// Column shifts `1..=twin_shifts` tried when looking for a component with the same `H`
     /// (0 disables the reuse). 3 covers the x/y/z systems of a drone's 4-column block.
     pub twin_shifts: usize,
+    /// CG starts from the `ẋ` handed in (the previous tick's solution in a control loop) where
+    /// that beats the Jacobi guess. Default `true`; benchmarks that replay one snapshot again and
+    /// again switch it off, or every repeat after the first would start at the answer.
+    pub warm_start: bool,
     parent: Vec<u32>,
     comp_of_col: Vec<u32>,
     local: Vec<u32>,
@@ -252,10 +277,18 @@ pub struct KktSolver {
     cursor: Vec<u32>,
     dense: Vec<f64>,
     dense_rhs: Vec<f64>,
-    adj: Vec<u64>,
+    adj: Vec<Mask>,
     order: Vec<u8>,
-    lmask: Vec<u64>,
+    lmask: Vec<Mask>,
     piv: Vec<f64>,
+    cg_x: Vec<f64>,
+    cg_m: Vec<f64>,
+    lc_start: Vec<u32>,
+    lc_col: Vec<u32>,
+    lc_val: Vec<f64>,
+    lc_ia: Vec<f64>,
+    lc_edge: Vec<[u32; 2]>,
+    lc_w: Vec<f64>,
     cg_r: Vec<f64>,
     cg_z: Vec<f64>,
     cg_p: Vec<f64>,
@@ -267,6 +300,7 @@ pub struct KktSolver {
     sp_adj: Vec<Vec<(u32, f64)>>,
     sp_diag: Vec<f64>,
     sp_nb: Vec<(u32, f64)>,
+    sp_pos: Vec<u32>,
     sp_heap: std::collections::BinaryHeap<std::cmp::Reverse<(u32, u32)>>,
     sp_elim: Vec<bool>,
     sp_order: Vec<u32>,
@@ -284,12 +318,14 @@ impl Default for KktSolver {
 impl KktSolver {
     pub fn new() -> Self {
         Self {
-            dense_max: 64,
+            dense_max: MASK_BITS,
             cg_tol: 1e-14,
             cg_max_iter_factor: 20,
             large_method: LargeMethod::Direct,
             direct_max: 256,
+            cg_alpha_spread: 10.0,
             twin_shifts: 3,
+            warm_start: true,
             parent: Vec::new(),
             comp_of_col: Vec::new(),
             local: Vec::new(),
@@ -305,6 +341,14 @@ impl KktSolver {
             order: Vec::new(),
             lmask: Vec::new(),
             piv: Vec::new(),
+            cg_x: Vec::new(),
+            cg_m: Vec::new(),
+            lc_start: Vec::new(),
+            lc_col: Vec::new(),
+            lc_val: Vec::new(),
+            lc_ia: Vec::new(),
+            lc_edge: Vec::new(),
+            lc_w: Vec::new(),
             cg_r: Vec::new(),
             cg_z: Vec::new(),
             cg_p: Vec::new(),
@@ -316,6 +360,7 @@ impl KktSolver {
             sp_adj: Vec::new(),
             sp_diag: Vec::new(),
             sp_nb: Vec::new(),
+            sp_pos: Vec::new(),
             sp_heap: std::collections::BinaryHeap::new(),
             sp_elim: Vec::new(),
             sp_order: Vec::new(),
@@ -325,10 +370,16 @@ impl KktSolver {
         }
     }
 
-    /// Same solver with another bitmask/large threshold, clamped to `1..=64` (tests force the
+    /// Same solver with another bitmask/large threshold, clamped to `1..=128` (tests force the
     /// large-component path with 1).
     pub fn with_dense_max(mut self, dense_max: usize) -> Self {
-        self.dense_max = dense_max.clamp(1, 64);
+        self.dense_max = dense_max.clamp(1, MASK_BITS);
+        self
+    }
+
+    /// Same solver with another largest component for the list LDLᵀ ([`KktSolver::direct_max`]).
+    pub fn with_direct_max(mut self, direct_max: usize) -> Self {
+        self.direct_max = direct_max;
         self
     }
 
@@ -498,11 +549,19 @@ impl KktSolver {
                 xdot[c] = rhs / h;
                 continue;
             }
-            let small = nc <= self.dense_max.min(64);
-            if !small && (self.large_method == LargeMethod::Cg || nc > self.direct_max) {
-                stats.cg_components += 1;
-                stats.cg_iterations += self.solve_cg_component(comp, m_diag, f_nc, rows, xdot)?;
-                continue;
+            let small = nc <= self.dense_max.min(MASK_BITS);
+            let mut cg = !small && (self.large_method == LargeMethod::Cg || nc > self.direct_max);
+            if cg && self.large_method == LargeMethod::Direct {
+                // Rows of several priorities (safe mode: α spans 10⁶) leave H too ill-conditioned
+                // for Jacobi-CG: those components take the exact list LDLᵀ whatever their size.
+                let (lo, hi) = self.rows_sorted[r0..r1].iter().fold(
+                    (f64::INFINITY, 0.0f64),
+                    |(lo, hi), &k| {
+                        let a = rows[k as usize].alpha;
+                        (lo.min(a), hi.max(a))
+                    },
+                );
+                cg = hi <= self.cg_alpha_spread * lo;
             }
             // 4. Components with the same H (e.g. the x, y, z systems of the paper's swarm):
             // factor once, solve one right-hand side per twin.
@@ -523,6 +582,22 @@ impl KktSolver {
                 }
             }
             stats.twin_components += self.group.len() - 1;
+            if cg {
+                match self.solve_cg_group(m_diag, f_nc, rows, xdot) {
+                    Ok(iters) => {
+                        stats.cg_components += self.group.len();
+                        stats.cg_iterations += iters;
+                        continue;
+                    }
+                    // CG stalled: fall back to the exact factorization below.
+                    Err(KktError::NotConverged { .. })
+                        if self.large_method == LargeMethod::Direct =>
+                    {
+                        stats.cg_fallbacks += 1;
+                    }
+                    Err(e) => return Err(e),
+                }
+            }
             if small {
                 stats.dense_components += self.group.len();
                 self.factor_small(comp, m_diag, rows)?;
@@ -625,8 +700,8 @@ impl KktSolver {
         }
     }
 
-    /// Sparse LDLᵀ of one small component's `H = M + Aᵀ D⁻¹ A` (at most 64 columns): the
-    /// pattern is held as one `u64` bitmask per column, the pivot order is minimum degree (chosen
+    /// Sparse LDLᵀ of one small component's `H = M + Aᵀ D⁻¹ A` (at most 128 columns): the
+    /// pattern is held as one `u128` bitmask per column, the pivot order is minimum degree (chosen
     /// on the fly, fill included), values sit in a dense `nc × nc` buffer of which only the
     /// pattern is touched. On the tree-like graphs of a swarm the cost is Σ deg², not nc³.
     /// Leaves the factor in `dense`, `order`, `lmask`, `piv` for [`ldl_solve_bitmask`].
@@ -634,7 +709,7 @@ impl KktSolver {
         let c0 = self.col_start[comp] as usize;
         let c1 = self.col_start[comp + 1] as usize;
         let nc = c1 - c0;
-        debug_assert!(nc <= 64);
+        debug_assert!(nc <= MASK_BITS);
         let h = &mut self.dense;
         h.clear();
         h.resize(nc * nc, 0.0);
@@ -650,10 +725,10 @@ impl KktSolver {
             let r = &rows[k as usize];
             let len = r.len as usize;
             let inv = 1.0 / r.alpha;
-            let mut mask = 0u64;
+            let mut mask: Mask = 0;
             for p in 0..len {
                 let li = self.local[r.col[p] as usize] as usize;
-                mask |= 1u64 << li;
+                mask |= (1 as Mask) << li;
                 let wp = r.val[p] * inv;
                 for q in 0..len {
                     let lj = self.local[r.col[q] as usize] as usize;
@@ -662,7 +737,7 @@ impl KktSolver {
             }
             for p in 0..len {
                 let li = self.local[r.col[p] as usize] as usize;
-                adj[li] |= mask & !(1u64 << li);
+                adj[li] |= mask & !((1 as Mask) << li);
             }
         }
         // Right-looking LDLᵀ in minimum-degree order. L's column k is stored in H[i][k] (i in
@@ -673,7 +748,11 @@ impl KktSolver {
         lmask.clear();
         let piv = &mut self.piv;
         piv.clear();
-        let mut remaining: u64 = if nc == 64 { u64::MAX } else { (1u64 << nc) - 1 };
+        let mut remaining: Mask = if nc == MASK_BITS {
+            Mask::MAX
+        } else {
+            ((1 as Mask) << nc) - 1
+        };
         for _ in 0..nc {
             // Minimum degree among the remaining columns.
             let (mut best, mut best_deg) = (0usize, u32::MAX);
@@ -691,7 +770,7 @@ impl KktSolver {
                 }
             }
             let k = best;
-            remaining &= !(1u64 << k);
+            remaining &= !((1 as Mask) << k);
             let nb = adj[k] & remaining;
             let d = h[k * nc + k];
             if d.is_nan() || d <= 0.0 {
@@ -714,7 +793,7 @@ impl KktSolver {
                     jt &= jt - 1;
                     h[i * nc + j] -= lik * h[j * nc + k];
                 }
-                adj[i] |= nb & !(1u64 << i);
+                adj[i] |= nb & !((1 as Mask) << i);
             }
             let mut it = nb;
             while it != 0 {
@@ -794,6 +873,7 @@ impl KktSolver {
         l_val.clear();
         piv.clear();
         let nb = &mut self.sp_nb;
+        let pos = &mut self.sp_pos;
         while let Some(std::cmp::Reverse((deg, k))) = heap.pop() {
             let ku = k as usize;
             if elim[ku] || deg as usize != adj[ku].len() {
@@ -816,15 +896,38 @@ impl KktSolver {
                     ai.swap_remove(p);
                 }
             }
-            // Schur complement H_ij −= H_ik H_jk / d on the remaining neighbours.
-            for (a, &(i, hik)) in nb.iter().enumerate() {
+            // Schur complement H_ij −= H_ik H_jk / d on the remaining neighbours, one list at a
+            // time through a scatter map of its positions (O(1) lookup instead of a search),
+            // each value formed as −(H_ak / d) H_bk with a the earlier neighbour (symmetric).
+            if pos.len() < nc {
+                pos.resize(nc, NONE);
+            }
+            for (b, &(i, hik)) in nb.iter().enumerate() {
+                let ai = &mut adj[i as usize];
+                for (e, &(j, _)) in ai.iter().enumerate() {
+                    pos[j as usize] = e as u32;
+                }
+                for (a, &(j, hjk)) in nb.iter().enumerate() {
+                    if a == b {
+                        continue;
+                    }
+                    let v = if a < b {
+                        -(hjk * inv_d) * hik
+                    } else {
+                        -(hik * inv_d) * hjk
+                    };
+                    match pos[j as usize] {
+                        NONE => ai.push((j, v)),
+                        e => ai[e as usize].1 += v,
+                    }
+                }
+                for &(j, _) in ai.iter() {
+                    pos[j as usize] = NONE;
+                }
+            }
+            for &(i, hik) in nb.iter() {
                 let lik = hik * inv_d;
                 diag[i as usize] -= lik * hik;
-                for &(j, hjk) in &nb[a + 1..] {
-                    let v = -lik * hjk;
-                    add_entry(&mut adj[i as usize], j, v);
-                    add_entry(&mut adj[j as usize], i, v);
-                }
                 l_idx.push(i);
                 l_val.push(lik);
             }
@@ -838,150 +941,372 @@ impl KktSolver {
         Ok(l_idx.len())
     }
 
-    /// Jacobi-preconditioned CG on one component, matrix-free; returns the iteration count.
-    fn solve_cg_component(
+    /// Solves the components of `self.group` (one `H`, one right-hand side each: the twins of
+    /// step 4) by CG, at most four at a time; returns the iterations summed over the chunks.
+    fn solve_cg_group(
         &mut self,
-        comp: usize,
         m_diag: &[f64],
         f_nc: &[f64],
         rows: &[Row],
         xdot: &mut [f64],
     ) -> Result<usize, KktError> {
-        let n = m_diag.len();
-        for v in [
-            &mut self.cg_r,
-            &mut self.cg_z,
-            &mut self.cg_p,
-            &mut self.cg_q,
-            &mut self.cg_diag,
-            &mut self.cg_rhs,
-        ] {
-            if v.len() < n {
-                v.resize(n, 0.0);
+        let group = std::mem::take(&mut self.group);
+        let mut iters = 0;
+        let mut out = Ok(());
+        for chunk in group.chunks(4) {
+            let r = match chunk.len() {
+                1 => self.cg_multi::<1>(chunk, m_diag, f_nc, rows, xdot),
+                2 => self.cg_multi::<2>(chunk, m_diag, f_nc, rows, xdot),
+                3 => self.cg_multi::<3>(chunk, m_diag, f_nc, rows, xdot),
+                _ => self.cg_multi::<4>(chunk, m_diag, f_nc, rows, xdot),
+            };
+            match r {
+                Ok(k) => iters += k,
+                Err(e) => {
+                    out = Err(e);
+                    break;
+                }
             }
         }
+        self.group = group;
+        out.map(|()| iters)
+    }
+
+    /// Jacobi-preconditioned CG on `K` components that share one `H` (twins), run side by side:
+    /// one pass over the rows serves all `K` right-hand sides (the vectors are interleaved,
+    /// `v[i·K + g]`). `H` is applied matrix-free from a compact copy of the component's rows in
+    /// local numbering (`H p = M p + Aᵀ D⁻¹ (A p)`). The start is the caller's `ẋ` (the previous
+    /// tick's solution, [`KktSolver::warm_start`]) when that is a better start than the Jacobi
+    /// guess `D_H⁻¹ rhs`. Stops at `‖rhs − H ẋ‖ ≤ cg_tol ‖rhs‖` per right-hand side, checked
+    /// against the true residual; returns the iterations.
+    // `!(x <= y)` is deliberate (true for NaN); the interleaved vectors are indexed `i·K + g`.
+    #[allow(clippy::neg_cmp_op_on_partial_ord, clippy::needless_range_loop)]
+    fn cg_multi<const K: usize>(
+        &mut self,
+        chunk: &[u32],
+        m_diag: &[f64],
+        f_nc: &[f64],
+        rows: &[Row],
+        xdot: &mut [f64],
+    ) -> Result<usize, KktError> {
+        let comp = chunk[0] as usize;
         let c0 = self.col_start[comp] as usize;
         let c1 = self.col_start[comp + 1] as usize;
         let r0 = self.row_start[comp] as usize;
         let r1 = self.row_start[comp + 1] as usize;
-        let cols = &self.cols[c0..c1];
-        let crows = &self.rows_sorted[r0..r1];
-        let (diag, rhs) = (&mut self.cg_diag, &mut self.cg_rhs);
-        for &c in cols {
-            let c = c as usize;
-            diag[c] = m_diag[c];
-            rhs[c] = f_nc[c];
-        }
-        for &k in crows {
+        let nc = c1 - c0;
+        // Compact H of the first component (the others have the same H): one-entry rows fold
+        // into the diagonal, rows `v ẋ_i − v ẋ_j` become weighted edges `w = v²/α` (a graph
+        // Laplacian: the paper's pair rows), anything else stays a general row.
+        self.lc_start.clear();
+        self.lc_col.clear();
+        self.lc_val.clear();
+        self.lc_ia.clear();
+        self.lc_edge.clear();
+        self.lc_w.clear();
+        self.lc_start.push(0);
+        let d0 = &mut self.cg_m;
+        d0.clear();
+        d0.extend(self.cols[c0..c1].iter().map(|&c| m_diag[c as usize]));
+        for &k in &self.rows_sorted[r0..r1] {
             let r = &rows[k as usize];
-            let inv = 1.0 / r.alpha;
-            for e in 0..r.len as usize {
-                let c = r.col[e] as usize;
-                let w = r.val[e] * inv;
-                diag[c] += w * r.val[e];
-                rhs[c] += w * r.b_hat;
+            let ia = 1.0 / r.alpha;
+            match r.len {
+                1 => {
+                    let l = self.local[r.col[0] as usize] as usize;
+                    d0[l] += r.val[0] * r.val[0] * ia;
+                }
+                2 if r.val[1] == -r.val[0] => {
+                    let li = self.local[r.col[0] as usize];
+                    let lj = self.local[r.col[1] as usize];
+                    self.lc_edge.push([li, lj]);
+                    self.lc_w.push(r.val[0] * r.val[0] * ia);
+                }
+                _ => {
+                    for e in 0..r.len as usize {
+                        self.lc_col.push(self.local[r.col[e] as usize]);
+                        self.lc_val.push(r.val[e]);
+                    }
+                    self.lc_ia.push(ia);
+                    self.lc_start.push(self.lc_col.len() as u32);
+                }
             }
         }
-        let mut bnorm2 = 0.0;
-        for &c in cols {
-            let c = c as usize;
-            bnorm2 += rhs[c] * rhs[c];
-            xdot[c] = rhs[c] / diag[c]; // Jacobi start
+        // Jacobi: 1 / diag(H).
+        let inv_diag = &mut self.cg_diag;
+        inv_diag.clear();
+        inv_diag.extend_from_slice(d0);
+        for (&[i, j], &w) in self.lc_edge.iter().zip(&self.lc_w) {
+            inv_diag[i as usize] += w;
+            inv_diag[j as usize] += w;
         }
-        if bnorm2 == 0.0 {
-            for &c in cols {
-                xdot[c as usize] = 0.0;
+        for (k, &ia) in self.lc_ia.iter().enumerate() {
+            let (s, e) = (self.lc_start[k] as usize, self.lc_start[k + 1] as usize);
+            for q in s..e {
+                inv_diag[self.lc_col[q] as usize] += self.lc_val[q] * self.lc_val[q] * ia;
             }
-            return Ok(0);
         }
-        let tol2 = self.cg_tol * self.cg_tol * bnorm2;
-        let max_iter = self.cg_max_iter_factor * cols.len() + 100;
-        let (r, z, p, q) = (
+        for d in inv_diag.iter_mut() {
+            *d = 1.0 / *d;
+        }
+        // Right-hand sides f + Aᵀ D⁻¹ b̂, one per twin, each from its own rows (signs differ).
+        let len = nc * K;
+        for v in [
+            &mut self.cg_rhs,
+            &mut self.cg_x,
+            &mut self.cg_r,
+            &mut self.cg_z,
+            &mut self.cg_p,
+            &mut self.cg_q,
+        ] {
+            v.clear();
+            v.resize(len, 0.0);
+        }
+        for (g, &t) in chunk.iter().enumerate() {
+            let t = t as usize;
+            let t0 = self.col_start[t] as usize;
+            for (i, &c) in self.cols[t0..t0 + nc].iter().enumerate() {
+                self.cg_rhs[i * K + g] = f_nc[c as usize];
+                self.cg_x[i * K + g] = xdot[c as usize];
+            }
+            let (rt0, rt1) = (self.row_start[t] as usize, self.row_start[t + 1] as usize);
+            for &k in &self.rows_sorted[rt0..rt1] {
+                let r = &rows[k as usize];
+                let wb = r.b_hat / r.alpha;
+                for e in 0..r.len as usize {
+                    let l = self.local[r.col[e] as usize] as usize;
+                    self.cg_rhs[l * K + g] += r.val[e] * wb;
+                }
+            }
+        }
+        let op = CompactH {
+            d0: &self.cg_m,
+            edge: &self.lc_edge,
+            w: &self.lc_w,
+            start: &self.lc_start,
+            col: &self.lc_col,
+            val: &self.lc_val,
+            ia: &self.lc_ia,
+        };
+        let (inv_diag, rhs) = (&self.cg_diag, &self.cg_rhs);
+        let (x, r, z, p, q) = (
+            &mut self.cg_x,
             &mut self.cg_r,
             &mut self.cg_z,
             &mut self.cg_p,
             &mut self.cg_q,
         );
-        let matvec = |x: &[f64], out: &mut [f64]| {
-            for &c in cols {
-                let c = c as usize;
-                out[c] = m_diag[c] * x[c];
+        let mut bnorm2 = [0.0; K];
+        for i in 0..nc {
+            for g in 0..K {
+                bnorm2[g] += rhs[i * K + g] * rhs[i * K + g];
             }
-            for &k in crows {
-                let row = &rows[k as usize];
-                let t = row.dot(x) / row.alpha;
-                for e in 0..row.len as usize {
-                    out[row.col[e] as usize] += row.val[e] * t;
-                }
+        }
+        let mut tol2 = [0.0; K];
+        for g in 0..K {
+            tol2[g] = self.cg_tol * self.cg_tol * bnorm2[g];
+        }
+        // Start: the warm start where it beats a quarter of ‖rhs‖², else the Jacobi guess.
+        let jacobi = |x: &mut [f64], g: usize| {
+            for i in 0..nc {
+                x[i * K + g] = rhs[i * K + g] * inv_diag[i];
             }
         };
+        let mut rr = [0.0; K];
+        // `q = H x` is current for the first residual unless a start was replaced.
+        let mut q_current = false;
+        if self.warm_start {
+            op.apply::<K>(x, q);
+            q_current = true;
+            for g in 0..K {
+                let mut s = 0.0;
+                for i in 0..nc {
+                    let d = rhs[i * K + g] - q[i * K + g];
+                    s += d * d;
+                }
+                if !(s <= 0.25 * bnorm2[g]) {
+                    jacobi(x, g);
+                    q_current = false;
+                }
+            }
+        } else {
+            for g in 0..K {
+                jacobi(x, g);
+            }
+        }
+        let max_iter = self.cg_max_iter_factor * nc + 100;
         let mut iters = 0usize;
-        let mut rr = f64::INFINITY;
         for _restart in 0..4 {
-            // True residual r = b − H x.
-            matvec(xdot, q);
-            rr = 0.0;
-            let mut rz = 0.0;
-            for &c in cols {
-                let c = c as usize;
-                r[c] = rhs[c] - q[c];
-                z[c] = r[c] / diag[c];
-                p[c] = z[c];
-                rr += r[c] * r[c];
-                rz += r[c] * z[c];
+            // True residual r = rhs − H x.
+            if !q_current {
+                op.apply::<K>(x, q);
             }
-            if rr <= tol2 {
-                return Ok(iters);
+            q_current = false;
+            let mut rz = [0.0; K];
+            rr = [0.0; K];
+            for i in 0..nc {
+                for g in 0..K {
+                    let j = i * K + g;
+                    r[j] = rhs[j] - q[j];
+                    z[j] = r[j] * inv_diag[i];
+                    p[j] = z[j];
+                    rr[g] += r[j] * r[j];
+                    rz[g] += r[j] * z[j];
+                }
             }
-            while iters < max_iter {
+            let mut active = [false; K];
+            for g in 0..K {
+                active[g] = rr[g] > tol2[g];
+            }
+            if !active.contains(&true) {
+                break;
+            }
+            while iters < max_iter && active.contains(&true) {
                 iters += 1;
-                matvec(p, q);
-                let mut pq = 0.0;
-                for &c in cols {
-                    let c = c as usize;
-                    pq += p[c] * q[c];
+                op.apply::<K>(p, q);
+                let mut pq = [0.0; K];
+                for (pc, qc) in p.chunks_exact(K).zip(q.chunks_exact(K)) {
+                    for g in 0..K {
+                        pq[g] += pc[g] * qc[g];
+                    }
                 }
-                let a = rz / pq;
-                let mut rz_new = 0.0;
-                rr = 0.0;
-                for &c in cols {
-                    let c = c as usize;
-                    xdot[c] += a * p[c];
-                    r[c] -= a * q[c];
-                    z[c] = r[c] / diag[c];
-                    rz_new += r[c] * z[c];
-                    rr += r[c] * r[c];
+                let mut a = [0.0; K];
+                for g in 0..K {
+                    if active[g] && pq[g] > 0.0 {
+                        a[g] = rz[g] / pq[g];
+                    } else {
+                        active[g] = false;
+                    }
                 }
-                if rr <= tol2 {
-                    break;
+                let mut rz_new = [0.0; K];
+                let mut rr_new = [0.0; K];
+                for ((((xc, rc), zc), (pc, qc)), &id) in x
+                    .chunks_exact_mut(K)
+                    .zip(r.chunks_exact_mut(K))
+                    .zip(z.chunks_exact_mut(K))
+                    .zip(p.chunks_exact(K).zip(q.chunks_exact(K)))
+                    .zip(inv_diag.iter())
+                {
+                    for g in 0..K {
+                        xc[g] += a[g] * pc[g];
+                        rc[g] -= a[g] * qc[g];
+                        zc[g] = rc[g] * id;
+                        rz_new[g] += rc[g] * zc[g];
+                        rr_new[g] += rc[g] * rc[g];
+                    }
                 }
-                let beta = rz_new / rz;
-                rz = rz_new;
-                for &c in cols {
-                    let c = c as usize;
-                    p[c] = z[c] + beta * p[c];
+                let mut beta = [0.0; K];
+                for g in 0..K {
+                    if active[g] {
+                        rr[g] = rr_new[g];
+                        if rr[g] <= tol2[g] {
+                            active[g] = false;
+                        } else {
+                            beta[g] = rz_new[g] / rz[g];
+                            rz[g] = rz_new[g];
+                        }
+                    }
+                }
+                for (pc, zc) in p.chunks_exact_mut(K).zip(z.chunks_exact(K)) {
+                    for g in 0..K {
+                        pc[g] = zc[g] + beta[g] * pc[g];
+                    }
                 }
             }
-            if iters >= max_iter {
+            // Accept on the true residual (the recurrence drifts).
+            op.apply::<K>(x, q);
+            let mut true_rr = [0.0; K];
+            for i in 0..nc {
+                for g in 0..K {
+                    let d = rhs[i * K + g] - q[i * K + g];
+                    true_rr[g] += d * d;
+                }
+            }
+            rr = true_rr;
+            if (0..K).all(|g| true_rr[g] <= 4.0 * tol2[g]) || iters >= max_iter {
                 break;
             }
         }
-        // Final true-residual check.
-        matvec(xdot, q);
-        let mut true_rr = 0.0;
-        for &c in cols {
-            let c = c as usize;
-            let d = rhs[c] - q[c];
-            true_rr += d * d;
-        }
-        if true_rr <= 100.0 * tol2 {
-            Ok(iters)
-        } else {
-            Err(KktError::NotConverged {
-                component: comp,
+        if let Some(g) = (0..K).find(|&g| !(rr[g] <= 4.0 * tol2[g])) {
+            return Err(KktError::NotConverged {
+                component: chunk[g] as usize,
                 iterations: iters,
-                residual: (true_rr.min(rr) / bnorm2).sqrt(),
-            })
+                residual: (rr[g] / bnorm2[g]).sqrt(),
+            });
+        }
+        for (g, &t) in chunk.iter().enumerate() {
+            let t0 = self.col_start[t as usize] as usize;
+            for (i, &c) in self.cols[t0..t0 + nc].iter().enumerate() {
+                xdot[c as usize] = x[i * K + g];
+            }
+        }
+        Ok(iters)
+    }
+}
+
+/// `H = M + Aᵀ D⁻¹ A` of one component in local numbering, as CG applies it:
+/// `H = diag(d0) + Σ_edges w (e_i − e_j)(e_i − e_j)ᵀ + Σ_general a aᵀ/α`.
+struct CompactH<'a> {
+    /// Masses plus the one-entry rows' `v²/α`.
+    d0: &'a [f64],
+    /// Rows `v ẋ_i − v ẋ_j` as edges `(i, j)` with weight `w = v²/α`.
+    edge: &'a [[u32; 2]],
+    w: &'a [f64],
+    /// General row `k` has entries `start[k]..start[k + 1]` of `col`/`val`.
+    start: &'a [u32],
+    col: &'a [u32],
+    val: &'a [f64],
+    /// `1/α_k` of the general rows.
+    ia: &'a [f64],
+}
+
+impl CompactH<'_> {
+    /// `y = H x` for `K` interleaved vectors (`x[i·K + g]`).
+    #[inline]
+    #[allow(clippy::needless_range_loop)]
+    fn apply<const K: usize>(&self, x: &[f64], y: &mut [f64]) {
+        for ((yc, xc), &d) in y
+            .chunks_exact_mut(K)
+            .zip(x.chunks_exact(K))
+            .zip(self.d0.iter())
+        {
+            for g in 0..K {
+                yc[g] = d * xc[g];
+            }
+        }
+        for (&[i, j], &w) in self.edge.iter().zip(self.w) {
+            let (i, j) = (i as usize * K, j as usize * K);
+            let (xi, xj) = (&x[i..i + K], &x[j..j + K]);
+            let mut t = [0.0; K];
+            for g in 0..K {
+                t[g] = w * (xi[g] - xj[g]);
+            }
+            for (yg, tg) in y[i..i + K].iter_mut().zip(&t) {
+                *yg += tg;
+            }
+            for (yg, tg) in y[j..j + K].iter_mut().zip(&t) {
+                *yg -= tg;
+            }
+        }
+        for (k, &ia) in self.ia.iter().enumerate() {
+            let (s, e) = (self.start[k] as usize, self.start[k + 1] as usize);
+            let (cols, vals) = (&self.col[s..e], &self.val[s..e]);
+            let mut t = [0.0; K];
+            for (&c, &v) in cols.iter().zip(vals) {
+                let xc = &x[c as usize * K..c as usize * K + K];
+                for g in 0..K {
+                    t[g] += v * xc[g];
+                }
+            }
+            for g in 0..K {
+                t[g] *= ia;
+            }
+            for (&c, &v) in cols.iter().zip(vals) {
+                let yc = &mut y[c as usize * K..c as usize * K + K];
+                for g in 0..K {
+                    yc[g] += v * t[g];
+                }
+            }
         }
     }
 }
@@ -1002,7 +1327,7 @@ fn ldl_solve_bitmask(
     h: &[f64],
     nc: usize,
     order: &[u8],
-    lmask: &[u64],
+    lmask: &[Mask],
     piv: &[f64],
     rhs: &mut [f64],
 ) {
@@ -1365,8 +1690,13 @@ mod tests {
     #[test]
     fn fast_equals_dense_on_random_block_systems() {
         let mut rng = ChaCha8Rng::seed_from_u64(7);
-        let mut solver = KktSolver::new();
-        let mut cg = KktSolver::new().with_large_method(LargeMethod::Cg);
+        // 64 / 256: the bitmask, list and CG paths all get components; the default solver
+        // (bitmask up to 128 columns) takes every one of these directly.
+        let mut solver = KktSolver::new().with_dense_max(64).with_direct_max(256);
+        let mut cg = KktSolver::new()
+            .with_dense_max(64)
+            .with_large_method(LargeMethod::Cg);
+        let mut default = KktSolver::new();
         let (mut saw_dense, mut saw_sparse, mut saw_cg, mut saw_lone) =
             (false, false, false, false);
         for case in 0..40 {
@@ -1391,6 +1721,16 @@ mod tests {
             assert_eq!(st.sparse_components, big);
             let st_cg = assert_equal(&s, &mut cg, &format!("cg case {case} sizes {sizes:?}"));
             assert_eq!(st_cg.cg_components, big);
+            let st_def = assert_equal(&s, &mut default, &format!("default case {case}"));
+            let multi = sizes.iter().filter(|&&s| s > 1).count();
+            assert_eq!(
+                (
+                    st_def.dense_components,
+                    st_def.sparse_components,
+                    st_def.cg_components
+                ),
+                (multi, 0, 0)
+            );
             saw_dense |= st.dense_components > 0;
             saw_sparse |= st.sparse_components > 0;
             saw_cg |= st_cg.cg_components > 0;
@@ -1447,10 +1787,64 @@ mod tests {
         }
     }
 
+    /// CG from the previous solution (a control loop's next tick: `b̂` moved a little) and
+    /// from garbage: both equal the dense solve; the near start needs fewer iterations.
+    #[test]
+    fn cg_warm_start_equals_dense() {
+        let mut rng = ChaCha8Rng::seed_from_u64(31);
+        let mut s = swarm3(&mut rng, 100, 4.0, [1.0; 3], [1.0; 3]);
+        let mut solver = KktSolver::new()
+            .with_dense_max(1)
+            .with_large_method(LargeMethod::Cg);
+        let mut x = vec![f64::NAN; s.m.len()];
+        let mut l = vec![0.0; s.rows.len()];
+        let cold = solver.solve(&s.m, &s.f, &s.rows, &mut x, &mut l).unwrap();
+        assert!(cold.cg_components > 0, "{cold:?}");
+        for r in s.rows.iter_mut() {
+            r.b_hat *= 1.0 + 1e-3 * rng.gen_range(-1.0..1.0);
+        }
+        let reference = dense_ref(&s);
+        let warm = solver.solve(&s.m, &s.f, &s.rows, &mut x, &mut l).unwrap();
+        assert!(rel(&x, reference.xdot.as_slice()) < 1e-9);
+        assert!(rel(&l, reference.lambda.as_slice()) < 1e-9);
+        assert!(
+            warm.cg_iterations < cold.cg_iterations,
+            "warm {warm:?} cold {cold:?}"
+        );
+        x.iter_mut().for_each(|v| *v = 1e6);
+        let garbage = solver.solve(&s.m, &s.f, &s.rows, &mut x, &mut l).unwrap();
+        assert!(rel(&x, reference.xdot.as_slice()) < 1e-9, "{garbage:?}");
+        solver.warm_start = false;
+        x.iter_mut().for_each(|v| *v = 1e6);
+        solver.solve(&s.m, &s.f, &s.rows, &mut x, &mut l).unwrap();
+        assert!(rel(&x, reference.xdot.as_slice()) < 1e-9);
+    }
+
+    /// A large component whose rows mix priorities (α spread 10⁶, safe mode) is factored, not
+    /// handed to CG; with a single priority the same component takes CG.
+    #[test]
+    fn mixed_priorities_take_the_direct_path() {
+        let mut rng = ChaCha8Rng::seed_from_u64(37);
+        let mut s = swarm_axis(&mut rng, 300, 0.9);
+        let single = assert_equal(&s, &mut KktSolver::new(), "one priority");
+        assert!(
+            single.cg_components > 0 && single.sparse_components == 0,
+            "{single:?}"
+        );
+        for r in s.rows.iter_mut().filter(|r| r.len == 2).step_by(3) {
+            r.alpha *= 1e-6;
+        }
+        let mixed = assert_equal(&s, &mut KktSolver::new(), "mixed priorities");
+        assert!(
+            mixed.cg_components == 0 && mixed.sparse_components > 0,
+            "{mixed:?}"
+        );
+    }
+
     #[test]
     fn sparse_direct_path_equals_dense() {
         let mut rng = ChaCha8Rng::seed_from_u64(4);
-        let mut solver = KktSolver::new().with_dense_max(1);
+        let mut solver = KktSolver::new().with_dense_max(1).with_direct_max(256);
         for case in 0..15 {
             // Up to ~250 columns with rows of up to 6 entries: heavy fill for the lists.
             let sizes = [rng.gen_range(2..30), rng.gen_range(65..250), 1];
@@ -1675,14 +2069,18 @@ mod tests {
                     .with_twin_shifts(0),
                 &format!("no twins n {n}"),
             );
-            // Every non-lone x component has a y and a z twin.
-            let multi = st.dense_components + st.sparse_components;
+            // Every non-lone x component has a y and a z twin (on every path: bitmask, list,
+            // CG side by side).
+            let multi = st.dense_components + st.sparse_components + st.cg_components;
             assert!(multi >= 3 && 3 * (multi / 3) == multi, "{st:?}");
             assert_eq!(st.twin_components, 2 * multi / 3, "{st:?}");
             assert_eq!(st0.twin_components, 0);
-            assert_eq!(multi, st0.dense_components + st0.sparse_components);
+            assert_eq!(
+                multi,
+                st0.dense_components + st0.sparse_components + st0.cg_components
+            );
             if dense_max == 1 {
-                assert!(st.sparse_components > 0);
+                assert!(st.sparse_components + st.cg_components > 0, "{st:?}");
             }
         }
     }

@@ -31,7 +31,7 @@ pub mod sidestep;
 use nalgebra::Vector3;
 
 use crate::config::ControlConfig;
-use crate::ggplc::{Baumgarte, KktSolver, Row};
+use crate::ggplc::{Baumgarte, KktSolver, Row, SolveStats};
 use crate::leader::LeaderState;
 use crate::model::quadrotor::{f_nc, input_from_control_force};
 use crate::model::{Input, Kinematics, Params};
@@ -120,6 +120,8 @@ pub struct SwarmLaw {
     /// Safe mode (`[collision]`, `[envelope]`, see [`safe`]); `None` = paper mode.
     safe_settings: Option<safe::SafeSettings>,
     safe: safe::SafeState,
+    /// Counters of the last KKT solve.
+    last_solve: SolveStats,
 }
 
 impl SwarmLaw {
@@ -237,7 +239,8 @@ impl SwarmLaw {
         // Eq. 12.
         self.xdot.resize(4 * n, 0.0);
         self.lambda.resize(self.rows.len(), 0.0);
-        self.solver
+        self.last_solve = self
+            .solver
             .solve(
                 &self.m_diag,
                 &self.f_nc,
@@ -293,6 +296,16 @@ impl SwarmLaw {
 
     pub fn stats(&self) -> StepStats {
         self.stats
+    }
+    /// Counters of the last tick's KKT solve (components, paths, CG iterations).
+    pub fn solve_stats(&self) -> SolveStats {
+        self.last_solve
+    }
+    /// Start CG from the last tick's `ẋ` ([`KktSolver::warm_start`], on by default). Replaying one
+    /// snapshot over and over (a benchmark) must switch it off, or every repeat starts at the
+    /// answer.
+    pub fn set_warm_start(&mut self, on: bool) {
+        self.solver.warm_start = on;
     }
     /// The active rows of the last tick.
     pub fn rows(&self) -> &[Row] {
