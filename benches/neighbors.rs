@@ -65,13 +65,33 @@ fn time(g: &mut Grid, p: &[Vector3<f64>], r: Vector3<f64>, k: usize) -> (f64, us
     g.pairs_within(&copies[0], r, &mut out);
     let pairs = out.len();
     let mut best = f64::INFINITY;
+    let cold = std::env::var("NEIGHBORS_COLD").is_ok();
+    let mut junk: Vec<u64> = (0..1 << 16).map(|_| rng.gen()).collect();
     for it in 0..k {
         let q = &copies[it % copies.len()];
+        if cold {
+            pollute(&mut junk);
+        }
         let t0 = Instant::now();
         g.pairs_within(black_box(q), black_box(r), &mut out);
         best = best.min(t0.elapsed().as_secs_f64() * 1e6);
     }
     (best, pairs)
+}
+
+/// Data-dependent branches over 512 KiB, standing in for the rest of a control step between
+/// two calls (`NEIGHBORS_COLD`): caches and branch predictor are not warm for the next call.
+fn pollute(junk: &mut [u64]) {
+    let mut acc = 0u64;
+    for x in junk.iter_mut() {
+        if *x & 1 == 1 {
+            acc = acc.wrapping_add(*x);
+        } else {
+            acc ^= *x >> 3;
+        }
+        *x = x.rotate_left(7) ^ acc;
+    }
+    black_box(acc);
 }
 
 /// All-pairs loop vs grid on the densest `n` drones of the N = 1000 snapshot (nearest to its

@@ -18,9 +18,11 @@
 //!   copied in that order, so the inner loop runs over contiguous memory. Each pair of cells is
 //!   visited once with the half stencil (own cell + the 13 "forward" neighbours); since the cells
 //!   `z−1, z, z+1` of one `(x, y)` column are contiguous in the sorted array, the stencil is five
-//!   contiguous ranges: the rest of the own cell followed by cell `z+1`, and the three-cell column
-//!   segments of `(x, y+1)`, `(x+1, y−1)`, `(x+1, y)`, `(x+1, y+1)`. The inner loop is branch
-//!   free (the candidate is written, the length advances by the test's outcome).
+//!   contiguous ranges: the own cell followed by cell `z+1`, and the three-cell column segments
+//!   of `(x, y+1)`, `(x+1, y−1)`, `(x+1, y)`, `(x+1, y+1)`. They are gathered once per cell into
+//!   one contiguous buffer, own cell first, so the `t`-th drone of the cell scans the single range
+//!   `t + 1..` of it (fewer, longer loops: −10 % at N = 10000). The inner loop is branch free
+//!   (the candidate is written, the length advances by the test's outcome).
 //!   When the box has too many cells (`>` [`CELLS_PER_DRONE`]` · n`) the cells are enlarged by a
 //!   common factor; still correct, and right for spread swarms.
 //! * **Hash fallback**: if enlarged cells would be crowded (a cluster plus a far straggler makes
@@ -38,17 +40,28 @@
 //!
 //! Deterministic for given inputs, otherwise unspecified: every pair is written as
 //! `(min, max)`; dense grid: cells in increasing linear index, within a cell the drones by index,
-//! for each drone its candidates in the range order above (within a range by cell, then by drone
-//! index); hash fallback: drones by (bucket, index), candidates by own cell then the 13 forward
+//! for each drone the later drones of its own cell, then cell `z+1`, then the four column segments
+//! in the order above (within a segment by cell, then by drone index); hash fallback: drones by (bucket, index), candidates by own cell then the 13 forward
 //! offsets. Callers must not rely on it.
 //!
 //! All buffers are kept in the [`Grid`] between calls: no heap allocation in the steady state.
 
 use nalgebra::Vector3;
 
-/// Below this many drones the all-pairs loop is used. Must stay ≥ 48: below 48 the output order
-/// is the `i < j` double loop (see the module doc).
-pub const BRUTE_FORCE_BELOW: usize = 48;
+/// Below this many drones the all-pairs loop is used (measured on the densest n drones of the
+/// N = 1000 snapshot, ~19 pairs per drone: all-pairs 3.1 µs vs grid 5.0 µs at n = 80, even at
+/// n ≈ 128, grid ahead above). Must stay ≥ [`ORDERED_BELOW`].
+pub const BRUTE_FORCE_BELOW: usize = 96;
+
+/// Below this many drones the output order is the `i < j` double loop, whatever the threshold
+/// (the paper's small flights are reproduced bit for bit).
+pub const ORDERED_BELOW: usize = 48;
+
+/// The z axis is cut into cells of `cell / Z_SPLIT` (the stencil then spans `±Z_SPLIT` cells
+/// in z, still contiguous), which trims the candidates outside the cuboid. Measured on the
+/// snapshots (N = 1000, 10000): 2 and 4 are no faster than 1 once the stencil is gathered (fewer
+/// drones per cell to share a gather), so 1.
+const Z_SPLIT: usize = 1;
 
 /// The dense grid may have up to this many cells (padding included) per drone, plus
 /// [`CELLS_MIN`], before the cells are enlarged.
@@ -73,6 +86,9 @@ pub struct Grid {
     /// Hash fallback: integer cell coordinates, by drone index then (sorted) by slot.
     coords_of: Vec<[u64; 3]>,
     coords: Vec<[u64; 3]>,
+    /// Dense grid: the candidates of one cell's stencil, gathered contiguously.
+    gather_p: Vec<[f64; 3]>,
+    gather_id: Vec<u32>,
 }
 
 impl Default for Grid {
@@ -102,17 +118,19 @@ impl Grid {
         Self::with_brute_force_below(BRUTE_FORCE_BELOW)
     }
 
-    /// A grid that uses the all-pairs loop below `max(n, 48)` drones (for measurements; 48 keeps
-    /// the order of the small flights).
+    /// A grid that uses the all-pairs loop below `max(n, ORDERED_BELOW)` drones (for
+    /// measurements; [`ORDERED_BELOW`] keeps the order of the small flights).
     pub fn with_brute_force_below(n: usize) -> Self {
         Grid {
-            brute_force_below: n.max(BRUTE_FORCE_BELOW),
+            brute_force_below: n.max(ORDERED_BELOW),
             start: Vec::new(),
             cell_of: Vec::new(),
             order: Vec::new(),
             sorted: Vec::new(),
             coords_of: Vec::new(),
             coords: Vec::new(),
+            gather_p: Vec::new(),
+            gather_id: Vec::new(),
         }
     }
 
@@ -183,7 +201,7 @@ impl Grid {
     /// Counting pass of the dense grid; returns `Σ count²` (the work of the pair loop, ×2).
     fn count_dense(&mut self, p: &[Vector3<f64>], f: &Frame) -> usize {
         let n = p.len();
-        let [_, dy, dz] = f.dims.map(|d| d + 2);
+        let [_, dy, dz] = padded(f);
         let cells = padded_cells(f);
         self.start.clear();
         self.start.resize(cells + 2, 0);
@@ -192,7 +210,7 @@ impl Grid {
             // Non-negative products: the truncating cast is ⌊·⌋ (NaN → 0).
             let c =
                 [0, 1, 2].map(|a| (((q[a] - f.lo[a]) * f.scale[a]) as usize).min(f.dims[a] - 1));
-            let l = ((c[0] + 1) * dy + c[1] + 1) * dz + c[2] + 1;
+            let l = ((c[0] + 1) * dy + c[1] + 1) * dz + c[2] + Z_SPLIT;
             self.cell_of[i] = l as u32;
             self.start[l + 1] += 1;
         }
@@ -210,42 +228,56 @@ impl Grid {
         f: &Frame,
         out: &mut Vec<(u32, u32)>,
     ) {
-        let [dx, dy, dz] = f.dims.map(|d| d + 2);
+        let [dx, dy, dz] = padded(f);
+        const M: usize = Z_SPLIT;
         self.sort_by_cell(p);
         let r = [reach.x, reach.y, reach.z];
-        let start = &self.start;
-        let (sorted, order) = (&self.sorted, &self.order);
+        let Grid {
+            start,
+            sorted,
+            order,
+            gather_p,
+            gather_id,
+            ..
+        } = self;
         let mut len = 0usize;
         let plane = dy * dz;
         for x in 1..dx - 1 {
             for y in 1..dy - 1 {
                 let column = x * plane + y * dz;
-                for z in 1..dz - 1 {
+                for z in M..dz - M {
                     let l = column + z;
                     let (a, b) = (start[l] as usize, start[l + 1] as usize);
                     if a == b {
                         continue;
                     }
                     // The five contiguous ranges of the half stencil.
-                    let own_end = start[l + 2] as usize;
-                    let seg = |m: usize| (start[m - 1] as usize, start[m + 2] as usize);
+                    let own_end = start[l + M + 1] as usize;
+                    let seg = |m: usize| (start[m - M] as usize, start[m + M + 1] as usize);
                     let ranges = [
                         seg(l + dz),
                         seg(l + plane - dz),
                         seg(l + plane),
                         seg(l + plane + dz),
                     ];
-                    let others: usize = ranges.iter().map(|(s, e)| e - s).sum();
-                    for k in a..b {
-                        let need = len + (own_end - k - 1) + others;
+                    // Gathered: own cell, the z-forward cells, then the four segments; drone
+                    // `t` of the cell then scans the single range `t + 1..`.
+                    gather_p.clear();
+                    gather_id.clear();
+                    gather_p.extend_from_slice(&sorted[a..own_end]);
+                    gather_id.extend_from_slice(&order[a..own_end]);
+                    for &(s, e) in &ranges {
+                        gather_p.extend_from_slice(&sorted[s..e]);
+                        gather_id.extend_from_slice(&order[s..e]);
+                    }
+                    let cnt = gather_p.len();
+                    for t in 0..b - a {
+                        let need = len + cnt - t - 1;
                         if out.len() < need {
                             out.resize(need, (0, 0));
                         }
-                        let (pk, ok) = (sorted[k], order[k]);
-                        len = scan(sorted, order, k + 1, own_end, pk, ok, r, out, len);
-                        for &(s, e) in &ranges {
-                            len = scan(sorted, order, s, e, pk, ok, r, out, len);
-                        }
+                        let (pk, ok) = (gather_p[t], gather_id[t]);
+                        len = scan(gather_p, gather_id, t + 1, cnt, pk, ok, r, out, len);
                     }
                 }
             }
@@ -437,7 +469,8 @@ fn frame(lo: [f64; 3], hi: [f64; 3], reach: Vector3<f64>, factor: f64) -> Option
             return None;
         }
         // reach = ∞ → scale 0: a single cell along that axis.
-        scale[a] = 1.0 / (cell_edge(reach[a], span) * factor);
+        let split = if a == 2 { Z_SPLIT as f64 } else { 1.0 };
+        scale[a] = split / (cell_edge(reach[a], span) * factor);
         let top = span * scale[a];
         if !(top < 1e9) {
             return None;
@@ -447,11 +480,15 @@ fn frame(lo: [f64; 3], hi: [f64; 3], reach: Vector3<f64>, factor: f64) -> Option
     Some(Frame { lo, scale, dims })
 }
 
+/// Cell counts with the padding: one layer in x and y, `Z_SPLIT` layers in z, on each side.
+fn padded(f: &Frame) -> [usize; 3] {
+    [f.dims[0] + 2, f.dims[1] + 2, f.dims[2] + 2 * Z_SPLIT]
+}
+
 fn padded_cells(f: &Frame) -> usize {
-    f.dims
+    padded(f)
         .iter()
-        .map(|d| d + 2)
-        .fold(1usize, |acc, d| acc.saturating_mul(d))
+        .fold(1usize, |acc, &d| acc.saturating_mul(d))
 }
 
 fn hash(c: [u64; 3], mask: usize) -> usize {
@@ -533,7 +570,7 @@ mod tests {
     fn clustered_and_spread_around_the_threshold() {
         let mut g = Grid::new();
         let r = Vector3::new(0.4, 0.4, 0.4);
-        for n in [46, 47, 48, 49, 50, 64, 80, 81, 128, 500, 2000] {
+        for n in [46, 47, 48, 49, 50, 64, 80, 95, 96, 97, 128, 500, 2000] {
             // Clustered (about 10 pairs per drone, as in Table I) and spread.
             let edge = (n as f64 * 0.512 / 20.0).cbrt();
             let a = check(&mut g, &cube(n, edge, 10 + n as u64), r, "clustered");
@@ -544,6 +581,26 @@ mod tests {
                 Path::Dense
             };
             assert_eq!((a, b), (want, want), "n = {n}");
+        }
+    }
+
+    #[test]
+    fn grid_path_below_the_threshold() {
+        // The grid itself (not the all-pairs loop) from the ordered limit up.
+        let mut g = Grid::with_brute_force_below(0);
+        let r = Vector3::new(0.4, 0.5, 0.3);
+        for n in [47, 48, 49, 60, 80, 95] {
+            let edge = (n as f64 * 0.5 / 20.0).cbrt();
+            let want = if n < ORDERED_BELOW {
+                Path::Brute
+            } else {
+                Path::Dense
+            };
+            assert_eq!(
+                check(&mut g, &cube(n, edge, 80 + n as u64), r, "grid"),
+                want
+            );
+            assert_eq!(check(&mut g, &cube(n, 8.0, 90 + n as u64), r, "grid"), want);
         }
     }
 
@@ -591,6 +648,32 @@ mod tests {
         let p = vec![Vector3::new(-3.0, 1e6, 0.1); 60];
         let (got, _) = grid_pairs(&mut g, &p, Vector3::repeat(0.4));
         assert_eq!(got.len(), 60 * 59 / 2);
+    }
+
+    #[test]
+    fn rounding_at_cell_faces_is_covered_by_the_margin() {
+        // 3.6 − 3.2 < 0.4 exactly, yet ⌊3.2·2.5⌋ = 7 and ⌊3.6·2.5⌋ = 9 in floating point (with
+        // min x = 0): cells of edge exactly `reach` would miss this pair.
+        let (a, b) = (3.1999999999999997, 3.5999999999999996);
+        assert!(b - a < 0.4);
+        let mut p = cube(120, 1.0, 95)
+            .into_iter()
+            .map(|q| q + Vector3::new(1.8, 1.0, 1.0))
+            .collect::<Vec<_>>();
+        p[0] = Vector3::new(0.0, 1.0, 1.0);
+        p[5] = Vector3::new(a, 1.0, 1.0);
+        p[9] = Vector3::new(b, 1.0, 1.0);
+        let mut g = Grid::new();
+        assert_eq!(
+            check(&mut g, &p, Vector3::repeat(0.4), "faces"),
+            Path::Dense
+        );
+        // (Fine cells, not enlarged: the box is 3.6 × 1 × 1 m.)
+        let f = frame([0.0, 0.5, 0.5], [b, 1.5, 1.5], Vector3::repeat(0.4), 1.0).unwrap();
+        assert!(padded_cells(&f) <= CELLS_PER_DRONE * p.len() + CELLS_MIN);
+        let mut out = vec![];
+        g.pairs_within(&p, Vector3::repeat(0.4), &mut out);
+        assert!(out.contains(&(5, 9)));
     }
 
     #[test]
