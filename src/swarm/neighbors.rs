@@ -48,9 +48,10 @@
 
 use nalgebra::Vector3;
 
-/// Below this many drones the all-pairs loop is used (measured on the densest n drones of the
-/// N = 1000 snapshot, ~19 pairs per drone: all-pairs 3.1 µs vs grid 5.0 µs at n = 80, even at
-/// n ≈ 128, grid ahead above). Must stay ≥ [`ORDERED_BELOW`].
+/// Below this many drones the all-pairs loop is used. Measured (benches/neighbors.rs,
+/// `NEIGHBORS_THRESHOLD`) on the densest n drones of the N = 1000 snapshot, ~19 pairs per drone:
+/// all-pairs 3.1 µs vs grid 5–6 µs at n = 80, 9 vs 11 µs at n = 128, 27 vs 14 µs at n = 160; on
+/// the N = 80 snapshot itself 2.8 vs 3.8 µs. Must stay ≥ [`ORDERED_BELOW`].
 pub const BRUTE_FORCE_BELOW: usize = 96;
 
 /// Below this many drones the output order is the `i < j` double loop, whatever the threshold
