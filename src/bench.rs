@@ -5,6 +5,10 @@
 //! The spiral10 scenario (§IV-1) with m, Ix, Iy, Iz, α and r scaled to one fifth
 //! (`configs/table1.toml`); N drones uniform in a seeded cube of edge 7 for N ≤ 80 and
 //! `7 (N/80)^(1/3)` beyond, so that the density stays that of N = 80 ([`cube_edge`]).
+//! `--config` picks another file of the same shape; the bench always overrides the count, the
+//! cube edge and the seed. `configs/table1-safe.toml` is the same set-up in **safe mode**
+//! (issue 7: sphere separation rows, envelope rows), so that the two modes are measured on the
+//! same swarm; the table's title line names the file and the mode ([`mode_label`]).
 //!
 //! # What is measured
 //! Every size runs the closed loop of [`crate::sim::Simulation`] for the whole simulated span and
@@ -27,6 +31,12 @@
 //! settings, drone parameters, leader states, time) and the drone states as little-endian `f64`s,
 //! 16 per drone (`p`, `ṗ`, quaternion `w i j k`, `ω_B`, `f_t`, `ḟ_t`, leader index). That keeps
 //! N = 10,000 at 1.3 MB and replays bit for bit.
+//!
+//! The header stores the paper's law settings only. A safe-mode run saves `n{N}-safe.snap` and
+//! records its config file (`config`, `mode = "safe"`); the safe settings are re-read from that
+//! file when the snapshot is replayed ([`Snapshot::safe_settings`], [`StepInputs::new`]). The
+//! law's memory between ticks (which rows pushed, the last command) is not part of a snapshot:
+//! a replay starts from a cold law, and the criterion bench warms it with a few untimed steps.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -41,6 +51,7 @@ use crate::ggplc::Baumgarte;
 use crate::leader::LeaderState;
 use crate::model::{Kinematics, Params, State};
 use crate::sim::{Scenario, SimError, Simulation};
+use crate::swarm::safe::SafeSettings;
 use crate::swarm::{LawSettings, SwarmLaw};
 
 /// The paper's Table I: N and milliseconds per iteration (MATLAB, Xeon E5-2680v3 at 2.5 GHz).
@@ -269,10 +280,13 @@ pub fn measure(scenario: Scenario, keep_snapshot: bool) -> Result<SingleRun, Ben
 pub fn run_single(opts: &BenchOptions, n: usize) -> Result<BenchRow, BenchError> {
     let base = config::load(&opts.config)?;
     let sc = scenario(&base, n, opts.seed, opts.t_end)?;
+    let safe = sc.safe.is_some();
     let run = measure(sc, opts.snapshot_dir.is_some())?;
-    if let (Some(dir), Some(snap)) = (&opts.snapshot_dir, &run.snapshot) {
+    if let (Some(dir), Some(mut snap)) = (&opts.snapshot_dir, run.snapshot) {
         std::fs::create_dir_all(dir).map_err(io_err(dir))?;
-        snap.save(&dir.join(Snapshot::file_name(n)))?;
+        snap.header.config = Some(opts.config.display().to_string());
+        snap.header.mode = Some(if safe { "safe" } else { "paper" }.into());
+        snap.save(&dir.join(Snapshot::file_name_for(n, safe)))?;
     }
     let mut row = run.row;
     row.peak_rss_mb = peak_rss_mb().unwrap_or(0.0);
@@ -340,12 +354,43 @@ pub fn run_all(
     Ok(rows)
 }
 
-/// Table I with the paper's figures beside ours.
-pub fn table(rows: &[BenchRow], t_end: f64, dt: f64) -> String {
+/// Which law a config runs, for the table's title: `"paper mode"` or
+/// `"safe mode (sphere separation, d_safe = 0.4 m, envelope)"`.
+pub fn mode_label(cfg: &Config) -> Result<String, BenchError> {
+    let safe = SafeSettings::from_config(cfg).map_err(|e| BenchError::Invalid(e.to_string()))?;
+    Ok(match safe {
+        None => "paper mode".into(),
+        Some(s) => {
+            let model = match s.collision.model {
+                crate::swarm::collision::CollisionModel::Sphere => "sphere",
+                crate::swarm::collision::CollisionModel::PaperCuboid => "cuboid",
+            };
+            format!(
+                "safe mode ({model} separation, d_safe = {} m{})",
+                s.collision.d_safe,
+                if s.envelope.is_some() {
+                    ", envelope"
+                } else {
+                    ""
+                }
+            )
+        }
+    })
+}
+
+/// Table I with the paper's figures beside ours. `config` and `mode` ([`mode_label`]) name what
+/// ran in the title line.
+pub fn table(rows: &[BenchRow], t_end: f64, dt: f64, config: &Path, mode: &str) -> String {
     let mut s = String::new();
     s.push_str(&format!(
         "Table I (paper §IV-3): control computation per iteration, {t_end} s at dt = {dt} s, one core\n"
     ));
+    s.push_str(&format!("config {}: {mode}\n", config.display()));
+    if mode.starts_with("safe") {
+        s.push_str(
+            "(rows = separation rows, one per active pair; the paper's figures are paper mode)\n",
+        );
+    }
     s.push_str(&format!(
         "{:>6} {:>7} {:>11} {:>12} {:>12} {:>9} {:>11} {:>10} {:>11} {:>9}\n",
         "N",
@@ -419,6 +464,12 @@ pub struct SnapshotHeader {
     pub leaders: Vec<[[f64; 3]; 5]>,
     /// What the body holds.
     pub layout: String,
+    /// The config file the run came from (safe settings are re-read from it), if recorded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub config: Option<String>,
+    /// `"paper"` or `"safe"`, if recorded (older snapshots: paper).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mode: Option<String>,
 }
 
 /// One instant of a swarm: everything `SwarmLaw::step` needs, replayable bit for bit.
@@ -434,6 +485,42 @@ impl Snapshot {
     /// File name of the snapshot of size `n` (`n80.snap`).
     pub fn file_name(n: usize) -> String {
         format!("n{n}.snap")
+    }
+
+    /// File name of the snapshot of size `n` in paper (`n80.snap`) or safe mode (`n80-safe.snap`).
+    pub fn file_name_for(n: usize, safe: bool) -> String {
+        if safe {
+            format!("n{n}-safe.snap")
+        } else {
+            Self::file_name(n)
+        }
+    }
+
+    /// Whether the snapshot was taken in safe mode.
+    pub fn is_safe(&self) -> bool {
+        self.header.mode.as_deref() == Some("safe")
+    }
+
+    /// The safe-mode settings of the run, re-read from its recorded config file (relative paths
+    /// are taken from `root`); `None` for a paper-mode snapshot.
+    pub fn safe_settings(&self, root: &Path) -> Result<Option<SafeSettings>, BenchError> {
+        if !self.is_safe() {
+            return Ok(None);
+        }
+        let file = self.header.config.as_deref().ok_or_else(|| {
+            BenchError::Invalid("a safe-mode snapshot without its config file".into())
+        })?;
+        let path = root.join(file);
+        let cfg = config::load(&path)?;
+        let safe = SafeSettings::from_config(&cfg)
+            .map_err(|e| BenchError::Invalid(e.to_string()))?
+            .ok_or_else(|| {
+                BenchError::Invalid(format!(
+                    "{}: has no safe-mode section, but the snapshot was taken in safe mode",
+                    path.display()
+                ))
+            })?;
+        Ok(Some(safe))
     }
 
     /// The swarm of `scenario` in `states` at time `t`. All drones must share one parameter set.
@@ -484,6 +571,8 @@ impl Snapshot {
                 layout: format!(
                     "{SNAPSHOT_STRIDE} little-endian f64 per drone: p(3) v(3) q(w,i,j,k) w_body(3) ft ftd leader"
                 ),
+                config: None,
+                mode: Some(if scenario.safe.is_some() { "safe" } else { "paper" }.into()),
             },
             states: states.to_vec(),
             leader_of: scenario.leader_of.clone(),
@@ -651,6 +740,17 @@ impl From<&Snapshot> for StepInputs {
 }
 
 impl StepInputs {
+    /// The inputs of `s` with the law in safe mode when `safe` is given (from
+    /// [`Snapshot::safe_settings`]); the leader groups of the snapshot are handed to the law.
+    pub fn new(s: &Snapshot, safe: Option<SafeSettings>) -> Self {
+        let mut inputs = StepInputs::from(s);
+        if safe.is_some() {
+            inputs.law.set_safe(safe);
+            inputs.law.set_leader_groups(&s.leader_of);
+        }
+        inputs
+    }
+
     /// One control tick on the snapshot.
     pub fn step(&mut self) -> Result<&[crate::model::Input], crate::swarm::LawError> {
         self.law
@@ -706,10 +806,79 @@ mod tests {
                 g: 9.8,
                 leaders: vec![[[0.1, 0.2, 0.3]; 5], [[1.0; 3]; 5]],
                 layout: String::new(),
+                config: Some("configs/table1-safe.toml".into()),
+                mode: Some("safe".into()),
             },
             states,
             leader_of: vec![0, 1, 0],
         }
+    }
+
+    fn root() -> &'static Path {
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+    }
+
+    #[test]
+    fn table_names_the_config_and_the_mode() {
+        let paper = config::load(root().join("configs/table1.toml")).unwrap();
+        let safe = config::load(root().join("configs/table1-safe.toml")).unwrap();
+        assert_eq!(mode_label(&paper).unwrap(), "paper mode");
+        let label = mode_label(&safe).unwrap();
+        assert!(
+            label.starts_with("safe mode (sphere separation, d_safe = 0.4 m"),
+            "{label}"
+        );
+        assert!(label.contains("envelope"), "{label}");
+        let row = BenchRow {
+            n: 80,
+            control_us_mean: 100.0,
+            control_us_p99: 200.0,
+            active_rows_mean: 3.0,
+            active_rows_peak: 4,
+            step_us_mean: 110.0,
+            peak_rss_mb: 5.0,
+        };
+        let t = table(
+            &[row],
+            20.0,
+            0.005,
+            Path::new("configs/table1-safe.toml"),
+            &label,
+        );
+        let second = t.lines().nth(1).unwrap();
+        assert!(second.contains("configs/table1-safe.toml"), "{t}");
+        assert!(second.contains("safe mode"), "{t}");
+        // The safe set-up is table1 plus the safe sections: same swarm, law and leader.
+        assert_eq!(paper.control.r, safe.control.r);
+        assert_eq!(paper.control.alpha, safe.control.alpha);
+        assert_eq!(paper.dt, safe.dt);
+        assert_eq!(paper.vehicles.len(), safe.vehicles.len());
+    }
+
+    #[test]
+    fn safe_snapshot_re_reads_its_settings() {
+        let mut s = sample();
+        let from_file = SafeSettings::from_config(
+            &config::load(root().join("configs/table1-safe.toml")).unwrap(),
+        )
+        .unwrap();
+        assert!(from_file.is_some());
+        assert_eq!(s.safe_settings(root()).unwrap(), from_file);
+        let inputs = StepInputs::new(&s, from_file.clone());
+        assert_eq!(inputs.law.safe_settings(), from_file.as_ref());
+        // Paper snapshots (and older ones without `mode`) replay in paper mode.
+        s.header.mode = None;
+        assert_eq!(s.safe_settings(root()).unwrap(), None);
+        s.header.mode = Some("safe".into());
+        s.header.config = None;
+        assert!(s.safe_settings(root()).is_err());
+        s.header.config = Some("configs/table1.toml".into());
+        assert!(
+            s.safe_settings(root()).is_err(),
+            "paper config for a safe snapshot"
+        );
+        assert_eq!(Snapshot::file_name_for(80, true), "n80-safe.snap");
+        assert_eq!(Snapshot::file_name_for(80, false), Snapshot::file_name(80));
     }
 
     #[test]

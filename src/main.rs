@@ -53,7 +53,8 @@ enum Cmd {
         /// Seed of the random start positions.
         #[arg(long, default_value_t = 1)]
         seed: u64,
-        /// The §IV-3 scenario.
+        /// The §IV-3 scenario (count, cube edge and seed are overridden);
+        /// configs/table1-safe.toml is the same set-up in safe mode.
         #[arg(long, default_value = "configs/table1.toml")]
         config: PathBuf,
         /// Save every size's snapshot (swarm at its peak active rows) there as n{N}.snap.
@@ -178,9 +179,16 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             if json {
                 println!("{}", serde_json::to_string(&bench::BenchReport { rows })?);
             } else {
+                let mode = bench::mode_label(&cfg)?;
                 print!(
                     "{}",
-                    bench::table(&rows, t_end.unwrap_or(cfg.t_end), cfg.dt)
+                    bench::table(
+                        &rows,
+                        t_end.unwrap_or(cfg.t_end),
+                        cfg.dt,
+                        &opts.config,
+                        &mode
+                    )
                 );
             }
             Ok(ExitCode::SUCCESS)

@@ -188,6 +188,47 @@ fn snap_of(xdot: &[f64], i: usize) -> Vector3<f64> {
     Vector3::new(xdot[4 * i], xdot[4 * i + 1], xdot[4 * i + 2])
 }
 
+/// Up to this many drones the candidate pairs come from a plain double loop: on a crowded swarm
+/// the hash grid's 27-cell scan costs more (Table I set-up, N = 80 snapshot: 21-36 µs for the
+/// grid, 5-8 µs for the loop, whatever the reach).
+const BRUTE_FORCE_MAX: usize = 256;
+
+/// Every pair `(i, j)`, `i < j`, with `|p_i − p_j|_a < reach_a` in all three axes (the grid's
+/// test), in lexicographic order, into `out` (cleared first).
+fn chebyshev_pairs(p: &[Vector3<f64>], reach: Vector3<f64>, out: &mut Vec<(u32, u32)>) {
+    out.clear();
+    for (i, a) in p.iter().enumerate() {
+        for (j, b) in p.iter().enumerate().skip(i + 1) {
+            let d = a - b;
+            if d.x.abs() < reach.x && d.y.abs() < reach.y && d.z.abs() < reach.z {
+                out.push((i as u32, j as u32));
+            }
+        }
+    }
+}
+
+/// An upper bound on the closing speed `|Δv|` of every pair: for any reference `v̄`,
+/// `|v_i − v_j| ≤ |v_i − v̄| + |v_j − v̄|`, so the sum of the two largest deviations from the mean
+/// velocity bounds all pairs. A formation that flies fast but together keeps it small (the former
+/// bound, twice the largest speed, made every pair of the Table I swarm a candidate in flight).
+fn closing_speed_bound(drones: &[Kinematics]) -> f64 {
+    if drones.len() < 2 {
+        return 0.0;
+    }
+    let mean = drones.iter().map(|d| d.v).sum::<Vector3<f64>>() / drones.len() as f64;
+    let (mut d1, mut d2) = (0.0f64, 0.0f64);
+    for d in drones {
+        let e = (d.v - mean).norm();
+        if e > d1 {
+            d2 = d1;
+            d1 = e;
+        } else if e > d2 {
+            d2 = e;
+        }
+    }
+    d1 + d2
+}
+
 /// Number of elements in exactly one of two sorted lists.
 fn symmetric_difference(a: &[u64], b: &[u64]) -> usize {
     let (mut i, mut j, mut n) = (0, 0, 0);
@@ -277,31 +318,39 @@ impl SwarmLaw {
         let alpha_c = s.alpha / col.priority;
         let sphere = col.model == CollisionModel::Sphere;
 
+        // The sidestep never acts within one formation: with a single group it is skipped.
+        let same_group = |i: usize, j: usize| match &st.groups {
+            Some(g) if g.len() == n => g[i] == g[j],
+            _ => targets[i] == targets[j],
+        };
+        let one_group = (1..n).all(|i| same_group(0, i));
+        let sidestep = col.sidestep.as_ref().filter(|_| sphere && !one_group);
+
         // Candidate pairs (a superset: Chebyshev distance below the reach).
         self.positions.clear();
         self.positions.extend(drones.iter().map(|d| d.p));
         let reach = if sphere {
-            let side = col.sidestep.as_ref().map_or(0.0, |x| x.reach);
-            let v_max = drones.iter().map(|d| d.v.norm()).fold(0.0, f64::max);
-            let brake = col.d_safe + col.braking_time * 2.0 * v_max;
-            Vector3::repeat(col.d_act.max(side).max(brake))
+            let side = sidestep.map_or(0.0, |x| x.reach);
+            let brake = col.d_safe + col.braking_time * closing_speed_bound(drones);
+            // Margin: the pair test below computes the closing speed with its own round-off.
+            Vector3::repeat(col.d_act.max(side).max(brake) * (1.0 + 1e-9) + 1e-9)
         } else {
             s.r
         };
-        self.grid
-            .pairs_within(&self.positions, reach, &mut self.candidates);
+        if n <= BRUTE_FORCE_MAX {
+            chebyshev_pairs(&self.positions, reach, &mut self.candidates);
+        } else {
+            self.grid
+                .pairs_within(&self.positions, reach, &mut self.candidates);
+        }
 
         // Keep-right sidestep.
         st.shift.clear();
         st.shift.resize(n, Vector3::zeros());
-        if let (true, Some(side)) = (sphere, &col.sidestep) {
+        if let Some(side) = sidestep {
             for &(i, j) in &self.candidates {
                 let (i, j) = (i as usize, j as usize);
-                let same = match &st.groups {
-                    Some(g) if g.len() == n => g[i] == g[j],
-                    _ => targets[i] == targets[j],
-                };
-                if same {
+                if same_group(i, j) {
                     continue;
                 }
                 let sh = sidestep::pair_shift(
@@ -370,12 +419,8 @@ impl SwarmLaw {
                     .then(|| snap_of(&self.xdot, iu) - snap_of(&self.xdot, ju));
                 // Contact hysteresis: two drones of one formation (same leader) end at rest in
                 // contact, where λ hovers around 0; such a row stays on while it pulls weakly.
-                let same = match &st.groups {
-                    Some(g) if g.len() == n => g[iu] == g[ju],
-                    _ => targets[iu] == targets[ju],
-                };
                 let keep = was_on
-                    && same
+                    && same_group(iu, ju)
                     && r.dist < col.d_safe * (1.0 + collision::CONTACT_BAND)
                     && st.weak.binary_search(&key).is_ok();
                 let on = pushing
@@ -607,6 +652,77 @@ impl SwarmLaw {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn at_rest() -> Kinematics {
+        let z = Vector3::zeros();
+        Kinematics {
+            p: z,
+            v: z,
+            a: z,
+            j: z,
+            axes: [Vector3::x(), Vector3::y(), Vector3::z()],
+            w: z,
+            ft: 9.8,
+            ftd: 0.0,
+        }
+    }
+
+    #[test]
+    fn closing_speed_bound_bounds_every_pair() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        for n in [2usize, 3, 10, 40] {
+            let drones: Vec<Kinematics> = (0..n)
+                .map(|_| {
+                    let mut k = at_rest();
+                    let common = Vector3::new(5.0, -3.0, 1.0);
+                    k.v = common
+                        + Vector3::new(
+                            rng.gen_range(-1.0..1.0),
+                            rng.gen_range(-1.0..1.0),
+                            rng.gen_range(-1.0..1.0),
+                        );
+                    k
+                })
+                .collect();
+            let bound = closing_speed_bound(&drones);
+            let mut worst: f64 = 0.0;
+            for i in 0..n {
+                for j in i + 1..n {
+                    worst = worst.max((drones[i].v - drones[j].v).norm());
+                }
+            }
+            assert!(worst <= bound * (1.0 + 1e-12), "n = {n}: {worst} > {bound}");
+            // Much tighter than twice the largest speed for a formation flying together.
+            let v_max = drones.iter().map(|d| d.v.norm()).fold(0.0, f64::max);
+            assert!(bound < 2.0 * v_max, "n = {n}");
+        }
+        assert_eq!(closing_speed_bound(&[at_rest()]), 0.0);
+    }
+
+    #[test]
+    fn chebyshev_pairs_match_the_grid() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let p: Vec<Vector3<f64>> = (0..120)
+            .map(|_| {
+                Vector3::new(
+                    rng.gen_range(0.0..5.0),
+                    rng.gen_range(0.0..5.0),
+                    rng.gen_range(0.0..5.0),
+                )
+            })
+            .collect();
+        for r in [0.3, 1.0, 7.0] {
+            let reach = Vector3::repeat(r);
+            let (mut a, mut b) = (Vec::new(), Vec::new());
+            chebyshev_pairs(&p, reach, &mut a);
+            super::super::neighbors::Grid::new().pairs_within(&p, reach, &mut b);
+            b.sort_unstable();
+            assert_eq!(a, b, "reach {r}");
+            assert!(!a.is_empty());
+        }
+    }
 
     #[test]
     fn symmetric_difference_counts() {
