@@ -729,9 +729,13 @@ pub struct StepInputs {
 }
 
 impl From<&Snapshot> for StepInputs {
+    /// The law starts CG cold on every step: a replay of one snapshot would otherwise start
+    /// each repeat at the last answer (a closed loop only starts at the previous tick's).
     fn from(s: &Snapshot) -> Self {
+        let mut law = s.law();
+        law.set_warm_start(false);
         StepInputs {
-            law: s.law(),
+            law,
             kinematics: s.kinematics(),
             params: s.params(),
             targets: s.targets(),

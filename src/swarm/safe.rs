@@ -597,7 +597,8 @@ impl SwarmLaw {
         // Eq. 12.
         self.xdot.resize(4 * n, 0.0);
         self.lambda.resize(self.rows.len(), 0.0);
-        self.solver
+        self.last_solve = self
+            .solver
             .solve(
                 &self.m_diag,
                 &self.f_nc,
