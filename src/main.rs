@@ -105,6 +105,21 @@ enum Cmd {
     },
 }
 
+/// `println!` / `print!` to stdout that hand a closed pipe (`swarmctl sim … | head`) back as an
+/// error value instead of panicking.
+macro_rules! outln {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        writeln!(std::io::stdout(), $($t)*)?
+    }};
+}
+macro_rules! out {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        write!(std::io::stdout(), $($t)*)?
+    }};
+}
+
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
         .with_env_filter(
@@ -114,6 +129,15 @@ fn main() -> ExitCode {
         .init();
     match run(Cli::parse()) {
         Ok(code) => code,
+        // The reader of stdout went away (`| head`): stop quietly, as the usual tools do.
+        Err(e)
+            if e.chain().any(|c| {
+                c.downcast_ref::<std::io::Error>()
+                    .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
+            }) =>
+        {
+            ExitCode::SUCCESS
+        }
         Err(e) => {
             eprintln!("swarmctl: error: {e:#}");
             ExitCode::from(2)
@@ -143,8 +167,8 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             if !no_plots {
                 sim::output::write_plots(&rec, &out)?;
             }
-            println!("{}", sim::output::human(&summary));
-            println!("outputs in {}", out.display());
+            outln!("{}", sim::output::human(&summary));
+            outln!("outputs in {}", out.display());
             Ok(ExitCode::SUCCESS)
         }
         Cmd::Bench {
@@ -165,7 +189,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             };
             if let Some(n) = single {
                 let row = bench::run_single(&opts, n)?;
-                println!("{}", serde_json::to_string(&row)?);
+                outln!("{}", serde_json::to_string(&row)?);
                 return Ok(ExitCode::SUCCESS);
             }
             let cfg = swarmctl::config::load(&opts.config)?;
@@ -177,10 +201,10 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 )
             })?;
             if json {
-                println!("{}", serde_json::to_string(&bench::BenchReport { rows })?);
+                outln!("{}", serde_json::to_string(&bench::BenchReport { rows })?);
             } else {
                 let mode = bench::mode_label(&cfg)?;
-                print!(
+                out!(
                     "{}",
                     bench::table(
                         &rows,
@@ -209,8 +233,8 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 let s = report.recorder.summary(&report.leader_of);
                 sim::output::write_all(&report.recorder, &s, &out)?;
             }
-            print_outcomes(&report);
-            println!("outputs in {}", out.display());
+            print_outcomes(&report)?;
+            outln!("outputs in {}", out.display());
             Ok(if report.success() {
                 ExitCode::SUCCESS
             } else {
@@ -227,8 +251,8 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             let bin = sitl.unwrap_or_else(service::demo::default_sitl_bin);
             let rt = tokio::runtime::Runtime::new()?;
             let report = rt.block_on(service::demo::demo(cfg, &out, &bin, &sitl_args, ctrl_c()))?;
-            print!("{}", service::demo::human(&report.summary));
-            println!("outputs in {} (summary.json, timeseries.csv, *.png, truth.csv, truth_summary.json, flight.tlog)", out.display());
+            out!("{}", service::demo::human(&report.summary));
+            outln!("outputs in {} (summary.json, timeseries.csv, *.png, truth.csv, truth_summary.json, flight.tlog)", out.display());
             Ok(if report.summary.success {
                 ExitCode::SUCCESS
             } else {
@@ -257,8 +281,8 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             );
             let report = sim::sweep::sweep(&cfg, sim::sweep::SweepOptions { seeds, offset });
             sim::sweep::write(&report, &out)?;
-            print!("{}", sim::sweep::table(&report.summary));
-            println!("outputs in {}", out.display());
+            out!("{}", sim::sweep::table(&report.summary));
+            outln!("outputs in {}", out.display());
             Ok(ExitCode::SUCCESS)
         }
     }
@@ -271,8 +295,8 @@ async fn ctrl_c() {
     }
 }
 
-fn print_outcomes(r: &service::run::RunReport) {
-    println!(
+fn print_outcomes(r: &service::run::RunReport) -> anyhow::Result<()> {
+    outln!(
         "control loop: {} ticks, {} missed deadlines, p50 {:.0} µs, p99 {:.0} µs{}",
         r.ticks,
         r.missed_ticks,
@@ -281,7 +305,7 @@ fn print_outcomes(r: &service::run::RunReport) {
         if r.interrupted { " (interrupted)" } else { "" }
     );
     for o in &r.outcomes {
-        println!(
+        outln!(
             "  {:<10} sysid {:>3}: landed {}, disarmed {}{}{}",
             o.name,
             o.sysid,
@@ -295,4 +319,5 @@ fn print_outcomes(r: &service::run::RunReport) {
             }
         );
     }
+    Ok(())
 }
