@@ -212,6 +212,9 @@ pub struct SolveStats {
     /// Components that reused the factorization of an identical one (counted also in
     /// `dense_components` / `sparse_components`).
     pub twin_components: usize,
+    /// Components of complete drone triples solved by the block bitmask LDLᵀ over nodes
+    /// (3×3 blocks; safe mode), counted in neither `dense_components` nor `sparse_components`.
+    pub block_components: usize,
 }
 
 /// How components larger than [`KktSolver::dense_max`] are solved.
@@ -237,6 +240,14 @@ const NONE: u32 = u32::MAX;
 type Mask = u128;
 /// Largest component the bitmask LDLᵀ takes.
 const MASK_BITS: usize = Mask::BITS as usize;
+/// One 3×3 block of `H` (or of the block factor), row-major: `b[3a + c] = H[3i + a][3j + c]`.
+type Block = [f64; 9];
+/// Cholesky factor `C` of a 3×3 pivot block, lower triangle row by row with the diagonal
+/// stored inverted: `[1/c00, c10, 1/c11, c20, c21, 1/c22]`.
+type Chol3 = [f64; 6];
+/// Default [`KktSolver::block_min`]: triple components above this many columns take the block
+/// LDLᵀ (measured on the safe-mode snapshots: below, the scalar bitmask LDLᵀ is as fast).
+pub const BLOCK_MIN_COLS: usize = 24;
 
 /// Reusable workspace of the fast diagonal-M solve. See the module doc.
 #[derive(Clone, Debug)]
@@ -266,6 +277,10 @@ pub struct KktSolver {
     /// that beats the Jacobi guess. Default `true`; benchmarks that replay one snapshot again and
     /// again switch it off, or every repeat after the first would start at the answer.
     pub warm_start: bool,
+    /// Components of complete drone triples (see [`KktSolver::factor_block`]) with more than
+    /// this many columns, and at most 128 nodes, take the block LDLᵀ over nodes before any
+    /// scalar path; `usize::MAX` disables it. Default [`BLOCK_MIN_COLS`].
+    pub block_min: usize,
     parent: Vec<u32>,
     comp_of_col: Vec<u32>,
     local: Vec<u32>,
@@ -307,6 +322,9 @@ pub struct KktSolver {
     l_start: Vec<u32>,
     l_idx: Vec<u32>,
     l_val: Vec<f64>,
+    blk: Vec<Block>,
+    bchol: Vec<Chol3>,
+    brank: Vec<u8>,
 }
 
 impl Default for KktSolver {
@@ -326,6 +344,7 @@ impl KktSolver {
             cg_alpha_spread: 10.0,
             twin_shifts: 3,
             warm_start: true,
+            block_min: BLOCK_MIN_COLS,
             parent: Vec::new(),
             comp_of_col: Vec::new(),
             local: Vec::new(),
@@ -367,6 +386,9 @@ impl KktSolver {
             l_start: Vec::new(),
             l_idx: Vec::new(),
             l_val: Vec::new(),
+            blk: Vec::new(),
+            bchol: Vec::new(),
+            brank: Vec::new(),
         }
     }
 
@@ -386,6 +408,13 @@ impl KktSolver {
     /// Same solver with another method for components above `dense_max`.
     pub fn with_large_method(mut self, m: LargeMethod) -> Self {
         self.large_method = m;
+        self
+    }
+
+    /// Same solver with another smallest triple component for the block LDLᵀ
+    /// ([`KktSolver::block_min`]; `usize::MAX` disables the block path).
+    pub fn with_block_min(mut self, block_min: usize) -> Self {
+        self.block_min = block_min;
         self
     }
 
@@ -549,8 +578,15 @@ impl KktSolver {
                 xdot[c] = rhs / h;
                 continue;
             }
-            let small = nc <= self.dense_max.min(MASK_BITS);
-            let mut cg = !small && (self.large_method == LargeMethod::Cg || nc > self.direct_max);
+            // Complete drone triples (safe mode: rows span x, y, z of a drone): block LDLᵀ over
+            // nodes, ahead of the scalar paths.
+            let block = nc > self.block_min
+                && (2 * 3..=3 * MASK_BITS).contains(&nc)
+                && self.is_triples(c0, c1);
+            let small = !block && nc <= self.dense_max.min(MASK_BITS);
+            let mut cg = !block
+                && !small
+                && (self.large_method == LargeMethod::Cg || nc > self.direct_max);
             if cg && self.large_method == LargeMethod::Direct {
                 // Rows of several priorities (safe mode: α spans 10⁶) leave H too ill-conditioned
                 // for Jacobi-CG: those components take the exact list LDLᵀ whatever their size.
@@ -598,7 +634,10 @@ impl KktSolver {
                     Err(e) => return Err(e),
                 }
             }
-            if small {
+            if block {
+                stats.block_components += self.group.len();
+                self.factor_block(comp, m_diag, rows)?;
+            } else if small {
                 stats.dense_components += self.group.len();
                 self.factor_small(comp, m_diag, rows)?;
             } else {
@@ -610,7 +649,16 @@ impl KktSolver {
                 let t = self.group[g] as usize;
                 let mut rhs = std::mem::take(&mut self.dense_rhs);
                 self.assemble_rhs(t, f_nc, rows, &mut rhs);
-                if small {
+                if block {
+                    block_solve(
+                        &self.blk,
+                        nc / 3,
+                        &self.order,
+                        &self.lmask,
+                        &self.bchol,
+                        &mut rhs,
+                    );
+                } else if small {
                     ldl_solve_bitmask(
                         &self.dense,
                         nc,
@@ -804,6 +852,180 @@ impl KktSolver {
             order.push(k as u8);
             lmask.push(nb);
             piv.push(d);
+        }
+        Ok(())
+    }
+
+    /// Whether the sorted columns `cols[c0..c1]` of a component are complete drone triples:
+    /// `4i, 4i+1, 4i+2` for every drone `i` touched, and no `4i+3` (yaw). O(columns). Then the
+    /// local column `3t + a` is axis `a` of the component's `t`-th drone (its node `t`).
+    fn is_triples(&self, c0: usize, c1: usize) -> bool {
+        (c1 - c0) % 3 == 0
+            && self.cols[c0..c1]
+                .chunks_exact(3)
+                .all(|t| t[0] % 4 == 0 && t[1] == t[0] + 1 && t[2] == t[0] + 2)
+    }
+
+    /// Block LDLᵀ (block Cholesky) of a triple component's `H = M + Aᵀ D⁻¹ A` over drone
+    /// nodes (at most 128 nodes = 384 columns; safe mode, where separation rows couple the
+    /// x, y, z of two drones): the node pattern is one `u128` mask per node, the pivot order
+    /// minimum degree over nodes (chosen on the masks alone, before any value is formed, as
+    /// [`KktSolver::factor_small`] would on the fly), the values dense 3×3 blocks in an
+    /// `nn × nn` block buffer of which only the pattern (fill included) is zeroed and touched.
+    /// Eliminating node `k`: `D_k = C Cᵀ` (3×3 Cholesky), `W_ik = H_ik C⁻ᵀ`, then
+    /// `H_ij −= W_ik W_jkᵀ` for the remaining neighbours `i, j` — only in the slot `(i, j)` with
+    /// `i` eliminated after `j`, the one that step `j` reads. Algebraically this is the scalar
+    /// Cholesky in an order that takes a node's three columns in a row, so it is as stable;
+    /// the gain is 3×3 kernels and 128 nodes of mask instead of 128 columns.
+    /// Leaves the factor in `blk` (`W_ik` in slot `(i, k)`), `bchol`, `order`, `lmask` for
+    /// [`block_solve`].
+    fn factor_block(&mut self, comp: usize, m_diag: &[f64], rows: &[Row]) -> Result<(), KktError> {
+        let c0 = self.col_start[comp] as usize;
+        let c1 = self.col_start[comp + 1] as usize;
+        let nn = (c1 - c0) / 3;
+        debug_assert!((2..=MASK_BITS).contains(&nn) && 3 * nn == c1 - c0);
+        let r0 = self.row_start[comp] as usize;
+        let r1 = self.row_start[comp + 1] as usize;
+        // Symbolic: node adjacency, minimum-degree order with fill.
+        let adj = &mut self.adj;
+        adj.clear();
+        adj.resize(nn, 0);
+        for &k in &self.rows_sorted[r0..r1] {
+            let r = &rows[k as usize];
+            let mut mask: Mask = 0;
+            for p in 0..r.len as usize {
+                mask |= (1 as Mask) << (self.local[r.col[p] as usize] / 3);
+            }
+            let mut it = mask;
+            while it != 0 {
+                let i = it.trailing_zeros() as usize;
+                it &= it - 1;
+                adj[i] |= mask & !((1 as Mask) << i);
+            }
+        }
+        let (order, lmask, rank) = (&mut self.order, &mut self.lmask, &mut self.brank);
+        order.clear();
+        lmask.clear();
+        rank.clear();
+        rank.resize(nn, 0);
+        let mut remaining: Mask = if nn == MASK_BITS {
+            Mask::MAX
+        } else {
+            ((1 as Mask) << nn) - 1
+        };
+        for s in 0..nn {
+            let (mut best, mut best_deg) = (0usize, u32::MAX);
+            let mut it = remaining;
+            while it != 0 {
+                let i = it.trailing_zeros() as usize;
+                it &= it - 1;
+                let d = (adj[i] & remaining).count_ones();
+                if d < best_deg {
+                    best = i;
+                    best_deg = d;
+                    if d <= 1 {
+                        break;
+                    }
+                }
+            }
+            let k = best;
+            remaining &= !((1 as Mask) << k);
+            let nb = adj[k] & remaining;
+            let mut it = nb;
+            while it != 0 {
+                let i = it.trailing_zeros() as usize;
+                it &= it - 1;
+                adj[i] |= nb & !((1 as Mask) << i);
+            }
+            order.push(k as u8);
+            lmask.push(nb);
+            rank[k] = s as u8;
+        }
+        // Zero the pattern's blocks (diagonal, and (i, k), (k, i) for every i ∈ nb(k): the
+        // Schur updates land there too, since fill was added above).
+        let blk = &mut self.blk;
+        if blk.len() < nn * nn {
+            blk.resize(nn * nn, [0.0; 9]);
+        }
+        for (s, &k) in order.iter().enumerate() {
+            let k = k as usize;
+            blk[k * nn + k] = [0.0; 9];
+            let mut it = lmask[s];
+            while it != 0 {
+                let i = it.trailing_zeros() as usize;
+                it &= it - 1;
+                blk[i * nn + k] = [0.0; 9];
+                blk[k * nn + i] = [0.0; 9];
+            }
+        }
+        // Numeric assembly: masses on the diagonal blocks, a aᵀ/α of every row (both slots).
+        for (t, &c) in self.cols[c0..c1].iter().enumerate() {
+            blk[(t / 3) * (nn + 1)][(t % 3) * 4] += m_diag[c as usize];
+        }
+        for &k in &self.rows_sorted[r0..r1] {
+            let r = &rows[k as usize];
+            let len = r.len as usize;
+            let inv = 1.0 / r.alpha;
+            for p in 0..len {
+                let lp = self.local[r.col[p] as usize] as usize;
+                let (np, ap) = (lp / 3, lp % 3);
+                let wp = r.val[p] * inv;
+                for q in 0..len {
+                    let lq = self.local[r.col[q] as usize] as usize;
+                    blk[np * nn + lq / 3][ap * 3 + lq % 3] += wp * r.val[q];
+                }
+            }
+        }
+        // Numeric factorization, node by node in the chosen order.
+        let chol = &mut self.bchol;
+        chol.clear();
+        for (s, &k) in order.iter().enumerate() {
+            let k = k as usize;
+            let c = chol3(&blk[k * nn + k]).map_err(|pivot| KktError::NotPositiveDefinite {
+                component: comp,
+                pivot,
+            })?;
+            chol.push(c);
+            let nb = lmask[s];
+            // W_ik = H_ik C⁻ᵀ: each row w of W solves C wᵀ = hᵀ (forward substitution).
+            let mut it = nb;
+            while it != 0 {
+                let i = it.trailing_zeros() as usize;
+                it &= it - 1;
+                let h = &mut blk[i * nn + k];
+                for a in 0..3 {
+                    let w0 = h[3 * a] * c[0];
+                    let w1 = (h[3 * a + 1] - c[1] * w0) * c[2];
+                    let w2 = (h[3 * a + 2] - c[3] * w0 - c[4] * w1) * c[5];
+                    h[3 * a] = w0;
+                    h[3 * a + 1] = w1;
+                    h[3 * a + 2] = w2;
+                }
+            }
+            // Schur complement H_ij −= W_ik W_jkᵀ in the slot step min(rank) will read.
+            let mut it = nb;
+            while it != 0 {
+                let i = it.trailing_zeros() as usize;
+                it &= it - 1;
+                let wi = blk[i * nn + k];
+                let mut jt = nb;
+                while jt != 0 {
+                    let j = jt.trailing_zeros() as usize;
+                    jt &= jt - 1;
+                    if rank[i] < rank[j] {
+                        continue; // slot (j, i) gets it
+                    }
+                    let wj = blk[j * nn + k];
+                    let t = &mut blk[i * nn + j];
+                    for a in 0..3 {
+                        for b in 0..3 {
+                            t[3 * a + b] -= wi[3 * a] * wj[3 * b]
+                                + wi[3 * a + 1] * wj[3 * b + 1]
+                                + wi[3 * a + 2] * wj[3 * b + 2];
+                        }
+                    }
+                }
+            }
         }
         Ok(())
     }
@@ -1352,6 +1574,75 @@ fn ldl_solve_bitmask(
             xk -= h[i * nc + k] * rhs[i];
         }
         rhs[k] = xk;
+    }
+}
+
+/// Cholesky `A = C Cᵀ` of a symmetric 3×3 block (its lower triangle is read), packed as
+/// [`Chol3`]; the offending pivot when `A` is not numerically positive definite.
+#[inline]
+fn chol3(a: &Block) -> Result<Chol3, f64> {
+    let ok = |d: f64| if d.is_nan() || d <= 0.0 { Err(d) } else { Ok(d) };
+    let d0 = ok(a[0])?;
+    let i0 = 1.0 / d0.sqrt();
+    let (c10, c20) = (a[3] * i0, a[6] * i0);
+    let d1 = ok(a[4] - c10 * c10)?;
+    let i1 = 1.0 / d1.sqrt();
+    let c21 = (a[7] - c20 * c10) * i1;
+    let d2 = ok(a[8] - c20 * c20 - c21 * c21)?;
+    Ok([i0, c10, i1, c20, c21, 1.0 / d2.sqrt()])
+}
+
+/// `H x = rhs` in place from the block factor of [`KktSolver::factor_block`] (`H = L Lᵀ`,
+/// L's diagonal blocks `C_k`, off-diagonal `W_ik` in `blk[i·nn + k]`): forward
+/// `z_k = C_k⁻¹ y_k, y_i −= W_ik z_k` in elimination order, then backward
+/// `x_k = C_k⁻ᵀ (z_k − Σ_i W_ikᵀ x_i)` in reverse order. Node `t` owns `rhs[3t..3t + 3]`.
+fn block_solve(
+    blk: &[Block],
+    nn: usize,
+    order: &[u8],
+    lmask: &[Mask],
+    chol: &[Chol3],
+    rhs: &mut [f64],
+) {
+    for (s, &k) in order.iter().enumerate() {
+        let (k, c) = (k as usize, &chol[s]);
+        let y = &rhs[3 * k..3 * k + 3];
+        let z0 = y[0] * c[0];
+        let z1 = (y[1] - c[1] * z0) * c[2];
+        let z2 = (y[2] - c[3] * z0 - c[4] * z1) * c[5];
+        rhs[3 * k] = z0;
+        rhs[3 * k + 1] = z1;
+        rhs[3 * k + 2] = z2;
+        let mut it = lmask[s];
+        while it != 0 {
+            let i = it.trailing_zeros() as usize;
+            it &= it - 1;
+            let w = &blk[i * nn + k];
+            for a in 0..3 {
+                rhs[3 * i + a] -= w[3 * a] * z0 + w[3 * a + 1] * z1 + w[3 * a + 2] * z2;
+            }
+        }
+    }
+    for (s, &k) in order.iter().enumerate().rev() {
+        let (k, c) = (k as usize, &chol[s]);
+        let mut y = [rhs[3 * k], rhs[3 * k + 1], rhs[3 * k + 2]];
+        let mut it = lmask[s];
+        while it != 0 {
+            let i = it.trailing_zeros() as usize;
+            it &= it - 1;
+            let w = &blk[i * nn + k];
+            let x = &rhs[3 * i..3 * i + 3];
+            for (b, yb) in y.iter_mut().enumerate() {
+                *yb -= w[b] * x[0] + w[3 + b] * x[1] + w[6 + b] * x[2];
+            }
+        }
+        // Cᵀ x = y (back substitution).
+        let x2 = y[2] * c[5];
+        let x1 = (y[1] - c[4] * x2) * c[2];
+        let x0 = (y[0] - c[1] * x1 - c[3] * x2) * c[0];
+        rhs[3 * k] = x0;
+        rhs[3 * k + 1] = x1;
+        rhs[3 * k + 2] = x2;
     }
 }
 
