@@ -584,9 +584,8 @@ impl KktSolver {
                 && (2 * 3..=3 * MASK_BITS).contains(&nc)
                 && self.is_triples(c0, c1);
             let small = !block && nc <= self.dense_max.min(MASK_BITS);
-            let mut cg = !block
-                && !small
-                && (self.large_method == LargeMethod::Cg || nc > self.direct_max);
+            let mut cg =
+                !block && !small && (self.large_method == LargeMethod::Cg || nc > self.direct_max);
             if cg && self.large_method == LargeMethod::Direct {
                 // Rows of several priorities (safe mode: α spans 10⁶) leave H too ill-conditioned
                 // for Jacobi-CG: those components take the exact list LDLᵀ whatever their size.
@@ -879,6 +878,7 @@ impl KktSolver {
     /// the gain is 3×3 kernels and 128 nodes of mask instead of 128 columns.
     /// Leaves the factor in `blk` (`W_ik` in slot `(i, k)`), `bchol`, `order`, `lmask` for
     /// [`block_solve`].
+    #[inline(never)]
     fn factor_block(&mut self, comp: usize, m_diag: &[f64], rows: &[Row]) -> Result<(), KktError> {
         let c0 = self.col_start[comp] as usize;
         let c1 = self.col_start[comp + 1] as usize;
@@ -1581,7 +1581,13 @@ fn ldl_solve_bitmask(
 /// [`Chol3`]; the offending pivot when `A` is not numerically positive definite.
 #[inline]
 fn chol3(a: &Block) -> Result<Chol3, f64> {
-    let ok = |d: f64| if d.is_nan() || d <= 0.0 { Err(d) } else { Ok(d) };
+    let ok = |d: f64| {
+        if d.is_nan() || d <= 0.0 {
+            Err(d)
+        } else {
+            Ok(d)
+        }
+    };
     let d0 = ok(a[0])?;
     let i0 = 1.0 / d0.sqrt();
     let (c10, c20) = (a[3] * i0, a[6] * i0);
@@ -2410,6 +2416,156 @@ mod tests {
         s.rows[k].val[1] *= 1.5;
         let st = assert_equal(&s, &mut KktSolver::new(), "one changed y value");
         assert_eq!(st.twin_components + 1, st_ref.twin_components, "{st:?}");
+    }
+
+    /// Safe-mode-like system over drones (columns `4i..4i+3` = x, y, z, yaw): drones shuffled
+    /// into groups of the given sizes; in every group a chain plus random extra 6-entry
+    /// separation rows (x, y, z of two drones), 3-entry rows on one drone, one tracking row
+    /// per axis, α over three decades; yaw columns get their own one-entry rows.
+    fn safe_system(rng: &mut ChaCha8Rng, groups: &[usize], extra: f64) -> System {
+        let nd: usize = groups.iter().sum();
+        let mut perm: Vec<usize> = (0..nd).collect();
+        perm.shuffle(rng);
+        let m: Vec<f64> = (0..4 * nd).map(|_| rng.gen_range(0.5..3.0)).collect();
+        let f: Vec<f64> = (0..4 * nd).map(|_| rng.gen_range(-20.0..20.0)).collect();
+        let alpha = |rng: &mut ChaCha8Rng| [1e-4, 1e-3, 1e-1][rng.gen_range(0..3)];
+        let mut rows = Vec::new();
+        let pair = |rng: &mut ChaCha8Rng, i: usize, j: usize| {
+            let mut e = Vec::new();
+            for a in 0..3 {
+                let v = rng.gen_range(-1.0..1.0);
+                e.push((4 * i + a, v));
+                e.push((4 * j + a, -v));
+            }
+            Row::new(&e, rng.gen_range(-5.0..5.0), alpha(rng)).unwrap()
+        };
+        let mut at = 0;
+        for &g in groups {
+            let d = &perm[at..at + g];
+            at += g;
+            for w in d.windows(2) {
+                rows.push(pair(rng, w[0], w[1]));
+            }
+            for _ in 0..(extra * g as f64).round() as usize {
+                let (i, j) = (d[rng.gen_range(0..g)], d[rng.gen_range(0..g)]);
+                if i != j {
+                    rows.push(pair(rng, i, j));
+                }
+                let i = d[rng.gen_range(0..g)];
+                let e: Vec<(usize, f64)> = (0..3)
+                    .map(|a| (4 * i + a, rng.gen_range(-1.0..1.0)))
+                    .collect();
+                rows.push(Row::new(&e, rng.gen_range(-5.0..5.0), alpha(rng)).unwrap());
+            }
+            for &i in d {
+                for a in 0..4 {
+                    rows.push(Row::single(
+                        (4 * i + a) as u32,
+                        1.0,
+                        rng.gen_range(-9.0..9.0),
+                        alpha(rng),
+                    ));
+                }
+            }
+        }
+        rows.shuffle(rng);
+        System { m, f, rows }
+    }
+
+    #[test]
+    fn block_path_equals_dense_on_drone_triples() {
+        let mut rng = ChaCha8Rng::seed_from_u64(41);
+        for (groups, extra, blocks) in [
+            (vec![2], 1.0, 1),
+            (vec![10], 1.5, 1),
+            (vec![80], 1.0, 1),
+            (vec![128], 0.8, 1),
+            (vec![10, 2, 1, 80, 5], 1.2, 4),
+            (vec![129], 0.8, 0),
+        ] {
+            let s = safe_system(&mut rng, &groups, extra);
+            let tag = format!("groups {groups:?}");
+            let st = assert_equal(&s, &mut KktSolver::new().with_block_min(0), &tag);
+            assert_eq!(st.block_components, blocks, "{tag}: {st:?}");
+            // The scalar paths give the same answer (and never the block path when disabled).
+            let off = assert_equal(
+                &s,
+                &mut KktSolver::new().with_block_min(usize::MAX),
+                &format!("{tag} scalar"),
+            );
+            assert_eq!(off.block_components, 0);
+            assert_eq!(off.components, st.components);
+            if groups == [129] {
+                assert_eq!(st.largest_component, 387, "{st:?}");
+                assert!(st.sparse_components + st.cg_components == 1, "{st:?}");
+            }
+        }
+        // The default threshold sends the 2-drone component (6 columns) to the scalar bitmask.
+        let s = safe_system(&mut rng, &[2, 40], 1.0);
+        let st = assert_equal(&s, &mut KktSolver::new(), "default threshold");
+        assert_eq!((st.block_components, st.dense_components), (1, 1), "{st:?}");
+    }
+
+    #[test]
+    fn non_triple_components_skip_the_block_path() {
+        let mut rng = ChaCha8Rng::seed_from_u64(43);
+        // Drone 3's z column leaves the rows (its entries dropped): that component misses one
+        // axis column.
+        let mut s = safe_system(&mut rng, &[10], 1.0);
+        s.rows = s
+            .rows
+            .iter()
+            .filter(|r| !(r.len == 1 && r.col[0] == 14))
+            .map(|r| {
+                let e: Vec<(usize, f64)> = r.entries().filter(|&(c, _)| c != 14).collect();
+                Row::new(&e, r.b_hat, r.alpha).unwrap()
+            })
+            .collect();
+        let st = assert_equal(&s, &mut KktSolver::new().with_block_min(0), "missing z");
+        assert_eq!((st.block_components, st.dense_components), (0, 1), "{st:?}");
+        assert_eq!(st.largest_component, 29, "{st:?}");
+        // A row tying drone 5's yaw to its x: the component holds a yaw column.
+        let mut s = safe_system(&mut rng, &[10], 1.0);
+        s.rows
+            .push(Row::new(&[(20, 1.0), (23, -0.5)], 0.3, 1e-3).unwrap());
+        let st = assert_equal(&s, &mut KktSolver::new().with_block_min(0), "with yaw");
+        assert_eq!((st.block_components, st.dense_components), (0, 1), "{st:?}");
+        assert_eq!(st.largest_component, 31, "{st:?}");
+        // Complete triples that are not 4-aligned drone blocks (columns 1, 2, 3 of drone 0).
+        let m = vec![1.0; 8];
+        let f = vec![1.0; 8];
+        let rows = vec![
+            Row::new(&[(1, 1.0), (2, 1.0), (3, 1.0)], 0.0, 1e-3).unwrap(),
+            Row::new(&[(3, 1.0), (5, 1.0), (6, 1.0)], 0.0, 1e-3).unwrap(),
+            Row::new(&[(6, 1.0), (7, -1.0)], 0.0, 1e-3).unwrap(),
+        ];
+        let s = System { m, f, rows };
+        let st = assert_equal(&s, &mut KktSolver::new().with_block_min(0), "unaligned");
+        assert_eq!(st.block_components, 0, "{st:?}");
+    }
+
+    #[test]
+    fn block_path_reports_not_positive_definite() {
+        let mut rng = ChaCha8Rng::seed_from_u64(47);
+        let mut s = safe_system(&mut rng, &[10], 1.0);
+        // Entries whose squares overflow: H holds ±inf, the 3×3 pivot turns NaN.
+        let k = s.rows.iter().position(|r| r.len == 6).unwrap();
+        s.rows[k]
+            .val
+            .iter_mut()
+            .for_each(|v| *v = v.signum() * 1e200);
+        let mut x = vec![0.0; s.m.len()];
+        let mut l = vec![0.0; s.rows.len()];
+        let mut solver = KktSolver::new().with_block_min(0);
+        let r = solver.solve(&s.m, &s.f, &s.rows, &mut x, &mut l);
+        assert!(
+            matches!(r, Err(KktError::NotPositiveDefinite { .. })),
+            "{r:?}"
+        );
+        // The solver stays usable.
+        s.rows[k].val.iter_mut().for_each(|v| *v *= 1e-200);
+        let st = assert_equal(&s, &mut solver, "after failure");
+        assert_eq!(st.block_components, 1);
     }
 
     #[test]
