@@ -325,6 +325,7 @@ pub struct KktSolver {
     blk: Vec<Block>,
     bchol: Vec<Chol3>,
     brank: Vec<u8>,
+    bdeg: Vec<u8>,
 }
 
 impl Default for KktSolver {
@@ -389,6 +390,7 @@ impl KktSolver {
             blk: Vec::new(),
             bchol: Vec::new(),
             brank: Vec::new(),
+            bdeg: Vec::new(),
         }
     }
 
@@ -903,27 +905,35 @@ impl KktSolver {
                 adj[i] |= mask & !((1 as Mask) << i);
             }
         }
-        let (order, lmask, rank) = (&mut self.order, &mut self.lmask, &mut self.brank);
+        let (order, lmask, rank, deg) = (
+            &mut self.order,
+            &mut self.lmask,
+            &mut self.brank,
+            &mut self.bdeg,
+        );
         order.clear();
         lmask.clear();
         rank.clear();
         rank.resize(nn, 0);
+        deg.clear();
+        deg.extend(adj.iter().map(|a| a.count_ones() as u8));
         let mut remaining: Mask = if nn == MASK_BITS {
             Mask::MAX
         } else {
             ((1 as Mask) << nn) - 1
         };
         for s in 0..nn {
-            let (mut best, mut best_deg) = (0usize, u32::MAX);
+            // Minimum current degree, smallest node on ties (degrees kept up to date below:
+            // only the pivot's neighbours change).
+            let (mut best, mut best_deg) = (0usize, u8::MAX);
             let mut it = remaining;
             while it != 0 {
                 let i = it.trailing_zeros() as usize;
                 it &= it - 1;
-                let d = (adj[i] & remaining).count_ones();
-                if d < best_deg {
+                if deg[i] < best_deg {
                     best = i;
-                    best_deg = d;
-                    if d <= 1 {
+                    best_deg = deg[i];
+                    if best_deg <= 1 {
                         break;
                     }
                 }
@@ -936,31 +946,44 @@ impl KktSolver {
                 let i = it.trailing_zeros() as usize;
                 it &= it - 1;
                 adj[i] |= nb & !((1 as Mask) << i);
+                deg[i] = (adj[i] & remaining).count_ones() as u8;
             }
             order.push(k as u8);
             lmask.push(nb);
             rank[k] = s as u8;
         }
-        // Zero the pattern's blocks (diagonal, and (i, k), (k, i) for every i ∈ nb(k): the
-        // Schur updates land there too, since fill was added above).
+        // From here on nodes go by elimination step (`rank`): step s's neighbours are all
+        // later steps, the factor is lower block triangular in that numbering, and slot
+        // (i, j), i ≥ j, of the `nn × nn` block buffer holds H_ij (then W_ij).
+        for m in lmask.iter_mut() {
+            let mut r: Mask = 0;
+            let mut it = *m;
+            while it != 0 {
+                let i = it.trailing_zeros() as usize;
+                it &= it - 1;
+                r |= (1 as Mask) << rank[i];
+            }
+            *m = r;
+        }
+        // Zero the pattern's blocks: the diagonal and (i, s) for i ∈ nb(s) (the Schur updates
+        // land there too, since the fill was added above).
         let blk = &mut self.blk;
         if blk.len() < nn * nn {
             blk.resize(nn * nn, [0.0; 9]);
         }
-        for (s, &k) in order.iter().enumerate() {
-            let k = k as usize;
-            blk[k * nn + k] = [0.0; 9];
-            let mut it = lmask[s];
+        for (s, &nb) in lmask.iter().enumerate() {
+            blk[s * nn + s] = [0.0; 9];
+            let mut it = nb;
             while it != 0 {
                 let i = it.trailing_zeros() as usize;
                 it &= it - 1;
-                blk[i * nn + k] = [0.0; 9];
-                blk[k * nn + i] = [0.0; 9];
+                blk[i * nn + s] = [0.0; 9];
             }
         }
-        // Numeric assembly: masses on the diagonal blocks, a aᵀ/α of every row (both slots).
+        // Numeric assembly: masses on the diagonal blocks, a aᵀ/α of every row (lower slots).
         for (t, &c) in self.cols[c0..c1].iter().enumerate() {
-            blk[(t / 3) * (nn + 1)][(t % 3) * 4] += m_diag[c as usize];
+            let p = rank[t / 3] as usize;
+            blk[p * (nn + 1)][(t % 3) * 4] += m_diag[c as usize];
         }
         for &k in &self.rows_sorted[r0..r1] {
             let r = &rows[k as usize];
@@ -968,31 +991,32 @@ impl KktSolver {
             let inv = 1.0 / r.alpha;
             for p in 0..len {
                 let lp = self.local[r.col[p] as usize] as usize;
-                let (np, ap) = (lp / 3, lp % 3);
+                let (np, ap) = (rank[lp / 3] as usize, lp % 3);
                 let wp = r.val[p] * inv;
                 for q in 0..len {
                     let lq = self.local[r.col[q] as usize] as usize;
-                    blk[np * nn + lq / 3][ap * 3 + lq % 3] += wp * r.val[q];
+                    let nq = rank[lq / 3] as usize;
+                    if np >= nq {
+                        blk[np * nn + nq][ap * 3 + lq % 3] += wp * r.val[q];
+                    }
                 }
             }
         }
-        // Numeric factorization, node by node in the chosen order.
+        // Numeric factorization, step by step.
         let chol = &mut self.bchol;
         chol.clear();
-        for (s, &k) in order.iter().enumerate() {
-            let k = k as usize;
-            let c = chol3(&blk[k * nn + k]).map_err(|pivot| KktError::NotPositiveDefinite {
+        for (s, &nb) in lmask.iter().enumerate() {
+            let c = chol3(&blk[s * nn + s]).map_err(|pivot| KktError::NotPositiveDefinite {
                 component: comp,
                 pivot,
             })?;
             chol.push(c);
-            let nb = lmask[s];
-            // W_ik = H_ik C⁻ᵀ: each row w of W solves C wᵀ = hᵀ (forward substitution).
+            // W_is = H_is C⁻ᵀ: each row w of W solves C wᵀ = hᵀ (forward substitution).
             let mut it = nb;
             while it != 0 {
                 let i = it.trailing_zeros() as usize;
                 it &= it - 1;
-                let h = &mut blk[i * nn + k];
+                let h = &mut blk[i * nn + s];
                 for a in 0..3 {
                     let w0 = h[3 * a] * c[0];
                     let w1 = (h[3 * a + 1] - c[1] * w0) * c[2];
@@ -1002,20 +1026,17 @@ impl KktSolver {
                     h[3 * a + 2] = w2;
                 }
             }
-            // Schur complement H_ij −= W_ik W_jkᵀ in the slot step min(rank) will read.
+            // Schur complement H_ij −= W_is W_jsᵀ for neighbours j ≤ i (lower slots).
             let mut it = nb;
             while it != 0 {
                 let i = it.trailing_zeros() as usize;
                 it &= it - 1;
-                let wi = blk[i * nn + k];
-                let mut jt = nb;
+                let wi = blk[i * nn + s];
+                let mut jt = nb & (((1 as Mask) << i) | (((1 as Mask) << i) - 1));
                 while jt != 0 {
                     let j = jt.trailing_zeros() as usize;
                     jt &= jt - 1;
-                    if rank[i] < rank[j] {
-                        continue; // slot (j, i) gets it
-                    }
-                    let wj = blk[j * nn + k];
+                    let wj = blk[j * nn + s];
                     let t = &mut blk[i * nn + j];
                     for a in 0..3 {
                         for b in 0..3 {
@@ -1598,10 +1619,11 @@ fn chol3(a: &Block) -> Result<Chol3, f64> {
     Ok([i0, c10, i1, c20, c21, 1.0 / d2.sqrt()])
 }
 
-/// `H x = rhs` in place from the block factor of [`KktSolver::factor_block`] (`H = L Lᵀ`,
-/// L's diagonal blocks `C_k`, off-diagonal `W_ik` in `blk[i·nn + k]`): forward
-/// `z_k = C_k⁻¹ y_k, y_i −= W_ik z_k` in elimination order, then backward
-/// `x_k = C_k⁻ᵀ (z_k − Σ_i W_ikᵀ x_i)` in reverse order. Node `t` owns `rhs[3t..3t + 3]`.
+/// `H x = rhs` in place from the block factor of [`KktSolver::factor_block`] (`H = L Lᵀ` in
+/// step numbering: L's diagonal blocks `C_s`, off-diagonal `W_is` in `blk[i·nn + s]`, step s
+/// is node `order[s]`, which owns `rhs[3·order[s]..][..3]`): forward
+/// `z_s = C_s⁻¹ y_s, y_i −= W_is z_s` in step order, then backward
+/// `x_s = C_s⁻ᵀ (z_s − Σ_i W_isᵀ x_i)` in reverse order.
 fn block_solve(
     blk: &[Block],
     nn: usize,
@@ -1610,34 +1632,34 @@ fn block_solve(
     chol: &[Chol3],
     rhs: &mut [f64],
 ) {
-    for (s, &k) in order.iter().enumerate() {
-        let (k, c) = (k as usize, &chol[s]);
-        let y = &rhs[3 * k..3 * k + 3];
-        let z0 = y[0] * c[0];
-        let z1 = (y[1] - c[1] * z0) * c[2];
-        let z2 = (y[2] - c[3] * z0 - c[4] * z1) * c[5];
-        rhs[3 * k] = z0;
-        rhs[3 * k + 1] = z1;
-        rhs[3 * k + 2] = z2;
+    let at = |s: usize| 3 * order[s] as usize;
+    for s in 0..nn {
+        let (k, c) = (at(s), &chol[s]);
+        let z0 = rhs[k] * c[0];
+        let z1 = (rhs[k + 1] - c[1] * z0) * c[2];
+        let z2 = (rhs[k + 2] - c[3] * z0 - c[4] * z1) * c[5];
+        rhs[k] = z0;
+        rhs[k + 1] = z1;
+        rhs[k + 2] = z2;
         let mut it = lmask[s];
         while it != 0 {
             let i = it.trailing_zeros() as usize;
             it &= it - 1;
-            let w = &blk[i * nn + k];
+            let (w, p) = (&blk[i * nn + s], at(i));
             for a in 0..3 {
-                rhs[3 * i + a] -= w[3 * a] * z0 + w[3 * a + 1] * z1 + w[3 * a + 2] * z2;
+                rhs[p + a] -= w[3 * a] * z0 + w[3 * a + 1] * z1 + w[3 * a + 2] * z2;
             }
         }
     }
-    for (s, &k) in order.iter().enumerate().rev() {
-        let (k, c) = (k as usize, &chol[s]);
-        let mut y = [rhs[3 * k], rhs[3 * k + 1], rhs[3 * k + 2]];
+    for s in (0..nn).rev() {
+        let (k, c) = (at(s), &chol[s]);
+        let mut y = [rhs[k], rhs[k + 1], rhs[k + 2]];
         let mut it = lmask[s];
         while it != 0 {
             let i = it.trailing_zeros() as usize;
             it &= it - 1;
-            let w = &blk[i * nn + k];
-            let x = &rhs[3 * i..3 * i + 3];
+            let (w, p) = (&blk[i * nn + s], at(i));
+            let x = &rhs[p..p + 3];
             for (b, yb) in y.iter_mut().enumerate() {
                 *yb -= w[b] * x[0] + w[3 + b] * x[1] + w[6 + b] * x[2];
             }
@@ -1646,9 +1668,9 @@ fn block_solve(
         let x2 = y[2] * c[5];
         let x1 = (y[1] - c[4] * x2) * c[2];
         let x0 = (y[0] - c[1] * x1 - c[3] * x2) * c[0];
-        rhs[3 * k] = x0;
-        rhs[3 * k + 1] = x1;
-        rhs[3 * k + 2] = x2;
+        rhs[k] = x0;
+        rhs[k + 1] = x1;
+        rhs[k + 2] = x2;
     }
 }
 
