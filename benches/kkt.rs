@@ -8,6 +8,12 @@
 //! `KKT_TWIN_SHIFTS=0` (no factorization reuse between identical axes), `KKT_CG` (CG instead of
 //! the sparse direct LDLᵀ for large components), `KKT_N=80,1000` (sizes), `KKT_ITERS=k` (no criterion: k solves per N,
 //! for `valgrind --tool=callgrind --toggle-collect='*KktSolver::solve'`).
+//!
+//! Group `kkt_block`: safe-mode-like systems (separation rows over the x, y, z of two drones,
+//! 3-entry rows on one drone, tracking rows, α over six decades) split into components of K
+//! drones (K = 2..80, 240 drones' worth of components), solved with the block LDLᵀ over drones
+//! (`block/K`) and with it disabled (`scalar/K`): where the block path starts to pay
+//! (`KktSolver::block_min`).
 
 use criterion::{black_box, criterion_group, criterion_main, BenchmarkId, Criterion};
 use rand::{Rng, SeedableRng};
@@ -145,5 +151,81 @@ fn bench_kkt(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, bench_kkt);
+/// `groups` components of `k` drones each (columns `4i..4i+3`): a chain plus `k` random extra
+/// separation rows `Σ_a v_a (ẋ_ia − ẋ_ja)` per component, one 3-entry row per drone, one
+/// tracking row per axis; separation rows at α = 1e-6 (safe-mode priorities), the rest 1e-2.
+fn safe_snapshot(k: usize, groups: usize, seed: u64) -> Snapshot {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let n = k * groups;
+    let m: Vec<f64> = (0..n).flat_map(|_| [1.0, 1.0, 1.0, 0.2]).collect();
+    let f: Vec<f64> = (0..4 * n).map(|_| rng.gen_range(-5.0..5.0)).collect();
+    let mut rows = Vec::new();
+    let mut sep = |rng: &mut ChaCha8Rng, i: usize, j: usize, rows: &mut Vec<Row>| {
+        let v: [f64; 3] = [0, 1, 2].map(|_| rng.gen_range(-1.0..1.0));
+        let e: Vec<(usize, f64)> = (0..3)
+            .flat_map(|a| [(4 * i + a, v[a]), (4 * j + a, -v[a])])
+            .collect();
+        rows.push(Row::new(&e, rng.gen_range(-1.0..1.0), 1e-6).expect("row"));
+    };
+    for g in 0..groups {
+        let d0 = g * k;
+        for i in d0 + 1..d0 + k {
+            sep(&mut rng, i - 1, i, &mut rows);
+        }
+        for _ in 0..k {
+            let (i, j) = (d0 + rng.gen_range(0..k), d0 + rng.gen_range(0..k));
+            if i != j {
+                sep(&mut rng, i, j, &mut rows);
+            }
+        }
+        for i in d0..d0 + k {
+            let e: Vec<(usize, f64)> = (0..3)
+                .map(|a| (4 * i + a, rng.gen_range(-1.0..1.0)))
+                .collect();
+            rows.push(Row::new(&e, rng.gen_range(-1.0..1.0), 1e-4).expect("row"));
+            for a in 0..4 {
+                rows.push(Row::single(
+                    (4 * i + a) as u32,
+                    1.0,
+                    rng.gen_range(-9.0..9.0),
+                    1e-2,
+                ));
+            }
+        }
+    }
+    Snapshot { m, f, rows }
+}
+
+fn bench_block(c: &mut Criterion) {
+    let mut group = c.benchmark_group("kkt_block");
+    for k in [2usize, 4, 6, 8, 12, 16, 32, 80] {
+        let s = safe_snapshot(k, 240 / k, 7 + k as u64);
+        for (name, block_min) in [("block", 0), ("scalar", usize::MAX)] {
+            let mut solver = KktSolver::new().with_block_min(block_min);
+            let mut x = vec![0.0; s.m.len()];
+            let mut l = vec![0.0; s.rows.len()];
+            let st = solver
+                .solve(&s.m, &s.f, &s.rows, &mut x, &mut l)
+                .expect("solve");
+            eprintln!("{name} K={k}: {st:?}");
+            group.bench_with_input(BenchmarkId::new(name, k), &k, |b, _| {
+                b.iter(|| {
+                    let st = solver
+                        .solve(
+                            black_box(&s.m),
+                            black_box(&s.f),
+                            black_box(&s.rows),
+                            &mut x,
+                            &mut l,
+                        )
+                        .expect("solve");
+                    black_box(st)
+                })
+            });
+        }
+    }
+    group.finish();
+}
+
+criterion_group!(benches, bench_kkt, bench_block);
 criterion_main!(benches);
