@@ -160,7 +160,7 @@ fn safe_snapshot(k: usize, groups: usize, seed: u64) -> Snapshot {
     let m: Vec<f64> = (0..n).flat_map(|_| [1.0, 1.0, 1.0, 0.2]).collect();
     let f: Vec<f64> = (0..4 * n).map(|_| rng.gen_range(-5.0..5.0)).collect();
     let mut rows = Vec::new();
-    let mut sep = |rng: &mut ChaCha8Rng, i: usize, j: usize, rows: &mut Vec<Row>| {
+    let sep = |rng: &mut ChaCha8Rng, i: usize, j: usize, rows: &mut Vec<Row>| {
         let v: [f64; 3] = [0, 1, 2].map(|_| rng.gen_range(-1.0..1.0));
         let e: Vec<(usize, f64)> = (0..3)
             .flat_map(|a| [(4 * i + a, v[a]), (4 * j + a, -v[a])])

@@ -869,10 +869,10 @@ impl KktSolver {
     /// `4i, 4i+1, 4i+2` for every drone `i` touched, and no `4i+3` (yaw). O(columns). Then the
     /// local column `3t + a` is axis `a` of the component's `t`-th drone (its node `t`).
     fn is_triples(&self, c0: usize, c1: usize) -> bool {
-        (c1 - c0) % 3 == 0
+        (c1 - c0).is_multiple_of(3)
             && self.cols[c0..c1]
                 .chunks_exact(3)
-                .all(|t| t[0] % 4 == 0 && t[1] == t[0] + 1 && t[2] == t[0] + 2)
+                .all(|t| t[0].is_multiple_of(4) && t[1] == t[0] + 1 && t[2] == t[0] + 2)
     }
 
     /// Block LDLᵀ (block Cholesky) of a triple component's `H = M + Aᵀ D⁻¹ A` over drone
