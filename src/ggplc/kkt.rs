@@ -997,15 +997,19 @@ impl KktSolver {
             let r = &rows[k as usize];
             let len = r.len as usize;
             let inv = 1.0 / r.alpha;
+            // Step and axis of every entry, once per row.
+            let (mut node, mut axis) = ([0usize; MAX_ROW_NNZ], [0usize; MAX_ROW_NNZ]);
+            for e in 0..len {
+                let l = self.local[r.col[e] as usize] as usize;
+                node[e] = rank[l / 3] as usize;
+                axis[e] = l % 3;
+            }
             for p in 0..len {
-                let lp = self.local[r.col[p] as usize] as usize;
-                let (np, ap) = (rank[lp / 3] as usize, lp % 3);
                 let wp = r.val[p] * inv;
+                let (np, ap) = (node[p], 3 * axis[p]);
                 for q in 0..len {
-                    let lq = self.local[r.col[q] as usize] as usize;
-                    let nq = rank[lq / 3] as usize;
-                    if np >= nq {
-                        blk[np * nn + nq][ap * 3 + lq % 3] += wp * r.val[q];
+                    if np >= node[q] {
+                        blk[np * nn + node[q]][ap + axis[q]] += wp * r.val[q];
                     }
                 }
             }
