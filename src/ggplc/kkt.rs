@@ -888,6 +888,7 @@ impl KktSolver {
     /// the gain is 3×3 kernels and 128 nodes of mask instead of 128 columns.
     /// Leaves the factor in `blk` (`W_ik` in slot `(i, k)`), `bchol`, `order`, `lmask` for
     /// [`block_solve`].
+    // Out of line: large, once per component, and visible in profiles.
     #[inline(never)]
     fn factor_block(&mut self, comp: usize, m_diag: &[f64], rows: &[Row]) -> Result<(), KktError> {
         let c0 = self.col_start[comp] as usize;
