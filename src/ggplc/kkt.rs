@@ -886,7 +886,7 @@ impl KktSolver {
     /// `i` eliminated after `j`, the one that step `j` reads. Algebraically this is the scalar
     /// Cholesky in an order that takes a node's three columns in a row, so it is as stable;
     /// the gain is 3×3 kernels and 128 nodes of mask instead of 128 columns.
-    /// Leaves the factor in `blk` (`W_ik` in slot `(i, k)`), `bchol`, `order`, `lmask` for
+    /// Leaves the factor in `blk` (`W_is` in slot `(i, s)`, by step), `bchol`, `order`, `lmask` for
     /// [`block_solve`].
     // Out of line: large, once per component, and visible in profiles.
     #[inline(never)]
