@@ -27,7 +27,13 @@
 //!    component), numbers the components by their smallest column and counting-sorts columns and
 //!    rows into them (no hashing, no sorting by comparison),
 //! 3. solves each component by the cheapest exact means: a column touched by no row gets
-//!    `ẋ = f/m`; a lone column the scalar closed form; up to [`KktSolver::dense_max`] (≤ 128)
+//!    `ẋ = f/m`; a lone column the scalar closed form; a component made of complete drone
+//!    triples (its sorted columns are `4i, 4i+1, 4i+2` for every drone touched, no yaw `4i+3`:
+//!    safe mode, whose separation rows span the x, y, z of two drones) of 3..=128 drones
+//!    (more than [`KktSolver::block_min`] columns) a **block** bitmask LDLᵀ over drone nodes:
+//!    one `u128` mask per node, minimum degree over nodes, dense 3×3 blocks (block Cholesky:
+//!    3×3 pivots, `W = H_ik C⁻ᵀ`), 27-flop kernels instead of scalar entries (measured at
+//!    N = 80 in safe mode, one 240-column component: 1.55 ms → 0.13 ms per control step); up to [`KktSolver::dense_max`] (≤ 128)
 //!    columns a direct sparse LDLᵀ whose pattern is one `u128` bitmask per column, pivoting in
 //!    minimum-degree order (cost Σ deg² on the tree-like graphs of a swarm, not n³); larger
 //!    components up to [`KktSolver::direct_max`] (default 256), and any component whose rows
@@ -212,6 +218,9 @@ pub struct SolveStats {
     /// Components that reused the factorization of an identical one (counted also in
     /// `dense_components` / `sparse_components`).
     pub twin_components: usize,
+    /// Components of complete drone triples solved by the block bitmask LDLᵀ over nodes
+    /// (3×3 blocks; safe mode), counted in neither `dense_components` nor `sparse_components`.
+    pub block_components: usize,
 }
 
 /// How components larger than [`KktSolver::dense_max`] are solved.
@@ -237,6 +246,16 @@ const NONE: u32 = u32::MAX;
 type Mask = u128;
 /// Largest component the bitmask LDLᵀ takes.
 const MASK_BITS: usize = Mask::BITS as usize;
+/// One 3×3 block of `H` (or of the block factor), row-major: `b[3a + c] = H[3i + a][3j + c]`.
+type Block = [f64; 9];
+/// Cholesky factor `C` of a 3×3 pivot block, lower triangle row by row with the diagonal
+/// stored inverted: `[1/c00, c10, 1/c11, c20, c21, 1/c22]`.
+type Chol3 = [f64; 6];
+/// Default [`KktSolver::block_min`]: triple components above this many columns (from three
+/// drones on) take the block LDLᵀ. Measured with `cargo bench --bench kkt -- kkt_block`: the
+/// block path wins from 4 drones per component (0.12 vs 0.15 ms per 240-drone solve) and
+/// ties the scalar bitmask LDLᵀ within noise at 2.
+pub const BLOCK_MIN_COLS: usize = 6;
 
 /// Reusable workspace of the fast diagonal-M solve. See the module doc.
 #[derive(Clone, Debug)]
@@ -266,6 +285,10 @@ pub struct KktSolver {
     /// that beats the Jacobi guess. Default `true`; benchmarks that replay one snapshot again and
     /// again switch it off, or every repeat after the first would start at the answer.
     pub warm_start: bool,
+    /// Components of complete drone triples (see [`KktSolver::factor_block`]) with more than
+    /// this many columns, and at most 128 nodes, take the block LDLᵀ over nodes before any
+    /// scalar path; `usize::MAX` disables it. Default [`BLOCK_MIN_COLS`].
+    pub block_min: usize,
     parent: Vec<u32>,
     comp_of_col: Vec<u32>,
     local: Vec<u32>,
@@ -307,6 +330,10 @@ pub struct KktSolver {
     l_start: Vec<u32>,
     l_idx: Vec<u32>,
     l_val: Vec<f64>,
+    blk: Vec<Block>,
+    bchol: Vec<Chol3>,
+    brank: Vec<u8>,
+    bdeg: Vec<u8>,
 }
 
 impl Default for KktSolver {
@@ -326,6 +353,7 @@ impl KktSolver {
             cg_alpha_spread: 10.0,
             twin_shifts: 3,
             warm_start: true,
+            block_min: BLOCK_MIN_COLS,
             parent: Vec::new(),
             comp_of_col: Vec::new(),
             local: Vec::new(),
@@ -367,6 +395,10 @@ impl KktSolver {
             l_start: Vec::new(),
             l_idx: Vec::new(),
             l_val: Vec::new(),
+            blk: Vec::new(),
+            bchol: Vec::new(),
+            brank: Vec::new(),
+            bdeg: Vec::new(),
         }
     }
 
@@ -386,6 +418,13 @@ impl KktSolver {
     /// Same solver with another method for components above `dense_max`.
     pub fn with_large_method(mut self, m: LargeMethod) -> Self {
         self.large_method = m;
+        self
+    }
+
+    /// Same solver with another smallest triple component for the block LDLᵀ
+    /// ([`KktSolver::block_min`]; `usize::MAX` disables the block path).
+    pub fn with_block_min(mut self, block_min: usize) -> Self {
+        self.block_min = block_min;
         self
     }
 
@@ -549,8 +588,14 @@ impl KktSolver {
                 xdot[c] = rhs / h;
                 continue;
             }
-            let small = nc <= self.dense_max.min(MASK_BITS);
-            let mut cg = !small && (self.large_method == LargeMethod::Cg || nc > self.direct_max);
+            // Complete drone triples (safe mode: rows span x, y, z of a drone): block LDLᵀ over
+            // nodes, ahead of the scalar paths.
+            let block = nc > self.block_min
+                && (2 * 3..=3 * MASK_BITS).contains(&nc)
+                && self.is_triples(c0, c1);
+            let small = !block && nc <= self.dense_max.min(MASK_BITS);
+            let mut cg =
+                !block && !small && (self.large_method == LargeMethod::Cg || nc > self.direct_max);
             if cg && self.large_method == LargeMethod::Direct {
                 // Rows of several priorities (safe mode: α spans 10⁶) leave H too ill-conditioned
                 // for Jacobi-CG: those components take the exact list LDLᵀ whatever their size.
@@ -598,7 +643,10 @@ impl KktSolver {
                     Err(e) => return Err(e),
                 }
             }
-            if small {
+            if block {
+                stats.block_components += self.group.len();
+                self.factor_block(comp, m_diag, rows)?;
+            } else if small {
                 stats.dense_components += self.group.len();
                 self.factor_small(comp, m_diag, rows)?;
             } else {
@@ -610,7 +658,16 @@ impl KktSolver {
                 let t = self.group[g] as usize;
                 let mut rhs = std::mem::take(&mut self.dense_rhs);
                 self.assemble_rhs(t, f_nc, rows, &mut rhs);
-                if small {
+                if block {
+                    block_solve(
+                        &self.blk,
+                        nc / 3,
+                        &self.order,
+                        &self.lmask,
+                        &self.bchol,
+                        &mut rhs,
+                    );
+                } else if small {
                     ldl_solve_bitmask(
                         &self.dense,
                         nc,
@@ -804,6 +861,205 @@ impl KktSolver {
             order.push(k as u8);
             lmask.push(nb);
             piv.push(d);
+        }
+        Ok(())
+    }
+
+    /// Whether the sorted columns `cols[c0..c1]` of a component are complete drone triples:
+    /// `4i, 4i+1, 4i+2` for every drone `i` touched, and no `4i+3` (yaw). O(columns). Then the
+    /// local column `3t + a` is axis `a` of the component's `t`-th drone (its node `t`).
+    fn is_triples(&self, c0: usize, c1: usize) -> bool {
+        (c1 - c0).is_multiple_of(3)
+            && self.cols[c0..c1]
+                .chunks_exact(3)
+                .all(|t| t[0].is_multiple_of(4) && t[1] == t[0] + 1 && t[2] == t[0] + 2)
+    }
+
+    /// Block LDLᵀ (block Cholesky) of a triple component's `H = M + Aᵀ D⁻¹ A` over drone
+    /// nodes (at most 128 nodes = 384 columns; safe mode, where separation rows couple the
+    /// x, y, z of two drones): the node pattern is one `u128` mask per node, the pivot order
+    /// minimum degree over nodes (chosen on the masks alone, before any value is formed, as
+    /// [`KktSolver::factor_small`] would on the fly), the values dense 3×3 blocks in an
+    /// `nn × nn` block buffer of which only the pattern (fill included) is zeroed and touched.
+    /// Eliminating node `k`: `D_k = C Cᵀ` (3×3 Cholesky), `W_ik = H_ik C⁻ᵀ`, then
+    /// `H_ij −= W_ik W_jkᵀ` for the remaining neighbours `i, j` — only in the slot `(i, j)` with
+    /// `i` eliminated after `j`, the one that step `j` reads. Algebraically this is the scalar
+    /// Cholesky in an order that takes a node's three columns in a row, so it is as stable;
+    /// the gain is 3×3 kernels and 128 nodes of mask instead of 128 columns.
+    /// Leaves the factor in `blk` (`W_is` in slot `(i, s)`, by step), `bchol`, `order`, `lmask` for
+    /// [`block_solve`].
+    // Out of line: large, once per component, and visible in profiles.
+    #[inline(never)]
+    fn factor_block(&mut self, comp: usize, m_diag: &[f64], rows: &[Row]) -> Result<(), KktError> {
+        let c0 = self.col_start[comp] as usize;
+        let c1 = self.col_start[comp + 1] as usize;
+        let nn = (c1 - c0) / 3;
+        debug_assert!((2..=MASK_BITS).contains(&nn) && 3 * nn == c1 - c0);
+        let r0 = self.row_start[comp] as usize;
+        let r1 = self.row_start[comp + 1] as usize;
+        // Symbolic: node adjacency, minimum-degree order with fill.
+        let adj = &mut self.adj;
+        adj.clear();
+        adj.resize(nn, 0);
+        for &k in &self.rows_sorted[r0..r1] {
+            let r = &rows[k as usize];
+            let mut mask: Mask = 0;
+            for p in 0..r.len as usize {
+                mask |= (1 as Mask) << (self.local[r.col[p] as usize] / 3);
+            }
+            let mut it = mask;
+            while it != 0 {
+                let i = it.trailing_zeros() as usize;
+                it &= it - 1;
+                adj[i] |= mask & !((1 as Mask) << i);
+            }
+        }
+        let (order, lmask, rank, deg) = (
+            &mut self.order,
+            &mut self.lmask,
+            &mut self.brank,
+            &mut self.bdeg,
+        );
+        order.clear();
+        lmask.clear();
+        rank.clear();
+        rank.resize(nn, 0);
+        deg.clear();
+        deg.extend(adj.iter().map(|a| a.count_ones() as u8));
+        let mut remaining: Mask = if nn == MASK_BITS {
+            Mask::MAX
+        } else {
+            ((1 as Mask) << nn) - 1
+        };
+        for s in 0..nn {
+            // Minimum current degree, smallest node on ties (degrees kept up to date below:
+            // only the pivot's neighbours change).
+            let (mut best, mut best_deg) = (0usize, u8::MAX);
+            let mut it = remaining;
+            while it != 0 {
+                let i = it.trailing_zeros() as usize;
+                it &= it - 1;
+                if deg[i] < best_deg {
+                    best = i;
+                    best_deg = deg[i];
+                    if best_deg <= 1 {
+                        break;
+                    }
+                }
+            }
+            let k = best;
+            remaining &= !((1 as Mask) << k);
+            let nb = adj[k] & remaining;
+            let mut it = nb;
+            while it != 0 {
+                let i = it.trailing_zeros() as usize;
+                it &= it - 1;
+                adj[i] |= nb & !((1 as Mask) << i);
+                deg[i] = (adj[i] & remaining).count_ones() as u8;
+            }
+            order.push(k as u8);
+            lmask.push(nb);
+            rank[k] = s as u8;
+        }
+        // From here on nodes go by elimination step (`rank`): step s's neighbours are all
+        // later steps, the factor is lower block triangular in that numbering, and slot
+        // (i, j), i ≥ j, of the `nn × nn` block buffer holds H_ij (then W_ij).
+        for m in lmask.iter_mut() {
+            let mut r: Mask = 0;
+            let mut it = *m;
+            while it != 0 {
+                let i = it.trailing_zeros() as usize;
+                it &= it - 1;
+                r |= (1 as Mask) << rank[i];
+            }
+            *m = r;
+        }
+        // Zero the pattern's blocks: the diagonal and (i, s) for i ∈ nb(s) (the Schur updates
+        // land there too, since the fill was added above).
+        let blk = &mut self.blk;
+        if blk.len() < nn * nn {
+            blk.resize(nn * nn, [0.0; 9]);
+        }
+        for (s, &nb) in lmask.iter().enumerate() {
+            blk[s * nn + s] = [0.0; 9];
+            let mut it = nb;
+            while it != 0 {
+                let i = it.trailing_zeros() as usize;
+                it &= it - 1;
+                blk[i * nn + s] = [0.0; 9];
+            }
+        }
+        // Numeric assembly: masses on the diagonal blocks, a aᵀ/α of every row (lower slots).
+        for (t, &c) in self.cols[c0..c1].iter().enumerate() {
+            let p = rank[t / 3] as usize;
+            blk[p * (nn + 1)][(t % 3) * 4] += m_diag[c as usize];
+        }
+        for &k in &self.rows_sorted[r0..r1] {
+            let r = &rows[k as usize];
+            let len = r.len as usize;
+            let inv = 1.0 / r.alpha;
+            // Step and axis of every entry, once per row.
+            let (mut node, mut axis) = ([0usize; MAX_ROW_NNZ], [0usize; MAX_ROW_NNZ]);
+            for e in 0..len {
+                let l = self.local[r.col[e] as usize] as usize;
+                node[e] = rank[l / 3] as usize;
+                axis[e] = l % 3;
+            }
+            for p in 0..len {
+                let wp = r.val[p] * inv;
+                let (np, ap) = (node[p], 3 * axis[p]);
+                for q in 0..len {
+                    if np >= node[q] {
+                        blk[np * nn + node[q]][ap + axis[q]] += wp * r.val[q];
+                    }
+                }
+            }
+        }
+        // Numeric factorization, step by step.
+        let chol = &mut self.bchol;
+        chol.clear();
+        for (s, &nb) in lmask.iter().enumerate() {
+            let c = chol3(&blk[s * nn + s]).map_err(|pivot| KktError::NotPositiveDefinite {
+                component: comp,
+                pivot,
+            })?;
+            chol.push(c);
+            // W_is = H_is C⁻ᵀ: each row w of W solves C wᵀ = hᵀ (forward substitution).
+            let mut it = nb;
+            while it != 0 {
+                let i = it.trailing_zeros() as usize;
+                it &= it - 1;
+                let h = &mut blk[i * nn + s];
+                for a in 0..3 {
+                    let w0 = h[3 * a] * c[0];
+                    let w1 = (h[3 * a + 1] - c[1] * w0) * c[2];
+                    let w2 = (h[3 * a + 2] - c[3] * w0 - c[4] * w1) * c[5];
+                    h[3 * a] = w0;
+                    h[3 * a + 1] = w1;
+                    h[3 * a + 2] = w2;
+                }
+            }
+            // Schur complement H_ij −= W_is W_jsᵀ for neighbours j ≤ i (lower slots).
+            let mut it = nb;
+            while it != 0 {
+                let i = it.trailing_zeros() as usize;
+                it &= it - 1;
+                let wi = blk[i * nn + s];
+                let mut jt = nb & (((1 as Mask) << i) | (((1 as Mask) << i) - 1));
+                while jt != 0 {
+                    let j = jt.trailing_zeros() as usize;
+                    jt &= jt - 1;
+                    let wj = blk[j * nn + s];
+                    let t = &mut blk[i * nn + j];
+                    for a in 0..3 {
+                        for b in 0..3 {
+                            t[3 * a + b] -= wi[3 * a] * wj[3 * b]
+                                + wi[3 * a + 1] * wj[3 * b + 1]
+                                + wi[3 * a + 2] * wj[3 * b + 2];
+                        }
+                    }
+                }
+            }
         }
         Ok(())
     }
@@ -1352,6 +1608,82 @@ fn ldl_solve_bitmask(
             xk -= h[i * nc + k] * rhs[i];
         }
         rhs[k] = xk;
+    }
+}
+
+/// Cholesky `A = C Cᵀ` of a symmetric 3×3 block (its lower triangle is read), packed as
+/// [`Chol3`]; the offending pivot when `A` is not numerically positive definite.
+#[inline]
+fn chol3(a: &Block) -> Result<Chol3, f64> {
+    let ok = |d: f64| {
+        if d.is_nan() || d <= 0.0 {
+            Err(d)
+        } else {
+            Ok(d)
+        }
+    };
+    let d0 = ok(a[0])?;
+    let i0 = 1.0 / d0.sqrt();
+    let (c10, c20) = (a[3] * i0, a[6] * i0);
+    let d1 = ok(a[4] - c10 * c10)?;
+    let i1 = 1.0 / d1.sqrt();
+    let c21 = (a[7] - c20 * c10) * i1;
+    let d2 = ok(a[8] - c20 * c20 - c21 * c21)?;
+    Ok([i0, c10, i1, c20, c21, 1.0 / d2.sqrt()])
+}
+
+/// `H x = rhs` in place from the block factor of [`KktSolver::factor_block`] (`H = L Lᵀ` in
+/// step numbering: L's diagonal blocks `C_s`, off-diagonal `W_is` in `blk[i·nn + s]`, step s
+/// is node `order[s]`, which owns `rhs[3·order[s]..][..3]`): forward
+/// `z_s = C_s⁻¹ y_s, y_i −= W_is z_s` in step order, then backward
+/// `x_s = C_s⁻ᵀ (z_s − Σ_i W_isᵀ x_i)` in reverse order.
+fn block_solve(
+    blk: &[Block],
+    nn: usize,
+    order: &[u8],
+    lmask: &[Mask],
+    chol: &[Chol3],
+    rhs: &mut [f64],
+) {
+    let at = |s: usize| 3 * order[s] as usize;
+    for s in 0..nn {
+        let (k, c) = (at(s), &chol[s]);
+        let z0 = rhs[k] * c[0];
+        let z1 = (rhs[k + 1] - c[1] * z0) * c[2];
+        let z2 = (rhs[k + 2] - c[3] * z0 - c[4] * z1) * c[5];
+        rhs[k] = z0;
+        rhs[k + 1] = z1;
+        rhs[k + 2] = z2;
+        let mut it = lmask[s];
+        while it != 0 {
+            let i = it.trailing_zeros() as usize;
+            it &= it - 1;
+            let (w, p) = (&blk[i * nn + s], at(i));
+            for a in 0..3 {
+                rhs[p + a] -= w[3 * a] * z0 + w[3 * a + 1] * z1 + w[3 * a + 2] * z2;
+            }
+        }
+    }
+    for s in (0..nn).rev() {
+        let (k, c) = (at(s), &chol[s]);
+        let mut y = [rhs[k], rhs[k + 1], rhs[k + 2]];
+        let mut it = lmask[s];
+        while it != 0 {
+            let i = it.trailing_zeros() as usize;
+            it &= it - 1;
+            let (w, p) = (&blk[i * nn + s], at(i));
+            let x = &rhs[p..p + 3];
+            for (b, yb) in y.iter_mut().enumerate() {
+                *yb -= w[b] * x[0] + w[3 + b] * x[1] + w[6 + b] * x[2];
+            }
+        }
+        // Cᵀ x = y (back substitution).
+        let x2 = y[2] * c[5];
+        let x1 = (y[1] - c[4] * x2) * c[2];
+        let x0 = (y[0] - c[1] * x1 - c[3] * x2) * c[0];
+        rhs[k] = x0;
+        rhs[k + 1] = x1;
+        rhs[k + 2] = x2;
     }
 }
 
@@ -2119,6 +2451,156 @@ mod tests {
         s.rows[k].val[1] *= 1.5;
         let st = assert_equal(&s, &mut KktSolver::new(), "one changed y value");
         assert_eq!(st.twin_components + 1, st_ref.twin_components, "{st:?}");
+    }
+
+    /// Safe-mode-like system over drones (columns `4i..4i+3` = x, y, z, yaw): drones shuffled
+    /// into groups of the given sizes; in every group a chain plus random extra 6-entry
+    /// separation rows (x, y, z of two drones), 3-entry rows on one drone, one tracking row
+    /// per axis, α over three decades; yaw columns get their own one-entry rows.
+    fn safe_system(rng: &mut ChaCha8Rng, groups: &[usize], extra: f64) -> System {
+        let nd: usize = groups.iter().sum();
+        let mut perm: Vec<usize> = (0..nd).collect();
+        perm.shuffle(rng);
+        let m: Vec<f64> = (0..4 * nd).map(|_| rng.gen_range(0.5..3.0)).collect();
+        let f: Vec<f64> = (0..4 * nd).map(|_| rng.gen_range(-20.0..20.0)).collect();
+        let alpha = |rng: &mut ChaCha8Rng| [1e-4, 1e-3, 1e-1][rng.gen_range(0..3)];
+        let mut rows = Vec::new();
+        let pair = |rng: &mut ChaCha8Rng, i: usize, j: usize| {
+            let mut e = Vec::new();
+            for a in 0..3 {
+                let v = rng.gen_range(-1.0..1.0);
+                e.push((4 * i + a, v));
+                e.push((4 * j + a, -v));
+            }
+            Row::new(&e, rng.gen_range(-5.0..5.0), alpha(rng)).unwrap()
+        };
+        let mut at = 0;
+        for &g in groups {
+            let d = &perm[at..at + g];
+            at += g;
+            for w in d.windows(2) {
+                rows.push(pair(rng, w[0], w[1]));
+            }
+            for _ in 0..(extra * g as f64).round() as usize {
+                let (i, j) = (d[rng.gen_range(0..g)], d[rng.gen_range(0..g)]);
+                if i != j {
+                    rows.push(pair(rng, i, j));
+                }
+                let i = d[rng.gen_range(0..g)];
+                let e: Vec<(usize, f64)> = (0..3)
+                    .map(|a| (4 * i + a, rng.gen_range(-1.0..1.0)))
+                    .collect();
+                rows.push(Row::new(&e, rng.gen_range(-5.0..5.0), alpha(rng)).unwrap());
+            }
+            for &i in d {
+                for a in 0..4 {
+                    rows.push(Row::single(
+                        (4 * i + a) as u32,
+                        1.0,
+                        rng.gen_range(-9.0..9.0),
+                        alpha(rng),
+                    ));
+                }
+            }
+        }
+        rows.shuffle(rng);
+        System { m, f, rows }
+    }
+
+    #[test]
+    fn block_path_equals_dense_on_drone_triples() {
+        let mut rng = ChaCha8Rng::seed_from_u64(41);
+        for (groups, extra, blocks) in [
+            (vec![2], 1.0, 1),
+            (vec![10], 1.5, 1),
+            (vec![80], 1.0, 1),
+            (vec![128], 0.8, 1),
+            (vec![10, 2, 1, 80, 5], 1.2, 4),
+            (vec![129], 0.8, 0),
+        ] {
+            let s = safe_system(&mut rng, &groups, extra);
+            let tag = format!("groups {groups:?}");
+            let st = assert_equal(&s, &mut KktSolver::new().with_block_min(0), &tag);
+            assert_eq!(st.block_components, blocks, "{tag}: {st:?}");
+            // The scalar paths give the same answer (and never the block path when disabled).
+            let off = assert_equal(
+                &s,
+                &mut KktSolver::new().with_block_min(usize::MAX),
+                &format!("{tag} scalar"),
+            );
+            assert_eq!(off.block_components, 0);
+            assert_eq!(off.components, st.components);
+            if groups == [129] {
+                assert_eq!(st.largest_component, 387, "{st:?}");
+                assert!(st.sparse_components + st.cg_components == 1, "{st:?}");
+            }
+        }
+        // The default threshold sends the 2-drone component (6 columns) to the scalar bitmask.
+        let s = safe_system(&mut rng, &[2, 40], 1.0);
+        let st = assert_equal(&s, &mut KktSolver::new(), "default threshold");
+        assert_eq!((st.block_components, st.dense_components), (1, 1), "{st:?}");
+    }
+
+    #[test]
+    fn non_triple_components_skip_the_block_path() {
+        let mut rng = ChaCha8Rng::seed_from_u64(43);
+        // Drone 3's z column leaves the rows (its entries dropped): that component misses one
+        // axis column.
+        let mut s = safe_system(&mut rng, &[10], 1.0);
+        s.rows = s
+            .rows
+            .iter()
+            .filter(|r| !(r.len == 1 && r.col[0] == 14))
+            .map(|r| {
+                let e: Vec<(usize, f64)> = r.entries().filter(|&(c, _)| c != 14).collect();
+                Row::new(&e, r.b_hat, r.alpha).unwrap()
+            })
+            .collect();
+        let st = assert_equal(&s, &mut KktSolver::new().with_block_min(0), "missing z");
+        assert_eq!((st.block_components, st.dense_components), (0, 1), "{st:?}");
+        assert_eq!(st.largest_component, 29, "{st:?}");
+        // A row tying drone 5's yaw to its x: the component holds a yaw column.
+        let mut s = safe_system(&mut rng, &[10], 1.0);
+        s.rows
+            .push(Row::new(&[(20, 1.0), (23, -0.5)], 0.3, 1e-3).unwrap());
+        let st = assert_equal(&s, &mut KktSolver::new().with_block_min(0), "with yaw");
+        assert_eq!((st.block_components, st.dense_components), (0, 1), "{st:?}");
+        assert_eq!(st.largest_component, 31, "{st:?}");
+        // Complete triples that are not 4-aligned drone blocks (columns 1, 2, 3 of drone 0).
+        let m = vec![1.0; 8];
+        let f = vec![1.0; 8];
+        let rows = vec![
+            Row::new(&[(1, 1.0), (2, 1.0), (3, 1.0)], 0.0, 1e-3).unwrap(),
+            Row::new(&[(3, 1.0), (5, 1.0), (6, 1.0)], 0.0, 1e-3).unwrap(),
+            Row::new(&[(6, 1.0), (7, -1.0)], 0.0, 1e-3).unwrap(),
+        ];
+        let s = System { m, f, rows };
+        let st = assert_equal(&s, &mut KktSolver::new().with_block_min(0), "unaligned");
+        assert_eq!(st.block_components, 0, "{st:?}");
+    }
+
+    #[test]
+    fn block_path_reports_not_positive_definite() {
+        let mut rng = ChaCha8Rng::seed_from_u64(47);
+        let mut s = safe_system(&mut rng, &[10], 1.0);
+        // Entries whose squares overflow: H holds ±inf, the 3×3 pivot turns NaN.
+        let k = s.rows.iter().position(|r| r.len == 6).unwrap();
+        s.rows[k]
+            .val
+            .iter_mut()
+            .for_each(|v| *v = v.signum() * 1e200);
+        let mut x = vec![0.0; s.m.len()];
+        let mut l = vec![0.0; s.rows.len()];
+        let mut solver = KktSolver::new().with_block_min(0);
+        let r = solver.solve(&s.m, &s.f, &s.rows, &mut x, &mut l);
+        assert!(
+            matches!(r, Err(KktError::NotPositiveDefinite { .. })),
+            "{r:?}"
+        );
+        // The solver stays usable.
+        s.rows[k].val.iter_mut().for_each(|v| *v *= 1e-200);
+        let st = assert_equal(&s, &mut solver, "after failure");
+        assert_eq!(st.block_components, 1);
     }
 
     #[test]
