@@ -305,7 +305,7 @@ pub struct KktSolver {
     lmask: Vec<Mask>,
     piv: Vec<f64>,
     cg_x: Vec<f64>,
-    cg_m: Vec<f64>,
+    cg_d0: Vec<f64>,
     lc_start: Vec<u32>,
     lc_col: Vec<u32>,
     lc_val: Vec<f64>,
@@ -316,7 +316,7 @@ pub struct KktSolver {
     cg_z: Vec<f64>,
     cg_p: Vec<f64>,
     cg_q: Vec<f64>,
-    cg_diag: Vec<f64>,
+    cg_inv_diag: Vec<f64>,
     cg_rhs: Vec<f64>,
     done: Vec<bool>,
     group: Vec<u32>,
@@ -370,7 +370,7 @@ impl KktSolver {
             lmask: Vec::new(),
             piv: Vec::new(),
             cg_x: Vec::new(),
-            cg_m: Vec::new(),
+            cg_d0: Vec::new(),
             lc_start: Vec::new(),
             lc_col: Vec::new(),
             lc_val: Vec::new(),
@@ -381,7 +381,7 @@ impl KktSolver {
             cg_z: Vec::new(),
             cg_p: Vec::new(),
             cg_q: Vec::new(),
-            cg_diag: Vec::new(),
+            cg_inv_diag: Vec::new(),
             cg_rhs: Vec::new(),
             done: Vec::new(),
             group: Vec::new(),
@@ -1261,7 +1261,7 @@ impl KktSolver {
         self.lc_edge.clear();
         self.lc_w.clear();
         self.lc_start.push(0);
-        let d0 = &mut self.cg_m;
+        let d0 = &mut self.cg_d0;
         d0.clear();
         d0.extend(self.cols[c0..c1].iter().map(|&c| m_diag[c as usize]));
         for &k in &self.rows_sorted[r0..r1] {
@@ -1289,7 +1289,7 @@ impl KktSolver {
             }
         }
         // Jacobi: 1 / diag(H).
-        let inv_diag = &mut self.cg_diag;
+        let inv_diag = &mut self.cg_inv_diag;
         inv_diag.clear();
         inv_diag.extend_from_slice(d0);
         for (&[i, j], &w) in self.lc_edge.iter().zip(&self.lc_w) {
@@ -1320,23 +1320,17 @@ impl KktSolver {
         }
         for (g, &t) in chunk.iter().enumerate() {
             let t = t as usize;
+            let mut one = std::mem::take(&mut self.dense_rhs);
+            self.assemble_rhs(t, f_nc, rows, &mut one);
             let t0 = self.col_start[t] as usize;
-            for (i, &c) in self.cols[t0..t0 + nc].iter().enumerate() {
-                self.cg_rhs[i * K + g] = f_nc[c as usize];
+            for (i, (&c, &b)) in self.cols[t0..t0 + nc].iter().zip(&one).enumerate() {
+                self.cg_rhs[i * K + g] = b;
                 self.cg_x[i * K + g] = xdot[c as usize];
             }
-            let (rt0, rt1) = (self.row_start[t] as usize, self.row_start[t + 1] as usize);
-            for &k in &self.rows_sorted[rt0..rt1] {
-                let r = &rows[k as usize];
-                let wb = r.b_hat / r.alpha;
-                for e in 0..r.len as usize {
-                    let l = self.local[r.col[e] as usize] as usize;
-                    self.cg_rhs[l * K + g] += r.val[e] * wb;
-                }
-            }
+            self.dense_rhs = one;
         }
         let op = CompactH {
-            d0: &self.cg_m,
+            d0: &self.cg_d0,
             edge: &self.lc_edge,
             w: &self.lc_w,
             start: &self.lc_start,
@@ -1344,7 +1338,7 @@ impl KktSolver {
             val: &self.lc_val,
             ia: &self.lc_ia,
         };
-        let (inv_diag, rhs) = (&self.cg_diag, &self.cg_rhs);
+        let (inv_diag, rhs) = (&self.cg_inv_diag, &self.cg_rhs);
         let (x, r, z, p, q) = (
             &mut self.cg_x,
             &mut self.cg_r,
