@@ -333,7 +333,9 @@ pub struct KktSolver {
     blk: Vec<Block>,
     bchol: Vec<Chol3>,
     brank: Vec<u8>,
-    bdeg: Vec<u8>,
+    mindeg: MinDegree,
+    bpanel: Vec<[[f64; 4]; 3]>,
+    bpnode: Vec<usize>,
 }
 
 impl Default for KktSolver {
@@ -398,7 +400,9 @@ impl KktSolver {
             blk: Vec::new(),
             bchol: Vec::new(),
             brank: Vec::new(),
-            bdeg: Vec::new(),
+            mindeg: MinDegree::default(),
+            bpanel: Vec::new(),
+            bpnode: Vec::new(),
         }
     }
 
@@ -805,29 +809,11 @@ impl KktSolver {
         lmask.clear();
         let piv = &mut self.piv;
         piv.clear();
-        let mut remaining: Mask = if nc == MASK_BITS {
-            Mask::MAX
-        } else {
-            ((1 as Mask) << nc) - 1
-        };
+        let md = &mut self.mindeg;
+        md.start(adj);
         for _ in 0..nc {
-            // Minimum degree among the remaining columns.
-            let (mut best, mut best_deg) = (0usize, u32::MAX);
-            let mut it = remaining;
-            while it != 0 {
-                let i = it.trailing_zeros() as usize;
-                it &= it - 1;
-                let d = (adj[i] & remaining).count_ones();
-                if d < best_deg {
-                    best = i;
-                    best_deg = d;
-                    if d <= 1 {
-                        break;
-                    }
-                }
-            }
-            let k = best;
-            remaining &= !((1 as Mask) << k);
+            let k = md.pop();
+            let remaining = md.remaining;
             let nb = adj[k] & remaining;
             let d = h[k * nc + k];
             if d.is_nan() || d <= 0.0 {
@@ -851,6 +837,7 @@ impl KktSolver {
                     h[i * nc + j] -= lik * h[j * nc + k];
                 }
                 adj[i] |= nb & !((1 as Mask) << i);
+                md.set_degree(i, (adj[i] & remaining).count_ones());
             }
             let mut it = nb;
             while it != 0 {
@@ -914,48 +901,27 @@ impl KktSolver {
                 adj[i] |= mask & !((1 as Mask) << i);
             }
         }
-        let (order, lmask, rank, deg) = (
+        let (order, lmask, rank, md) = (
             &mut self.order,
             &mut self.lmask,
             &mut self.brank,
-            &mut self.bdeg,
+            &mut self.mindeg,
         );
         order.clear();
         lmask.clear();
         rank.clear();
         rank.resize(nn, 0);
-        deg.clear();
-        deg.extend(adj.iter().map(|a| a.count_ones() as u8));
-        let mut remaining: Mask = if nn == MASK_BITS {
-            Mask::MAX
-        } else {
-            ((1 as Mask) << nn) - 1
-        };
+        md.start(adj);
         for s in 0..nn {
-            // Minimum current degree, smallest node on ties (degrees kept up to date below:
-            // only the pivot's neighbours change).
-            let (mut best, mut best_deg) = (0usize, u8::MAX);
-            let mut it = remaining;
-            while it != 0 {
-                let i = it.trailing_zeros() as usize;
-                it &= it - 1;
-                if deg[i] < best_deg {
-                    best = i;
-                    best_deg = deg[i];
-                    if best_deg <= 1 {
-                        break;
-                    }
-                }
-            }
-            let k = best;
-            remaining &= !((1 as Mask) << k);
+            let k = md.pop();
+            let remaining = md.remaining;
             let nb = adj[k] & remaining;
             let mut it = nb;
             while it != 0 {
                 let i = it.trailing_zeros() as usize;
                 it &= it - 1;
                 adj[i] |= nb & !((1 as Mask) << i);
-                deg[i] = (adj[i] & remaining).count_ones() as u8;
+                md.set_degree(i, (adj[i] & remaining).count_ones());
             }
             order.push(k as u8);
             lmask.push(nb);
@@ -1015,8 +981,10 @@ impl KktSolver {
                 }
             }
         }
-        // Numeric factorization, step by step.
-        let chol = &mut self.bchol;
+        // Numeric factorization, step by step. Step s's W blocks are also gathered into a
+        // small contiguous panel (with their steps) so that the Schur update reads them from
+        // L1 instead of from column s of the block buffer, one stride of `nn` blocks apart.
+        let (chol, panel, pnode) = (&mut self.bchol, &mut self.bpanel, &mut self.bpnode);
         chol.clear();
         for (s, &nb) in lmask.iter().enumerate() {
             let c = chol3(&blk[s * nn + s]).map_err(|pivot| KktError::NotPositiveDefinite {
@@ -1025,6 +993,8 @@ impl KktSolver {
             })?;
             chol.push(c);
             // W_is = H_is C⁻ᵀ: each row w of W solves C wᵀ = hᵀ (forward substitution).
+            panel.clear();
+            pnode.clear();
             let mut it = nb;
             while it != 0 {
                 let i = it.trailing_zeros() as usize;
@@ -1038,24 +1008,30 @@ impl KktSolver {
                     h[3 * a + 1] = w1;
                     h[3 * a + 2] = w2;
                 }
+                // Transposed and padded (`[c][b]`, b < 4): the update below then runs over
+                // b in whole vector lanes.
+                panel.push([
+                    [h[0], h[3], h[6], 0.0],
+                    [h[1], h[4], h[7], 0.0],
+                    [h[2], h[5], h[8], 0.0],
+                ]);
+                pnode.push(i);
             }
-            // Schur complement H_ij −= W_is W_jsᵀ for neighbours j ≤ i (lower slots).
-            let mut it = nb;
-            while it != 0 {
-                let i = it.trailing_zeros() as usize;
-                it &= it - 1;
-                let wi = blk[i * nn + s];
-                let mut jt = nb & (((1 as Mask) << i) | (((1 as Mask) << i) - 1));
-                while jt != 0 {
-                    let j = jt.trailing_zeros() as usize;
-                    jt &= jt - 1;
-                    let wj = blk[j * nn + s];
-                    let t = &mut blk[i * nn + j];
+            // Schur complement H_ij −= W_is W_jsᵀ for neighbours j ≤ i (lower slots; the
+            // panel is in increasing step order).
+            for (p, (wi, &i)) in panel.iter().zip(pnode.iter()).enumerate() {
+                let row = &mut blk[i * nn..i * nn + i + 1];
+                for (wj, &j) in panel[..=p].iter().zip(pnode.iter()) {
+                    let t = &mut row[j];
+                    // t[a][b] −= Σ_c W_i[a][c] W_j[b][c], summed in c order as before.
                     for a in 0..3 {
+                        let (x0, x1, x2) = (wi[0][a], wi[1][a], wi[2][a]);
+                        let mut acc = [0.0; 4];
+                        for b in 0..4 {
+                            acc[b] = x0 * wj[0][b] + x1 * wj[1][b] + x2 * wj[2][b];
+                        }
                         for b in 0..3 {
-                            t[3 * a + b] -= wi[3 * a] * wj[3 * b]
-                                + wi[3 * a + 1] * wj[3 * b + 1]
-                                + wi[3 * a + 2] * wj[3 * b + 2];
+                            t[3 * a + b] -= acc[b];
                         }
                     }
                 }
@@ -1558,6 +1534,72 @@ impl CompactH<'_> {
                 }
             }
         }
+    }
+}
+
+/// Minimum-degree pivot choice over at most [`MASK_BITS`] nodes whose adjacency is one [`Mask`]
+/// per node: the remaining nodes sit in one bucket mask per current degree, so a pivot is a
+/// `trailing_zeros` and a degree change two mask operations (a scan over the remaining nodes
+/// per pivot was 14 % of a paper-mode control step at N = 80). The choice is the rule the
+/// factorizations always used: the smallest node of degree ≤ 1 if there is one, else the
+/// smallest node of least degree.
+#[derive(Clone, Debug, Default)]
+struct MinDegree {
+    /// `bucket[d]`: the remaining nodes of current degree `d`.
+    bucket: Vec<Mask>,
+    deg: Vec<u8>,
+    /// Nodes not yet eliminated.
+    remaining: Mask,
+}
+
+impl MinDegree {
+    /// Start over on nodes `0..adj.len()` with degrees `|adj[i]|` (`adj[i]` excludes `i`).
+    fn start(&mut self, adj: &[Mask]) {
+        let n = adj.len();
+        debug_assert!(n <= MASK_BITS);
+        self.bucket.clear();
+        self.bucket.resize(MASK_BITS, 0);
+        self.deg.clear();
+        for (i, a) in adj.iter().enumerate() {
+            let d = a.count_ones() as u8;
+            self.deg.push(d);
+            self.bucket[d as usize] |= (1 as Mask) << i;
+        }
+        self.remaining = if n == MASK_BITS {
+            Mask::MAX
+        } else {
+            ((1 as Mask) << n) - 1
+        };
+    }
+
+    /// Take the next pivot off the remaining nodes (at least one must remain).
+    #[inline]
+    fn pop(&mut self) -> usize {
+        debug_assert!(self.remaining != 0);
+        let low = self.bucket[0] | self.bucket[1];
+        let k = if low != 0 {
+            low.trailing_zeros() as usize
+        } else {
+            // A remaining node has degree < MASK_BITS, so some bucket is nonempty.
+            let d = self.bucket[2..]
+                .iter()
+                .position(|&b| b != 0)
+                .map_or(0, |p| p + 2);
+            self.bucket[d].trailing_zeros() as usize
+        };
+        let bit = (1 as Mask) << k;
+        self.bucket[self.deg[k] as usize] &= !bit;
+        self.remaining &= !bit;
+        k
+    }
+
+    /// Remaining node `i` now has degree `d`.
+    #[inline]
+    fn set_degree(&mut self, i: usize, d: u32) {
+        let bit = (1 as Mask) << i;
+        self.bucket[self.deg[i] as usize] &= !bit;
+        self.bucket[d as usize] |= bit;
+        self.deg[i] = d as u8;
     }
 }
 
@@ -2595,6 +2637,68 @@ mod tests {
         s.rows[k].val.iter_mut().for_each(|v| *v *= 1e-200);
         let st = assert_equal(&s, &mut solver, "after failure");
         assert_eq!(st.block_components, 1);
+    }
+
+    /// The bucketed [`MinDegree`] picks exactly the pivots of the plain rule (scan the remaining
+    /// nodes in order, take the first of degree ≤ 1, else the first of least degree), fill
+    /// included, on random graphs up to 128 nodes.
+    #[test]
+    fn min_degree_buckets_equal_the_plain_scan() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        for trial in 0..200 {
+            let n = 1 + (trial * 7) % MASK_BITS;
+            let p = rng.gen_range(0.0..0.3);
+            let mut adj: Vec<Mask> = vec![0; n];
+            for i in 0..n {
+                for j in 0..i {
+                    if rng.gen_bool(p) {
+                        adj[i] |= 1 << j;
+                        adj[j] |= 1 << i;
+                    }
+                }
+            }
+            // Plain scan.
+            let mut a = adj.clone();
+            let mut remaining: Mask = if n == MASK_BITS {
+                Mask::MAX
+            } else {
+                (1 << n) - 1
+            };
+            let mut plain = Vec::new();
+            for _ in 0..n {
+                let (mut best, mut best_deg) = (usize::MAX, u32::MAX);
+                for i in (0..n).filter(|&i| remaining >> i & 1 == 1) {
+                    let d = (a[i] & remaining).count_ones();
+                    if d < best_deg {
+                        (best, best_deg) = (i, d);
+                        if d <= 1 {
+                            break;
+                        }
+                    }
+                }
+                remaining &= !(1 << best);
+                let nb = a[best] & remaining;
+                for i in (0..n).filter(|&i| nb >> i & 1 == 1) {
+                    a[i] |= nb & !(1 << i);
+                }
+                plain.push(best);
+            }
+            // Buckets.
+            let mut a = adj.clone();
+            let mut md = MinDegree::default();
+            md.start(&a);
+            let mut bucketed = Vec::new();
+            for _ in 0..n {
+                let k = md.pop();
+                let nb = a[k] & md.remaining;
+                for i in (0..n).filter(|&i| nb >> i & 1 == 1) {
+                    a[i] |= nb & !(1 << i);
+                    md.set_degree(i, (a[i] & md.remaining).count_ones());
+                }
+                bucketed.push(k);
+            }
+            assert_eq!(plain, bucketed, "trial {trial}, n = {n}");
+        }
     }
 
     #[test]
