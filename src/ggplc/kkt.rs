@@ -29,12 +29,18 @@
 //! 3. solves each component by the cheapest exact means: a column touched by no row gets
 //!    `ẋ = f/m`; a lone column the scalar closed form; a component made of complete drone
 //!    triples (its sorted columns are `4i, 4i+1, 4i+2` for every drone touched, no yaw `4i+3`:
-//!    safe mode, whose separation rows span the x, y, z of two drones) of 3..=128 drones
-//!    (more than [`KktSolver::block_min`] columns) a **block** bitmask LDLᵀ over drone nodes:
+//!    safe mode, whose separation rows span the x, y, z of two drones) of 2..=128 drones
+//!    (more than [`KktSolver::block_min`] columns: 3 drones by default) a **block** bitmask LDLᵀ over drone nodes:
 //!    one `u128` mask per node, minimum degree over nodes, dense 3×3 blocks (block Cholesky:
 //!    3×3 pivots, `W = H_ik C⁻ᵀ`), 27-flop kernels instead of scalar entries (measured at
-//!    N = 80 in safe mode, one 240-column component: 1.55 ms → 0.13 ms per control step); up to [`KktSolver::dense_max`] (≤ 128)
-//!    columns a direct sparse LDLᵀ whose pattern is one `u128` bitmask per column, pivoting in
+//!    N = 80 in safe mode, one 240-column component: 1.55 ms → 0.13 ms per control step);
+//!    a triple component of more than [`KktSolver::block_dense_max`] (128) drones, wherever the
+//!    dispatch below would factor it (mixed priorities, or a CG fallback), a **block list**
+//!    LDLᵀ ([`KktSolver::factor_block_list`]): the list LDLᵀ below over drone nodes with 3×3
+//!    blocks (node adjacency lists, lazy-heap minimum degree over nodes, `chol3` pivots, Schur
+//!    update `H_ij −= W_i W_jᵀ` through a scatter map; measured on `configs/table1-safe.toml`,
+//!    control step mean at N = 160: 2.2 ms → 0.6 ms, at N = 320: 54 ms → 7-9 ms); up to
+//!    [`KktSolver::dense_max`] (≤ 128) columns a direct sparse LDLᵀ whose pattern is one `u128` bitmask per column, pivoting in
 //!    minimum-degree order (cost Σ deg² on the tree-like graphs of a swarm, not n³); larger
 //!    components up to [`KktSolver::direct_max`] (default 256), and any component whose rows
 //!    mix priorities (α spread > [`KktSolver::cg_alpha_spread`]: CG stalls on them), a sparse
@@ -219,8 +225,14 @@ pub struct SolveStats {
     /// `dense_components` / `sparse_components`).
     pub twin_components: usize,
     /// Components of complete drone triples solved by the block bitmask LDLᵀ over nodes
-    /// (3×3 blocks; safe mode), counted in neither `dense_components` nor `sparse_components`.
+    /// (3×3 blocks; safe mode), counted in neither `dense_components` nor `sparse_components`;
+    /// includes `block_list_components`.
     pub block_components: usize,
+    /// Of `block_components`, those above [`KktSolver::block_dense_max`] drones, solved by the
+    /// block LDLᵀ on node adjacency lists ([`KktSolver::factor_block_list`]).
+    pub block_list_components: usize,
+    /// Off-diagonal 3×3 blocks of `L` summed over the block-list components that were factored.
+    pub block_list_nnz: usize,
 }
 
 /// How components larger than [`KktSolver::dense_max`] are solved.
@@ -286,9 +298,16 @@ pub struct KktSolver {
     /// again switch it off, or every repeat after the first would start at the answer.
     pub warm_start: bool,
     /// Components of complete drone triples (see [`KktSolver::factor_block`]) with more than
-    /// this many columns, and at most 128 nodes, take the block LDLᵀ over nodes before any
-    /// scalar path; `usize::MAX` disables it. Default [`BLOCK_MIN_COLS`].
+    /// this many columns take a block LDLᵀ over nodes (bitmask up to
+    /// [`KktSolver::block_dense_max`] nodes, lists above) before any scalar path; `usize::MAX`
+    /// disables both. Default [`BLOCK_MIN_COLS`].
     pub block_min: usize,
+    /// Triple components of at most this many drones (at most 128, the mask width; default 128)
+    /// take the bitmask block LDLᵀ ([`KktSolver::factor_block`]); larger ones the block LDLᵀ on
+    /// node adjacency lists ([`KktSolver::factor_block_list`]) wherever the scalar dispatch
+    /// would factor them (CG keeps the large single-priority ones). Tests force the list path
+    /// with 1.
+    pub block_dense_max: usize,
     parent: Vec<u32>,
     comp_of_col: Vec<u32>,
     local: Vec<u32>,
@@ -336,6 +355,16 @@ pub struct KktSolver {
     mindeg: MinDegree,
     bpanel: Vec<[[f64; 4]; 3]>,
     bpnode: Vec<usize>,
+    bl_adj: Vec<Vec<u32>>,
+    bl_adj_val: Vec<Vec<Block>>,
+    bl_diag: Vec<Block>,
+    bl_ids: Vec<u32>,
+    bl_w: Vec<Block>,
+    bl_order: Vec<u32>,
+    bl_chol: Vec<Chol3>,
+    bl_start: Vec<u32>,
+    bl_idx: Vec<u32>,
+    bl_val: Vec<Block>,
 }
 
 impl Default for KktSolver {
@@ -403,6 +432,17 @@ impl KktSolver {
             mindeg: MinDegree::default(),
             bpanel: Vec::new(),
             bpnode: Vec::new(),
+            block_dense_max: MASK_BITS,
+            bl_adj: Vec::new(),
+            bl_adj_val: Vec::new(),
+            bl_diag: Vec::new(),
+            bl_ids: Vec::new(),
+            bl_w: Vec::new(),
+            bl_order: Vec::new(),
+            bl_chol: Vec::new(),
+            bl_start: Vec::new(),
+            bl_idx: Vec::new(),
+            bl_val: Vec::new(),
         }
     }
 
@@ -429,6 +469,14 @@ impl KktSolver {
     /// ([`KktSolver::block_min`]; `usize::MAX` disables the block path).
     pub fn with_block_min(mut self, block_min: usize) -> Self {
         self.block_min = block_min;
+        self
+    }
+
+    /// Same solver with another largest triple component (in drones) for the bitmask block
+    /// LDLᵀ ([`KktSolver::block_dense_max`]), clamped to `1..=128`; larger triple components
+    /// take the list block LDLᵀ (tests force it with 1).
+    pub fn with_block_dense_max(mut self, nodes: usize) -> Self {
+        self.block_dense_max = nodes.clamp(1, MASK_BITS);
         self
     }
 
@@ -594,10 +642,12 @@ impl KktSolver {
             }
             // Complete drone triples (safe mode: rows span x, y, z of a drone): block LDLᵀ over
             // nodes, ahead of the scalar paths.
-            let block = nc > self.block_min
-                && (2 * 3..=3 * MASK_BITS).contains(&nc)
-                && self.is_triples(c0, c1);
-            let small = !block && nc <= self.dense_max.min(MASK_BITS);
+            // Up to `block_dense_max` drones the bitmask block LDLᵀ, above it the list block LDLᵀ
+            // (unless CG takes the component below).
+            let triples = nc > self.block_min && nc >= 2 * 3 && self.is_triples(c0, c1);
+            let block = triples && nc <= 3 * self.block_dense_max.min(MASK_BITS);
+            let block_list = triples && !block;
+            let small = !triples && nc <= self.dense_max.min(MASK_BITS);
             let mut cg =
                 !block && !small && (self.large_method == LargeMethod::Cg || nc > self.direct_max);
             if cg && self.large_method == LargeMethod::Direct {
@@ -650,6 +700,10 @@ impl KktSolver {
             if block {
                 stats.block_components += self.group.len();
                 self.factor_block(comp, m_diag, rows)?;
+            } else if block_list {
+                stats.block_components += self.group.len();
+                stats.block_list_components += self.group.len();
+                stats.block_list_nnz += self.factor_block_list(comp, m_diag, rows)?;
             } else if small {
                 stats.dense_components += self.group.len();
                 self.factor_small(comp, m_diag, rows)?;
@@ -669,6 +723,15 @@ impl KktSolver {
                         &self.order,
                         &self.lmask,
                         &self.bchol,
+                        &mut rhs,
+                    );
+                } else if block_list {
+                    block_list_solve(
+                        &self.bl_order,
+                        &self.bl_chol,
+                        &self.bl_start,
+                        &self.bl_idx,
+                        &self.bl_val,
                         &mut rhs,
                     );
                 } else if small {
@@ -1038,6 +1101,208 @@ impl KktSolver {
             }
         }
         Ok(())
+    }
+
+    /// Block LDLᵀ (block Cholesky) of a large triple component's `H = M + Aᵀ D⁻¹ A` (eq. 12
+    /// with λ eliminated) over drone nodes, any number of them: the algorithm of
+    /// [`KktSolver::factor_sparse`] with dense 3×3 blocks for scalars. `H` is held as one
+    /// adjacency list of nodes `j` per node `i` with a parallel list of blocks `H_ij` (row node
+    /// `i`, column node `j`; kept on both sides) plus its diagonal blocks; the pivot is the remaining node
+    /// of least current degree (a lazy binary heap, ties to the smallest node). Eliminating node
+    /// `k`: `D_k = C Cᵀ` ([`chol3`]), `W_i = H_ik C⁻ᵀ` for its neighbours `i`, then the Schur
+    /// complement `H_ij −= W_i W_jᵀ` through a scatter map of `i`'s list (fill appended as it
+    /// appears), each product formed once per unordered pair and used transposed on the other
+    /// side, so the lists stay exactly symmetric. Leaves the factor in `bl_order`, `bl_chol`,
+    /// `bl_start`/`bl_idx`/`bl_val` (the `W_i` of each step, by step) for [`block_list_solve`];
+    /// returns the number of off-diagonal blocks of `L`.
+    #[inline(never)]
+    fn factor_block_list(
+        &mut self,
+        comp: usize,
+        m_diag: &[f64],
+        rows: &[Row],
+    ) -> Result<usize, KktError> {
+        let c0 = self.col_start[comp] as usize;
+        let c1 = self.col_start[comp + 1] as usize;
+        let nn = (c1 - c0) / 3;
+        debug_assert!(3 * nn == c1 - c0);
+        if self.bl_adj.len() < nn {
+            self.bl_adj.resize_with(nn, Vec::new);
+            self.bl_adj_val.resize_with(nn, Vec::new);
+        }
+        // Node ids and blocks in separate lists: the searches and the scatter map walk ids only.
+        let adj = &mut self.bl_adj[..nn];
+        let adj_val = &mut self.bl_adj_val[..nn];
+        adj.iter_mut().for_each(Vec::clear);
+        adj_val.iter_mut().for_each(Vec::clear);
+        let diag = &mut self.bl_diag;
+        diag.clear();
+        diag.resize(nn, [0.0; 9]);
+        for (t, &c) in self.cols[c0..c1].iter().enumerate() {
+            diag[t / 3][(t % 3) * 4] = m_diag[c as usize];
+        }
+        // Numeric assembly: a aᵀ/α of every row, block by block.
+        let r0 = self.row_start[comp] as usize;
+        let r1 = self.row_start[comp + 1] as usize;
+        for &k in &self.rows_sorted[r0..r1] {
+            let r = &rows[k as usize];
+            let len = r.len as usize;
+            let inv = 1.0 / r.alpha;
+            // Distinct nodes of the row (`node`), each entry's slot in it and axis.
+            let (mut node, mut nnode) = ([0u32; MAX_ROW_NNZ], 0usize);
+            let (mut slot, mut axis) = ([0usize; MAX_ROW_NNZ], [0usize; MAX_ROW_NNZ]);
+            for e in 0..len {
+                let l = self.local[r.col[e] as usize];
+                let t = l / 3;
+                axis[e] = (l % 3) as usize;
+                slot[e] = match node[..nnode].iter().position(|&u| u == t) {
+                    Some(p) => p,
+                    None => {
+                        node[nnode] = t;
+                        nnode += 1;
+                        nnode - 1
+                    }
+                };
+            }
+            // Position of block (node x, node y), x ≠ y, in x's list (appended when new).
+            let mut at = [[0usize; MAX_ROW_NNZ]; MAX_ROW_NNZ];
+            for x in 0..nnode {
+                for y in 0..nnode {
+                    if x != y {
+                        let list = &mut adj[node[x] as usize];
+                        at[x][y] = match list.iter().position(|&e| e == node[y]) {
+                            Some(p) => p,
+                            None => {
+                                list.push(node[y]);
+                                adj_val[node[x] as usize].push([0.0; 9]);
+                                list.len() - 1
+                            }
+                        };
+                    }
+                }
+            }
+            for p in 0..len {
+                let wp = r.val[p] * inv;
+                let (x, ap) = (slot[p], 3 * axis[p]);
+                for q in 0..len {
+                    let (y, v) = (slot[q], wp * r.val[q]);
+                    if x == y {
+                        diag[node[x] as usize][ap + axis[q]] += v;
+                    } else {
+                        adj_val[node[x] as usize][at[x][y]][ap + axis[q]] += v;
+                    }
+                }
+            }
+        }
+        let heap = &mut self.sp_heap;
+        heap.clear();
+        for (i, a) in adj.iter().enumerate() {
+            heap.push(std::cmp::Reverse((a.len() as u32, i as u32)));
+        }
+        let elim = &mut self.sp_elim;
+        elim.clear();
+        elim.resize(nn, false);
+        if self.sp_pos.len() < nn {
+            self.sp_pos.resize(nn, NONE);
+        }
+        let pos = &mut self.sp_pos[..nn];
+        let (order, chol, l_start, l_idx, l_val) = (
+            &mut self.bl_order,
+            &mut self.bl_chol,
+            &mut self.bl_start,
+            &mut self.bl_idx,
+            &mut self.bl_val,
+        );
+        order.clear();
+        chol.clear();
+        l_start.clear();
+        l_start.push(0);
+        l_idx.clear();
+        l_val.clear();
+        let (ids, w) = (&mut self.bl_ids, &mut self.bl_w);
+        while let Some(std::cmp::Reverse((deg, k))) = heap.pop() {
+            let ku = k as usize;
+            if elim[ku] || deg as usize != adj[ku].len() {
+                continue; // stale heap entry
+            }
+            elim[ku] = true;
+            let c = chol3(&diag[ku]).map_err(|pivot| KktError::NotPositiveDefinite {
+                component: comp,
+                pivot,
+            })?;
+            ids.clear();
+            ids.append(&mut adj[ku]);
+            adj_val[ku].clear();
+            // W_i = H_ik C⁻ᵀ, with H_ik taken out of i's list: each row w of W solves
+            // C wᵀ = hᵀ (forward substitution).
+            w.clear();
+            for &i in ids.iter() {
+                let (ai, vi) = (&mut adj[i as usize], &mut adj_val[i as usize]);
+                // The lists are symmetric, so k is in i's list.
+                let h = match ai.iter().position(|&e| e == k) {
+                    Some(p) => {
+                        ai.swap_remove(p);
+                        vi.swap_remove(p)
+                    }
+                    None => [0.0; 9],
+                };
+                let mut wi = [0.0; 9];
+                for a in 0..3 {
+                    let w0 = h[3 * a] * c[0];
+                    let w1 = (h[3 * a + 1] - c[1] * w0) * c[2];
+                    let w2 = (h[3 * a + 2] - c[3] * w0 - c[4] * w1) * c[5];
+                    wi[3 * a] = w0;
+                    wi[3 * a + 1] = w1;
+                    wi[3 * a + 2] = w2;
+                }
+                w.push(wi);
+            }
+            // Schur complement H_ij −= W_i W_jᵀ on i's list, through a scatter map of its
+            // positions. Each product is formed where it is used (the panel W stays in L1): the
+            // two sides of a pair get bit-for-bit transposed blocks, since `(W_a W_bᵀ)ᵀ` and
+            // `W_b W_aᵀ` multiply the same numbers and sum them in the same order.
+            for (b, wb) in w.iter().enumerate() {
+                let ib = ids[b] as usize;
+                let p = mul_abt(wb, wb);
+                for (x, y) in diag[ib].iter_mut().zip(&p) {
+                    *x -= y;
+                }
+                let (ai, vi) = (&mut adj[ib], &mut adj_val[ib]);
+                for (e, &j) in ai.iter().enumerate() {
+                    pos[j as usize] = e as u32;
+                }
+                for (a, wa) in w.iter().enumerate() {
+                    if a == b {
+                        continue;
+                    }
+                    let v = mul_abt(wb, wa);
+                    match pos[ids[a] as usize] {
+                        NONE => {
+                            ai.push(ids[a]);
+                            vi.push(v.map(|x| -x));
+                        }
+                        e => {
+                            let t = &mut vi[e as usize];
+                            for (x, y) in t.iter_mut().zip(&v) {
+                                *x -= y;
+                            }
+                        }
+                    }
+                }
+                for &j in ai.iter() {
+                    pos[j as usize] = NONE;
+                }
+            }
+            for &i in ids.iter() {
+                heap.push(std::cmp::Reverse((adj[i as usize].len() as u32, i)));
+            }
+            l_idx.extend_from_slice(ids);
+            l_val.extend_from_slice(w);
+            order.push(k);
+            chol.push(c);
+            l_start.push(l_idx.len() as u32);
+        }
+        Ok(l_idx.len())
     }
 
     /// Sparse LDLᵀ of a large component in minimum-degree order (eq. 12 with λ eliminated): `H`
@@ -1708,6 +1973,69 @@ fn block_solve(
             let i = it.trailing_zeros() as usize;
             it &= it - 1;
             let (w, p) = (&blk[i * nn + s], at(i));
+            let x = &rhs[p..p + 3];
+            for (b, yb) in y.iter_mut().enumerate() {
+                *yb -= w[b] * x[0] + w[3 + b] * x[1] + w[6 + b] * x[2];
+            }
+        }
+        // Cᵀ x = y (back substitution).
+        let x2 = y[2] * c[5];
+        let x1 = (y[1] - c[4] * x2) * c[2];
+        let x0 = (y[0] - c[1] * x1 - c[3] * x2) * c[0];
+        rhs[k] = x0;
+        rhs[k + 1] = x1;
+        rhs[k + 2] = x2;
+    }
+}
+
+/// `P = X Yᵀ` of two 3×3 blocks (row-major), each entry summed in index order.
+#[inline]
+fn mul_abt(x: &Block, y: &Block) -> Block {
+    let mut p = [0.0; 9];
+    for r in 0..3 {
+        for c in 0..3 {
+            p[3 * r + c] =
+                x[3 * r] * y[3 * c] + x[3 * r + 1] * y[3 * c + 1] + x[3 * r + 2] * y[3 * c + 2];
+        }
+    }
+    p
+}
+
+/// `H x = rhs` in place from the list block factor of [`KktSolver::factor_block_list`]
+/// (`H = L Lᵀ`: step s eliminates node `order[s]`, which owns `rhs[3·order[s]..][..3]`, with
+/// diagonal block `C_s` and off-diagonal blocks `W_i` for the nodes `i` of
+/// `idx[start[s]..start[s + 1]]`): forward `z_s = C_s⁻¹ y_s, y_i −= W_i z_s` in step order,
+/// then backward `x_s = C_s⁻ᵀ (z_s − Σ_i W_iᵀ x_i)` in reverse order.
+fn block_list_solve(
+    order: &[u32],
+    chol: &[Chol3],
+    start: &[u32],
+    idx: &[u32],
+    val: &[Block],
+    rhs: &mut [f64],
+) {
+    for (s, (&node, c)) in order.iter().zip(chol).enumerate() {
+        let k = 3 * node as usize;
+        let z0 = rhs[k] * c[0];
+        let z1 = (rhs[k + 1] - c[1] * z0) * c[2];
+        let z2 = (rhs[k + 2] - c[3] * z0 - c[4] * z1) * c[5];
+        rhs[k] = z0;
+        rhs[k + 1] = z1;
+        rhs[k + 2] = z2;
+        let (e0, e1) = (start[s] as usize, start[s + 1] as usize);
+        for (&i, w) in idx[e0..e1].iter().zip(&val[e0..e1]) {
+            let p = 3 * i as usize;
+            for a in 0..3 {
+                rhs[p + a] -= w[3 * a] * z0 + w[3 * a + 1] * z1 + w[3 * a + 2] * z2;
+            }
+        }
+    }
+    for (s, (&node, c)) in order.iter().zip(chol).enumerate().rev() {
+        let k = 3 * node as usize;
+        let mut y = [rhs[k], rhs[k + 1], rhs[k + 2]];
+        let (e0, e1) = (start[s] as usize, start[s + 1] as usize);
+        for (&i, w) in idx[e0..e1].iter().zip(&val[e0..e1]) {
+            let p = 3 * i as usize;
             let x = &rhs[p..p + 3];
             for (b, yb) in y.iter_mut().enumerate() {
                 *yb -= w[b] * x[0] + w[3 + b] * x[1] + w[6 + b] * x[2];
@@ -2552,7 +2880,7 @@ mod tests {
             (vec![80], 1.0, 1),
             (vec![128], 0.8, 1),
             (vec![10, 2, 1, 80, 5], 1.2, 4),
-            (vec![129], 0.8, 0),
+            (vec![129], 0.8, 1),
         ] {
             let s = safe_system(&mut rng, &groups, extra);
             let tag = format!("groups {groups:?}");
@@ -2567,14 +2895,156 @@ mod tests {
             assert_eq!(off.block_components, 0);
             assert_eq!(off.components, st.components);
             if groups == [129] {
+                // Above 128 drones: the list block LDLᵀ; the scalar dispatch factors it by lists.
                 assert_eq!(st.largest_component, 387, "{st:?}");
-                assert!(st.sparse_components + st.cg_components == 1, "{st:?}");
+                assert_eq!(st.block_list_components, 1, "{st:?}");
+                assert!(st.sparse_components + st.cg_components == 0, "{st:?}");
+                assert_eq!(
+                    (off.sparse_components, off.cg_components),
+                    (1, 0),
+                    "{off:?}"
+                );
+            } else {
+                assert_eq!(st.block_list_components, 0, "{st:?}");
             }
         }
         // The default threshold sends the 2-drone component (6 columns) to the scalar bitmask.
         let s = safe_system(&mut rng, &[2, 40], 1.0);
         let st = assert_equal(&s, &mut KktSolver::new(), "default threshold");
         assert_eq!((st.block_components, st.dense_components), (1, 1), "{st:?}");
+    }
+
+    /// Triple components above 128 drones take the list block LDLᵀ by default and equal the
+    /// dense eq. 12; other components beside them keep their paths.
+    #[test]
+    fn block_list_path_equals_dense_on_large_triples() {
+        let mut rng = ChaCha8Rng::seed_from_u64(53);
+        for (groups, extra, lists, bitmask) in [
+            (vec![130], 0.8, 1, 0),
+            (vec![160], 1.2, 1, 0),
+            (vec![200], 1.0, 1, 0),
+            (vec![140, 10, 1, 3], 1.5, 1, 2),
+        ] {
+            let s = safe_system(&mut rng, &groups, extra);
+            let tag = format!("groups {groups:?}");
+            let st = assert_equal(&s, &mut KktSolver::new(), &tag);
+            assert_eq!(st.block_list_components, lists, "{tag}: {st:?}");
+            assert_eq!(st.block_components, lists + bitmask, "{tag}: {st:?}");
+            assert_eq!(
+                (st.sparse_components, st.cg_components),
+                (0, 0),
+                "{tag}: {st:?}"
+            );
+            assert!(st.block_list_nnz >= groups[0] - 1, "{tag}: {st:?}");
+        }
+    }
+
+    /// `with_block_dense_max(1)` forces the list block LDLᵀ on every triple component from two
+    /// drones on: equal to the dense eq. 12, and counted.
+    #[test]
+    fn block_list_path_forced_on_small_triples() {
+        let mut rng = ChaCha8Rng::seed_from_u64(59);
+        let mut solver = KktSolver::new().with_block_min(0).with_block_dense_max(1);
+        for (groups, extra, lists) in [
+            (vec![2], 1.0, 1),
+            (vec![3], 3.0, 1),
+            (vec![10], 1.5, 1),
+            (vec![60], 1.0, 1),
+            (vec![10, 2, 1, 80, 5], 1.2, 4),
+        ] {
+            let s = safe_system(&mut rng, &groups, extra);
+            let tag = format!("groups {groups:?}");
+            let st = assert_equal(&s, &mut solver, &tag);
+            assert_eq!(
+                (st.block_list_components, st.block_components),
+                (lists, lists),
+                "{tag}: {st:?}"
+            );
+            // A lone drone (3 columns) is below the block paths' two drones.
+            let lone = groups.iter().filter(|&&g| g == 1).count();
+            assert_eq!(
+                (st.dense_components, st.sparse_components),
+                (lone, 0),
+                "{tag}: {st:?}"
+            );
+        }
+    }
+
+    /// Rows of three priorities (α 1, 1e-3, 1e-6: tracking, separation, envelope of safe mode),
+    /// large and forced-small triple components.
+    #[test]
+    fn block_list_path_mixed_priorities() {
+        let mut rng = ChaCha8Rng::seed_from_u64(61);
+        for (groups, block_dense_max) in [(vec![150], 128), (vec![20, 7], 1), (vec![180], 128)] {
+            let mut s = safe_system(&mut rng, &groups, 1.0);
+            for r in s.rows.iter_mut() {
+                r.alpha = [1.0, 1e-3, 1e-6][rng.gen_range(0..3)];
+            }
+            let tag = format!("mixed {groups:?}");
+            let mut solver = KktSolver::new().with_block_dense_max(block_dense_max);
+            let st = assert_equal(&s, &mut solver, &tag);
+            assert_eq!(st.block_list_components, groups.len(), "{tag}: {st:?}");
+            assert_eq!(st.cg_components, 0, "{tag}: {st:?}");
+        }
+    }
+
+    #[test]
+    fn block_list_path_reports_not_positive_definite() {
+        let mut rng = ChaCha8Rng::seed_from_u64(67);
+        for groups in [vec![10], vec![135]] {
+            let mut s = safe_system(&mut rng, &groups, 1.0);
+            // Entries whose squares overflow: H holds ±inf, a 3×3 pivot turns NaN.
+            let k = s.rows.iter().position(|r| r.len == 6).unwrap();
+            s.rows[k]
+                .val
+                .iter_mut()
+                .for_each(|v| *v = v.signum() * 1e200);
+            let mut x = vec![0.0; s.m.len()];
+            let mut l = vec![0.0; s.rows.len()];
+            let mut solver = KktSolver::new().with_block_dense_max(1);
+            let r = solver.solve(&s.m, &s.f, &s.rows, &mut x, &mut l);
+            assert!(
+                matches!(r, Err(KktError::NotPositiveDefinite { component: 0, .. })),
+                "{groups:?}: {r:?}"
+            );
+            // The solver stays usable.
+            s.rows[k].val.iter_mut().for_each(|v| *v *= 1e-200);
+            let st = assert_equal(&s, &mut solver, "after failure");
+            assert_eq!(st.block_list_components, 1);
+        }
+    }
+
+    /// Repeated solves of one large triple system reuse the list block LDLᵀ's buffers.
+    #[test]
+    fn block_list_steady_state_does_not_grow_buffers() {
+        let mut rng = ChaCha8Rng::seed_from_u64(71);
+        let s = safe_system(&mut rng, &[140, 5], 1.0);
+        let mut solver = KktSolver::new();
+        let st = fast(&mut solver, &s).2;
+        assert_eq!(st.block_list_components, 1, "{st:?}");
+        let caps = |v: &KktSolver| {
+            [
+                v.bl_adj.as_ptr() as usize,
+                v.bl_diag.as_ptr() as usize,
+                v.bl_w.as_ptr() as usize,
+                v.bl_val.as_ptr() as usize,
+                v.bl_idx.as_ptr() as usize,
+                v.bl_chol.as_ptr() as usize,
+                v.bl_adj
+                    .iter()
+                    .map(|a| a.as_ptr() as usize)
+                    .fold(0, usize::wrapping_add),
+                v.bl_adj_val
+                    .iter()
+                    .map(|a| a.as_ptr() as usize)
+                    .fold(0, usize::wrapping_add),
+            ]
+        };
+        let before = caps(&solver);
+        for _ in 0..3 {
+            let _ = fast(&mut solver, &s);
+        }
+        assert_eq!(before, caps(&solver));
     }
 
     #[test]
