@@ -356,7 +356,9 @@ pub struct KktSolver {
     bpanel: Vec<[[f64; 4]; 3]>,
     bpnode: Vec<usize>,
     bl_adj: Vec<Vec<u32>>,
-    bl_adj_val: Vec<Vec<Block>>,
+    bl_slot: Vec<Vec<u32>>,
+    bl_kslot: Vec<u32>,
+    bl_pool: Vec<Block>,
     bl_diag: Vec<Block>,
     bl_ids: Vec<u32>,
     bl_w: Vec<Block>,
@@ -434,7 +436,9 @@ impl KktSolver {
             bpnode: Vec::new(),
             block_dense_max: MASK_BITS,
             bl_adj: Vec::new(),
-            bl_adj_val: Vec::new(),
+            bl_slot: Vec::new(),
+            bl_kslot: Vec::new(),
+            bl_pool: Vec::new(),
             bl_diag: Vec::new(),
             bl_ids: Vec::new(),
             bl_w: Vec::new(),
@@ -1106,13 +1110,14 @@ impl KktSolver {
     /// Block LDLᵀ (block Cholesky) of a large triple component's `H = M + Aᵀ D⁻¹ A` (eq. 12
     /// with λ eliminated) over drone nodes, any number of them: the algorithm of
     /// [`KktSolver::factor_sparse`] with dense 3×3 blocks for scalars. `H` is held as one
-    /// adjacency list of nodes `j` per node `i` with a parallel list of blocks `H_ij` (row node
-    /// `i`, column node `j`; kept on both sides) plus its diagonal blocks; the pivot is the remaining node
-    /// of least current degree (a lazy binary heap, ties to the smallest node). Eliminating node
-    /// `k`: `D_k = C Cᵀ` ([`chol3`]), `W_i = H_ik C⁻ᵀ` for its neighbours `i`, then the Schur
-    /// complement `H_ij −= W_i W_jᵀ` through a scatter map of `i`'s list (fill appended as it
-    /// appears), each product formed once per unordered pair and used transposed on the other
-    /// side, so the lists stay exactly symmetric. Leaves the factor in `bl_order`, `bl_chol`,
+    /// adjacency list of nodes per node, each entry with the slot of the pair's block in a
+    /// shared pool (`bl_pool[slot] = H_ij` for the pair's smaller node `i`, so every
+    /// off-diagonal block is stored and updated once, and stays exactly symmetric), plus the
+    /// diagonal blocks; the pivot is the remaining node of least current degree (a lazy binary
+    /// heap, ties to the smallest node). Eliminating node `k`: `D_k = C Cᵀ` ([`chol3`]),
+    /// `W_i = H_ik C⁻ᵀ` for its neighbours `i`, then the Schur complement `H_ij −= W_i W_jᵀ`
+    /// once per pair of neighbours, found through a scatter map of one side's list (fill gets
+    /// a new slot and enters both lists). Leaves the factor in `bl_order`, `bl_chol`,
     /// `bl_start`/`bl_idx`/`bl_val` (the `W_i` of each step, by step) for [`block_list_solve`];
     /// returns the number of off-diagonal blocks of `L`.
     #[inline(never)]
@@ -1128,20 +1133,23 @@ impl KktSolver {
         debug_assert!(3 * nn == c1 - c0);
         if self.bl_adj.len() < nn {
             self.bl_adj.resize_with(nn, Vec::new);
-            self.bl_adj_val.resize_with(nn, Vec::new);
+            self.bl_slot.resize_with(nn, Vec::new);
         }
-        // Node ids and blocks in separate lists: the searches and the scatter map walk ids only.
+        // Node ids and block slots in separate lists: searches and the scatter map walk ids only.
         let adj = &mut self.bl_adj[..nn];
-        let adj_val = &mut self.bl_adj_val[..nn];
+        let slots = &mut self.bl_slot[..nn];
         adj.iter_mut().for_each(Vec::clear);
-        adj_val.iter_mut().for_each(Vec::clear);
+        slots.iter_mut().for_each(Vec::clear);
+        let pool = &mut self.bl_pool;
+        pool.clear();
         let diag = &mut self.bl_diag;
         diag.clear();
         diag.resize(nn, [0.0; 9]);
         for (t, &c) in self.cols[c0..c1].iter().enumerate() {
             diag[t / 3][(t % 3) * 4] = m_diag[c as usize];
         }
-        // Numeric assembly: a aᵀ/α of every row, block by block.
+        // Numeric assembly: a aᵀ/α of every row, block by block (upper blocks only: row node
+        // smaller than column node).
         let r0 = self.row_start[comp] as usize;
         let r1 = self.row_start[comp + 1] as usize;
         for &k in &self.rows_sorted[r0..r1] {
@@ -1150,12 +1158,12 @@ impl KktSolver {
             let inv = 1.0 / r.alpha;
             // Distinct nodes of the row (`node`), each entry's slot in it and axis.
             let (mut node, mut nnode) = ([0u32; MAX_ROW_NNZ], 0usize);
-            let (mut slot, mut axis) = ([0usize; MAX_ROW_NNZ], [0usize; MAX_ROW_NNZ]);
+            let (mut at, mut axis) = ([0usize; MAX_ROW_NNZ], [0usize; MAX_ROW_NNZ]);
             for e in 0..len {
                 let l = self.local[r.col[e] as usize];
                 let t = l / 3;
                 axis[e] = (l % 3) as usize;
-                slot[e] = match node[..nnode].iter().position(|&u| u == t) {
+                at[e] = match node[..nnode].iter().position(|&u| u == t) {
                     Some(p) => p,
                     None => {
                         node[nnode] = t;
@@ -1164,18 +1172,22 @@ impl KktSolver {
                     }
                 };
             }
-            // Position of block (node x, node y), x ≠ y, in x's list (appended when new).
-            let mut at = [[0usize; MAX_ROW_NNZ]; MAX_ROW_NNZ];
+            // Pool slot of the block (node x, node y) for node x < node y (new when absent).
+            let mut blk_of = [[0usize; MAX_ROW_NNZ]; MAX_ROW_NNZ];
             for x in 0..nnode {
                 for y in 0..nnode {
-                    if x != y {
-                        let list = &mut adj[node[x] as usize];
-                        at[x][y] = match list.iter().position(|&e| e == node[y]) {
-                            Some(p) => p,
+                    let (nx, ny) = (node[x] as usize, node[y] as usize);
+                    if nx < ny {
+                        blk_of[x][y] = match adj[nx].iter().position(|&e| e as usize == ny) {
+                            Some(p) => slots[nx][p] as usize,
                             None => {
-                                list.push(node[y]);
-                                adj_val[node[x] as usize].push([0.0; 9]);
-                                list.len() - 1
+                                let s = pool.len();
+                                pool.push([0.0; 9]);
+                                adj[nx].push(ny as u32);
+                                slots[nx].push(s as u32);
+                                adj[ny].push(nx as u32);
+                                slots[ny].push(s as u32);
+                                s
                             }
                         };
                     }
@@ -1183,13 +1195,13 @@ impl KktSolver {
             }
             for p in 0..len {
                 let wp = r.val[p] * inv;
-                let (x, ap) = (slot[p], 3 * axis[p]);
+                let (x, ap) = (at[p], 3 * axis[p]);
                 for q in 0..len {
-                    let (y, v) = (slot[q], wp * r.val[q]);
+                    let (y, v) = (at[q], wp * r.val[q]);
                     if x == y {
                         diag[node[x] as usize][ap + axis[q]] += v;
-                    } else {
-                        adj_val[node[x] as usize][at[x][y]][ap + axis[q]] += v;
+                    } else if node[x] < node[y] {
+                        pool[blk_of[x][y]][ap + axis[q]] += v;
                     }
                 }
             }
@@ -1219,7 +1231,7 @@ impl KktSolver {
         l_start.push(0);
         l_idx.clear();
         l_val.clear();
-        let (ids, w) = (&mut self.bl_ids, &mut self.bl_w);
+        let (ids, kslot, w) = (&mut self.bl_ids, &mut self.bl_kslot, &mut self.bl_w);
         while let Some(std::cmp::Reverse((deg, k))) = heap.pop() {
             let ku = k as usize;
             if elim[ku] || deg as usize != adj[ku].len() {
@@ -1232,20 +1244,24 @@ impl KktSolver {
             })?;
             ids.clear();
             ids.append(&mut adj[ku]);
-            adj_val[ku].clear();
-            // W_i = H_ik C⁻ᵀ, with H_ik taken out of i's list: each row w of W solves
-            // C wᵀ = hᵀ (forward substitution).
+            kslot.clear();
+            kslot.append(&mut slots[ku]);
+            // W_i = H_ik C⁻ᵀ (H_ik is the pool block, transposed when k < i): each row w of W
+            // solves C wᵀ = hᵀ (forward substitution). k leaves i's list.
             w.clear();
-            for &i in ids.iter() {
-                let (ai, vi) = (&mut adj[i as usize], &mut adj_val[i as usize]);
-                // The lists are symmetric, so k is in i's list.
-                let h = match ai.iter().position(|&e| e == k) {
-                    Some(p) => {
-                        ai.swap_remove(p);
-                        vi.swap_remove(p)
-                    }
-                    None => [0.0; 9],
+            for (&i, &sl) in ids.iter().zip(kslot.iter()) {
+                let iu = i as usize;
+                let b = &pool[sl as usize];
+                let h = if iu < ku {
+                    *b
+                } else {
+                    [b[0], b[3], b[6], b[1], b[4], b[7], b[2], b[5], b[8]]
                 };
+                // The lists are symmetric, so k is in i's list.
+                if let Some(p) = adj[iu].iter().position(|&e| e == k) {
+                    adj[iu].swap_remove(p);
+                    slots[iu].swap_remove(p);
+                }
                 let mut wi = [0.0; 9];
                 for a in 0..3 {
                     let w0 = h[3 * a] * c[0];
@@ -1257,39 +1273,42 @@ impl KktSolver {
                 }
                 w.push(wi);
             }
-            // Schur complement H_ij −= W_i W_jᵀ on i's list, through a scatter map of its
-            // positions. Each product is formed where it is used (the panel W stays in L1): the
-            // two sides of a pair get bit-for-bit transposed blocks, since `(W_a W_bᵀ)ᵀ` and
-            // `W_b W_aᵀ` multiply the same numbers and sum them in the same order.
+            // Schur complement: H_ii −= W_i W_iᵀ, and H_ij −= W_i W_jᵀ (i the smaller node)
+            // once per pair a < b of neighbours, found through a scatter map of b's list.
             for (b, wb) in w.iter().enumerate() {
                 let ib = ids[b] as usize;
                 let p = mul_abt(wb, wb);
                 for (x, y) in diag[ib].iter_mut().zip(&p) {
                     *x -= y;
                 }
-                let (ai, vi) = (&mut adj[ib], &mut adj_val[ib]);
-                for (e, &j) in ai.iter().enumerate() {
+                for (e, &j) in adj[ib].iter().enumerate() {
                     pos[j as usize] = e as u32;
                 }
-                for (a, wa) in w.iter().enumerate() {
-                    if a == b {
-                        continue;
-                    }
-                    let v = mul_abt(wb, wa);
-                    match pos[ids[a] as usize] {
+                for (a, wa) in w[..b].iter().enumerate() {
+                    let ia = ids[a] as usize;
+                    let v = if ib < ia {
+                        mul_abt(wb, wa)
+                    } else {
+                        mul_abt(wa, wb)
+                    };
+                    match pos[ia] {
                         NONE => {
-                            ai.push(ids[a]);
-                            vi.push(v.map(|x| -x));
+                            let s = pool.len() as u32;
+                            pool.push(v.map(|x| -x));
+                            adj[ib].push(ia as u32);
+                            slots[ib].push(s);
+                            adj[ia].push(ib as u32);
+                            slots[ia].push(s);
                         }
                         e => {
-                            let t = &mut vi[e as usize];
+                            let t = &mut pool[slots[ib][e as usize] as usize];
                             for (x, y) in t.iter_mut().zip(&v) {
                                 *x -= y;
                             }
                         }
                     }
                 }
-                for &j in ai.iter() {
+                for &j in adj[ib].iter() {
                     pos[j as usize] = NONE;
                 }
             }
@@ -3034,7 +3053,8 @@ mod tests {
                     .iter()
                     .map(|a| a.as_ptr() as usize)
                     .fold(0, usize::wrapping_add),
-                v.bl_adj_val
+                v.bl_pool.as_ptr() as usize,
+                v.bl_slot
                     .iter()
                     .map(|a| a.as_ptr() as usize)
                     .fold(0, usize::wrapping_add),
