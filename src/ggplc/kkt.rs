@@ -37,9 +37,10 @@
 //!    a triple component of more than [`KktSolver::block_dense_max`] (128) drones, wherever the
 //!    dispatch below would factor it (mixed priorities, or a CG fallback), a **block list**
 //!    LDLᵀ ([`KktSolver::factor_block_list`]): the list LDLᵀ below over drone nodes with 3×3
-//!    blocks (node adjacency lists, lazy-heap minimum degree over nodes, `chol3` pivots, Schur
-//!    update `H_ij −= W_i W_jᵀ` through a scatter map; measured on `configs/table1-safe.toml`,
-//!    control step mean at N = 160: 2.2 ms → 0.6 ms, at N = 320: 54 ms → 7-9 ms); up to
+//!    blocks (node adjacency lists, each off-diagonal block stored once, lazy-heap minimum
+//!    degree over nodes, `chol3` pivots, Schur update `H_ij −= W_i W_jᵀ` through a scatter
+//!    map; measured on `configs/table1-safe.toml`, control step mean, min of 3 runs, at
+//!    N = 160: 2.2 ms → 0.56 ms, at N = 320: 54 ms → 6.3 ms); up to
 //!    [`KktSolver::dense_max`] (≤ 128) columns a direct sparse LDLᵀ whose pattern is one `u128` bitmask per column, pivoting in
 //!    minimum-degree order (cost Σ deg² on the tree-like graphs of a swarm, not n³); larger
 //!    components up to [`KktSolver::direct_max`] (default 256), and any component whose rows
