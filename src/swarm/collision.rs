@@ -210,8 +210,18 @@ pub fn separation_row(
     d_safe: f64,
     gains: &Baumgarte,
 ) -> Option<SeparationRow> {
+    separation_row_at(d, d[0].norm(), d_safe, gains)
+}
+
+/// [`separation_row`] with `dist = |Δp|` already known (`d[0].norm()`, bit for bit).
+#[inline]
+pub(crate) fn separation_row_at(
+    d: &[Vector3<f64>; 4],
+    dist: f64,
+    d_safe: f64,
+    gains: &Baumgarte,
+) -> Option<SeparationRow> {
     let [dp, dv, da, dj] = d;
-    let dist = dp.norm();
     if !(dist > 1e-9) {
         return None;
     }
@@ -240,8 +250,19 @@ pub fn limited_row(
     gains: &Baumgarte,
     max_snap: f64,
 ) -> SeparationRow {
-    let dist = d[0].norm();
-    match separation_row(d, d_safe, gains) {
+    limited_row_at(d, d[0].norm(), d_safe, gains, max_snap)
+}
+
+/// [`limited_row`] with `dist = |Δp|` already known (`d[0].norm()`, bit for bit).
+#[inline]
+pub(crate) fn limited_row_at(
+    d: &[Vector3<f64>; 4],
+    dist: f64,
+    d_safe: f64,
+    gains: &Baumgarte,
+    max_snap: f64,
+) -> SeparationRow {
+    match separation_row_at(d, dist, d_safe, gains) {
         Some(r) if dist > COINCIDENT_M => SeparationRow {
             b: r.b.min(max_snap),
             ..r
@@ -258,13 +279,59 @@ impl CollisionSettings {
     /// Candidate distance of a pair with relative kinematics `d`: `d_act`, or more when the pair
     /// closes fast (`d_safe + braking_time · closing speed`).
     pub fn candidate_distance(&self, d: &[Vector3<f64>; 4]) -> f64 {
-        let dist = d[0].norm();
+        self.candidate_distance_at(&d[0], &d[1], d[0].norm())
+    }
+
+    /// [`candidate_distance`](Self::candidate_distance) of `(Δp, Δv)` with `dist = |Δp|`
+    /// already known (`Δp.norm()`, bit for bit).
+    #[inline]
+    fn candidate_distance_at(&self, dp: &Vector3<f64>, dv: &Vector3<f64>, dist: f64) -> f64 {
         let closing = if dist > 0.0 {
-            (-d[0].dot(&d[1]) / dist).max(0.0)
+            (-dp.dot(dv) / dist).max(0.0)
         } else {
             0.0
         };
         self.d_act.max(self.d_safe + self.braking_time * closing)
+    }
+
+    /// A threshold `t` on `|Δp|²` for a rejection without square root: a pair with
+    /// `|Δp|² ≥ t` and `Δp·Δv ≥ 0` (not closing) is never a candidate, and every such pair the
+    /// exact test `|Δp| ≥ candidate_distance` rejects has `|Δp|² ≥ t` (same set, bit for bit).
+    /// Not closing, `candidate_distance = max(d_act, d_safe)` exactly; `t` is the smallest
+    /// double whose (correctly rounded, monotone) square root reaches it. NaN (never rejects)
+    /// when that distance is not a finite positive number.
+    pub(crate) fn far_threshold(&self) -> f64 {
+        let c = self.d_act.max(self.d_safe + self.braking_time * 0.0);
+        if !(c.is_finite() && c > 0.0) {
+            return f64::NAN;
+        }
+        let mut t = c * c;
+        while t.sqrt() < c {
+            t = t.next_up();
+        }
+        while t.next_down() > 0.0 && t.next_down().sqrt() >= c {
+            t = t.next_down();
+        }
+        t
+    }
+
+    /// The exact candidate test of [`candidate_distance`](Self::candidate_distance) for the
+    /// relative position and velocity: `Some(|Δp|)` when the pair is a candidate. `t_far` from
+    /// [`far_threshold`](Self::far_threshold) rejects most far pairs before the square root.
+    #[inline]
+    pub(crate) fn candidate(
+        &self,
+        dp: &Vector3<f64>,
+        dv: &Vector3<f64>,
+        t_far: f64,
+    ) -> Option<f64> {
+        let dd = dp.norm_squared();
+        if dd >= t_far && dp.dot(dv) >= 0.0 {
+            return None;
+        }
+        let dist = dd.sqrt();
+        // `dd.sqrt()` is `dp.norm()`. `!(x >= y)`: a NaN distance is a candidate, as in `|Δp| >= candidate_distance`.
+        (!(dist >= self.candidate_distance_at(dp, dv, dist))).then_some(dist)
     }
 }
 
@@ -302,5 +369,80 @@ mod tests {
         // A predictor that drives them together hard violates it.
         assert!(switch_on(&r, &Vector3::new(0.0, -1e4, 0.0), false));
         assert!(separation_row(&[z, z, z, z], 2.0, &gains()).is_none());
+    }
+
+    #[test]
+    fn fast_candidate_test_matches_the_exact_one() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let z = Vector3::zeros();
+        for (d_safe, d_act, braking) in [(0.4, 0.6, 1.0), (2.0, 3.0, 0.0), (0.3, 0.7, 2.5)] {
+            let col = CollisionSettings {
+                model: CollisionModel::Sphere,
+                d_safe,
+                d_act,
+                braking_time: braking,
+                priority: 1e3,
+                gains: gains(),
+                max_snap: DEFAULT_MAX_SNAP,
+                contact_hysteresis: DEFAULT_CONTACT_HYSTERESIS,
+                sidestep: None,
+            };
+            let t = col.far_threshold();
+            assert!(t.sqrt() >= d_act && t.next_down().sqrt() < d_act);
+            let (mut near, mut far) = (0, 0);
+            for k in 0..20_000 {
+                // Half the pairs right at the d_act sphere (round-off matters there), some with
+                // one velocity component zeroed (Δp·Δv = 0).
+                let u = Vector3::new(
+                    rng.gen_range(-1.0..1.0),
+                    rng.gen_range(-1.0..1.0),
+                    rng.gen_range(-1.0..1.0f64),
+                );
+                let dp = if k % 2 == 0 {
+                    u * (d_act / u.norm()) * (1.0 + rng.gen_range(-4.0..4.0) * f64::EPSILON)
+                } else {
+                    u * 2.0 * d_act
+                };
+                let mut dv = Vector3::new(
+                    rng.gen_range(-1.0..1.0),
+                    rng.gen_range(-1.0..1.0),
+                    rng.gen_range(-1.0..1.0),
+                );
+                if k % 5 == 0 {
+                    dv = z;
+                }
+                let d = [dp, dv, z, z];
+                let exact = !(d[0].norm() >= col.candidate_distance(&d));
+                let fast = col.candidate(&dp, &dv, t);
+                assert_eq!(fast.is_some(), exact, "{dp:?} {dv:?}");
+                if let Some(dist) = fast {
+                    assert_eq!(dist.to_bits(), dp.norm().to_bits());
+                    near += 1;
+                } else {
+                    far += 1;
+                }
+            }
+            assert!(near > 1000 && far > 1000, "{near} {far}");
+        }
+    }
+
+    #[test]
+    fn rows_with_a_known_distance_are_the_same_rows() {
+        let d = [
+            Vector3::new(0.3, -0.1, 0.2),
+            Vector3::new(-1.0, 0.5, 0.1),
+            Vector3::new(0.2, 0.0, -3.0),
+            Vector3::new(4.0, 1.0, 0.5),
+        ];
+        let dist = d[0].norm();
+        assert_eq!(
+            limited_row(&d, 0.4, &gains(), 500.0),
+            limited_row_at(&d, dist, 0.4, &gains(), 500.0)
+        );
+        assert_eq!(
+            separation_row(&d, 0.4, &gains()),
+            separation_row_at(&d, dist, 0.4, &gains())
+        );
     }
 }

@@ -251,6 +251,35 @@ fn symmetric_difference(a: &[u64], b: &[u64]) -> usize {
     n + (a.len() - i) + (b.len() - j)
 }
 
+/// Membership queries on a sorted key list. The candidate pairs arrive in lexicographic order
+/// (their keys increase), so each query walks forward from the previous one: one linear pass per
+/// tick instead of a binary search per candidate. A query below the previous one (the hash
+/// grid's order for large swarms) falls back to a binary search, so any order gives the same
+/// answers as `binary_search(..).is_ok()`.
+struct KeyCursor<'a> {
+    keys: &'a [u64],
+    /// Number of keys below the previous query.
+    pos: usize,
+}
+
+impl<'a> KeyCursor<'a> {
+    fn new(keys: &'a [u64]) -> Self {
+        KeyCursor { keys, pos: 0 }
+    }
+
+    #[inline]
+    fn contains(&mut self, key: u64) -> bool {
+        if self.pos > 0 && self.keys[self.pos - 1] >= key {
+            self.pos = self.keys.partition_point(|k| *k < key);
+        } else {
+            while self.pos < self.keys.len() && self.keys[self.pos] < key {
+                self.pos += 1;
+            }
+        }
+        self.keys.get(self.pos) == Some(&key)
+    }
+}
+
 /// Buffers and memory of safe mode, kept in the law between ticks.
 #[derive(Debug, Default, Clone)]
 pub(crate) struct SafeState {
@@ -400,21 +429,28 @@ impl SwarmLaw {
 
         // Collision rows.
         if sphere {
+            let t_far = col.far_threshold();
+            let mut pushing_c = KeyCursor::new(&st.pushing);
+            let mut was_on_c = KeyCursor::new(&st.active_prev);
+            let mut blocked_c = KeyCursor::new(&st.blocked);
+            let mut weak_c = KeyCursor::new(&st.weak);
             for &(i, j) in &self.candidates {
                 let (iu, ju) = (i as usize, j as usize);
-                let d = collision::relative(&drones[iu], &drones[ju]);
-                if d[0].norm() >= col.candidate_distance(&d) {
+                let (di, dj) = (&drones[iu], &drones[ju]);
+                let (dp, dv) = (di.p - dj.p, di.v - dj.v);
+                let Some(dist) = col.candidate(&dp, &dv, t_far) else {
                     continue;
-                }
-                let r = collision::limited_row(&d, col.d_safe, &col.gains, col.max_snap);
+                };
+                let d = [dp, dv, di.a - dj.a, di.j - dj.j];
+                let r = collision::limited_row_at(&d, dist, col.d_safe, &col.gains, col.max_snap);
                 let key = pair_key(K_SEP, iu, ju);
-                let pushing = st.pushing.binary_search(&key).is_ok();
+                let pushing = pushing_c.contains(key);
                 // Two predictors: tracking alone (s⁰) and the last tick's command (what the other
                 // rows made of tracking; s⁰ alone missed pairs that the crowd pushed together).
                 // The last command only for rows that were off: an on row's own (soft equality)
                 // solution violates it again as soon as b grows, latching a pulling row on.
-                let was_on = st.active_prev.binary_search(&key).is_ok();
-                let blocked = st.blocked.binary_search(&key).is_ok();
+                let was_on = was_on_c.contains(key);
+                let blocked = blocked_c.contains(key);
                 let last = (have_prev && !was_on)
                     .then(|| snap_of(&self.xdot, iu) - snap_of(&self.xdot, ju));
                 // Contact hysteresis: two drones of one formation (same leader) end at rest in
@@ -422,7 +458,7 @@ impl SwarmLaw {
                 let keep = was_on
                     && same_group(iu, ju)
                     && r.dist < col.d_safe * (1.0 + collision::CONTACT_BAND)
-                    && st.weak.binary_search(&key).is_ok();
+                    && weak_c.contains(key);
                 let on = pushing
                     || keep
                     || (!blocked && collision::switch_on(&r, &(st.pred[iu] - st.pred[ju]), false))
@@ -475,14 +511,20 @@ impl SwarmLaw {
         let collision_rows = self.rows.len() - tracking_rows;
 
         // Obstacles (lost vehicles, constant velocity): the same rows on the live drone only.
+        let t_far_obs = if sphere && !obstacles.is_empty() {
+            col.far_threshold()
+        } else {
+            f64::NAN
+        };
         for (o_idx, o) in obstacles.iter().enumerate() {
             for (i, k) in drones.iter().enumerate() {
                 let d = [k.p - o.p, k.v - o.v, k.a, k.j];
                 if sphere {
-                    if d[0].norm() >= col.candidate_distance(&d) {
+                    let Some(dist) = col.candidate(&d[0], &d[1], t_far_obs) else {
                         continue;
-                    }
-                    let r = collision::limited_row(&d, col.d_safe, &col.gains, col.max_snap);
+                    };
+                    let r =
+                        collision::limited_row_at(&d, dist, col.d_safe, &col.gains, col.max_snap);
                     let key = pair_key(K_OBS, o_idx, i);
                     let pushing = st.pushing.binary_search(&key).is_ok();
                     let was_on = st.active_prev.binary_search(&key).is_ok();
@@ -730,5 +772,26 @@ mod tests {
         assert_eq!(symmetric_difference(&[1, 2, 3], &[2, 3, 4, 5]), 3);
         assert_eq!(symmetric_difference(&[], &[7]), 1);
         assert_eq!(symmetric_difference(&[1, 9], &[1, 9]), 0);
+    }
+
+    #[test]
+    fn key_cursor_answers_as_binary_search_in_any_order() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let mut keys: Vec<u64> = (0..300).map(|_| rng.gen_range(0..1000)).collect();
+        keys.sort_unstable();
+        keys.dedup();
+        // Increasing queries (the candidate order), then random ones (the grid's order).
+        let mut queries: Vec<u64> = (0..1000).collect();
+        queries.extend((0..2000).map(|_| rng.gen_range(0..1100)));
+        let mut c = KeyCursor::new(&keys);
+        let mut hits = 0;
+        for q in queries {
+            let want = keys.binary_search(&q).is_ok();
+            assert_eq!(c.contains(q), want, "query {q}");
+            hits += want as usize;
+        }
+        assert!(hits > 300);
+        assert!(!KeyCursor::new(&[]).contains(3));
     }
 }
