@@ -294,43 +294,13 @@ impl CollisionSettings {
         self.d_act.max(self.d_safe + self.braking_time * closing)
     }
 
-    /// A threshold `t` on `|Δp|²` for a rejection without square root: a pair with
-    /// `|Δp|² ≥ t` and `Δp·Δv ≥ 0` (not closing) is never a candidate, and every such pair the
-    /// exact test `|Δp| ≥ candidate_distance` rejects has `|Δp|² ≥ t` (same set, bit for bit).
-    /// Not closing, `candidate_distance = max(d_act, d_safe)` exactly; `t` is the smallest
-    /// double whose (correctly rounded, monotone) square root reaches it. NaN (never rejects)
-    /// when that distance is not a finite positive number.
-    pub(crate) fn far_threshold(&self) -> f64 {
-        let c = self.d_act.max(self.d_safe + self.braking_time * 0.0);
-        if !(c.is_finite() && c > 0.0) {
-            return f64::NAN;
-        }
-        let mut t = c * c;
-        while t.sqrt() < c {
-            t = t.next_up();
-        }
-        while t.next_down() > 0.0 && t.next_down().sqrt() >= c {
-            t = t.next_down();
-        }
-        t
-    }
-
-    /// The exact candidate test of [`candidate_distance`](Self::candidate_distance) for the
-    /// relative position and velocity: `Some(|Δp|)` when the pair is a candidate. `t_far` from
-    /// [`far_threshold`](Self::far_threshold) rejects most far pairs before the square root.
+    /// The candidate test `!(|Δp| >= candidate_distance)` for the relative position and
+    /// velocity, with `|Δp|` computed once: `Some(|Δp|)` for a candidate (a NaN distance is
+    /// one). Measured: an early rejection of far pairs on `|Δp|²` before the square root made
+    /// the law's candidate loop slower (one more unpredictable branch), so there is none.
     #[inline]
-    pub(crate) fn candidate(
-        &self,
-        dp: &Vector3<f64>,
-        dv: &Vector3<f64>,
-        t_far: f64,
-    ) -> Option<f64> {
-        let dd = dp.norm_squared();
-        if dd >= t_far && dp.dot(dv) >= 0.0 {
-            return None;
-        }
-        let dist = dd.sqrt();
-        // `dd.sqrt()` is `dp.norm()`. `!(x >= y)`: a NaN distance is a candidate, as in `|Δp| >= candidate_distance`.
+    pub(crate) fn candidate(&self, dp: &Vector3<f64>, dv: &Vector3<f64>) -> Option<f64> {
+        let dist = dp.norm();
         (!(dist >= self.candidate_distance_at(dp, dv, dist))).then_some(dist)
     }
 }
@@ -372,59 +342,54 @@ mod tests {
     }
 
     #[test]
-    fn fast_candidate_test_matches_the_exact_one() {
+    fn candidate_test_matches_candidate_distance() {
         use rand::{Rng, SeedableRng};
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
         let z = Vector3::zeros();
-        for (d_safe, d_act, braking) in [(0.4, 0.6, 1.0), (2.0, 3.0, 0.0), (0.3, 0.7, 2.5)] {
-            let col = CollisionSettings {
-                model: CollisionModel::Sphere,
-                d_safe,
-                d_act,
-                braking_time: braking,
-                priority: 1e3,
-                gains: gains(),
-                max_snap: DEFAULT_MAX_SNAP,
-                contact_hysteresis: DEFAULT_CONTACT_HYSTERESIS,
-                sidestep: None,
+        let col = CollisionSettings {
+            model: CollisionModel::Sphere,
+            d_safe: 0.4,
+            d_act: 0.6,
+            braking_time: 1.0,
+            priority: 1e3,
+            gains: gains(),
+            max_snap: DEFAULT_MAX_SNAP,
+            contact_hysteresis: DEFAULT_CONTACT_HYSTERESIS,
+            sidestep: None,
+        };
+        let (mut near, mut far) = (0, 0);
+        for k in 0..20_000 {
+            let u = Vector3::new(
+                rng.gen_range(-1.0..1.0),
+                rng.gen_range(-1.0..1.0),
+                rng.gen_range(-1.0..1.0f64),
+            );
+            // Half the pairs right at the d_act sphere, where round-off decides.
+            let dp = if k % 2 == 0 {
+                u * (0.6 / u.norm()) * (1.0 + rng.gen_range(-4.0..4.0) * f64::EPSILON)
+            } else {
+                u * 1.5
             };
-            let t = col.far_threshold();
-            assert!(t.sqrt() >= d_act && t.next_down().sqrt() < d_act);
-            let (mut near, mut far) = (0, 0);
-            for k in 0..20_000 {
-                // Half the pairs right at the d_act sphere (round-off matters there), some with
-                // one velocity component zeroed (Δp·Δv = 0).
-                let u = Vector3::new(
-                    rng.gen_range(-1.0..1.0),
-                    rng.gen_range(-1.0..1.0),
-                    rng.gen_range(-1.0..1.0f64),
-                );
-                let dp = if k % 2 == 0 {
-                    u * (d_act / u.norm()) * (1.0 + rng.gen_range(-4.0..4.0) * f64::EPSILON)
-                } else {
-                    u * 2.0 * d_act
-                };
-                let mut dv = Vector3::new(
-                    rng.gen_range(-1.0..1.0),
-                    rng.gen_range(-1.0..1.0),
-                    rng.gen_range(-1.0..1.0),
-                );
-                if k % 5 == 0 {
-                    dv = z;
-                }
-                let d = [dp, dv, z, z];
-                let exact = !(d[0].norm() >= col.candidate_distance(&d));
-                let fast = col.candidate(&dp, &dv, t);
-                assert_eq!(fast.is_some(), exact, "{dp:?} {dv:?}");
-                if let Some(dist) = fast {
+            let dv = Vector3::new(
+                rng.gen_range(-1.0..1.0),
+                rng.gen_range(-1.0..1.0),
+                rng.gen_range(-1.0..1.0),
+            );
+            let d = [dp, dv, z, z];
+            let exact = !(d[0].norm() >= col.candidate_distance(&d));
+            let fast = col.candidate(&dp, &dv);
+            assert_eq!(fast.is_some(), exact, "{dp:?} {dv:?}");
+            match fast {
+                Some(dist) => {
                     assert_eq!(dist.to_bits(), dp.norm().to_bits());
                     near += 1;
-                } else {
-                    far += 1;
                 }
+                None => far += 1,
             }
-            assert!(near > 1000 && far > 1000, "{near} {far}");
         }
+        assert!(near > 1000 && far > 1000, "{near} {far}");
+        let nan = Vector3::new(f64::NAN, 0.0, 0.0);
+        assert!(col.candidate(&nan, &z).is_some(), "as `!(NaN >= x)`");
     }
 
     #[test]

@@ -458,7 +458,6 @@ impl SwarmLaw {
 
         // Collision rows.
         if sphere {
-            let t_far = col.far_threshold();
             let mut pushing_c = KeyCursor::new(&st.pushing);
             let mut was_on_c = KeyCursor::new(&st.active_prev);
             let mut blocked_c = KeyCursor::new(&st.blocked);
@@ -467,7 +466,7 @@ impl SwarmLaw {
                 let (iu, ju) = (i as usize, j as usize);
                 let (di, dj) = (&drones[iu], &drones[ju]);
                 let (dp, dv) = (di.p - dj.p, di.v - dj.v);
-                let Some(dist) = col.candidate(&dp, &dv, t_far) else {
+                let Some(dist) = col.candidate(&dp, &dv) else {
                     continue;
                 };
                 let d = [dp, dv, di.a - dj.a, di.j - dj.j];
@@ -540,16 +539,11 @@ impl SwarmLaw {
         let collision_rows = self.rows.len() - tracking_rows;
 
         // Obstacles (lost vehicles, constant velocity): the same rows on the live drone only.
-        let t_far_obs = if sphere && !obstacles.is_empty() {
-            col.far_threshold()
-        } else {
-            f64::NAN
-        };
         for (o_idx, o) in obstacles.iter().enumerate() {
             for (i, k) in drones.iter().enumerate() {
                 let d = [k.p - o.p, k.v - o.v, k.a, k.j];
                 if sphere {
-                    let Some(dist) = col.candidate(&d[0], &d[1], t_far_obs) else {
+                    let Some(dist) = col.candidate(&d[0], &d[1]) else {
                         continue;
                     };
                     let r =
