@@ -194,42 +194,15 @@ fn snap_of(xdot: &[f64], i: usize) -> Vector3<f64> {
 const BRUTE_FORCE_MAX: usize = 256;
 
 /// Every pair `(i, j)`, `i < j`, with `|p_i − p_j|_a < reach_a` in all three axes (the grid's
-/// test), in lexicographic order, into `out` (cleared first). `xyz` is scratch for the positions
-/// by axis: the test runs branch-free over blocks of 64 `j` into a bit mask (about one pair in
-/// three passes on the Table I swarm, so a branch per pair mispredicts often), then the set bits
-/// are pushed in order.
-fn chebyshev_pairs(
-    p: &[Vector3<f64>],
-    reach: Vector3<f64>,
-    xyz: &mut [Vec<f64>; 3],
-    out: &mut Vec<(u32, u32)>,
-) {
+/// test), in lexicographic order, into `out` (cleared first).
+fn chebyshev_pairs(p: &[Vector3<f64>], reach: Vector3<f64>, out: &mut Vec<(u32, u32)>) {
     out.clear();
-    for (a, c) in xyz.iter_mut().enumerate() {
-        c.clear();
-        c.extend(p.iter().map(|q| q[a]));
-    }
-    let [xs, ys, zs] = &*xyz;
-    let n = p.len();
-    for i in 0..n {
-        let (xi, yi, zi) = (xs[i], ys[i], zs[i]);
-        let mut j0 = i + 1;
-        while j0 < n {
-            let m = (n - j0).min(64);
-            let (bx, by, bz) = (&xs[j0..j0 + m], &ys[j0..j0 + m], &zs[j0..j0 + m]);
-            let mut mask = 0u64;
-            for k in 0..m {
-                // Same arithmetic as `(p_i − p_j).abs() < reach` per axis.
-                let hit = ((xi - bx[k]).abs() < reach.x)
-                    & ((yi - by[k]).abs() < reach.y)
-                    & ((zi - bz[k]).abs() < reach.z);
-                mask |= (hit as u64) << k;
+    for (i, a) in p.iter().enumerate() {
+        for (j, b) in p.iter().enumerate().skip(i + 1) {
+            let d = a - b;
+            if d.x.abs() < reach.x && d.y.abs() < reach.y && d.z.abs() < reach.z {
+                out.push((i as u32, j as u32));
             }
-            while mask != 0 {
-                out.push((i as u32, (j0 + mask.trailing_zeros() as usize) as u32));
-                mask &= mask - 1;
-            }
-            j0 += m;
         }
     }
 }
@@ -313,8 +286,6 @@ pub(crate) struct SafeState {
     /// Leader index of every drone, if the driver told us; otherwise equal targets = same leader.
     pub groups: Option<Vec<usize>>,
     pred: Vec<Vector3<f64>>,
-    /// Scratch of [`chebyshev_pairs`]: positions by axis.
-    xyz: [Vec<f64>; 3],
     shift: Vec<Vector3<f64>>,
     f_ut: Vec<Vector3<f64>>,
     /// Key of every non-tracking row of this tick (parallel to `rows[tracking_rows..]`).
@@ -396,7 +367,7 @@ impl SwarmLaw {
             s.r
         };
         if n <= BRUTE_FORCE_MAX {
-            chebyshev_pairs(&self.positions, reach, &mut st.xyz, &mut self.candidates);
+            chebyshev_pairs(&self.positions, reach, &mut self.candidates);
         } else {
             self.grid
                 .pairs_within(&self.positions, reach, &mut self.candidates);
@@ -782,7 +753,7 @@ mod tests {
         for r in [0.3, 1.0, 7.0] {
             let reach = Vector3::repeat(r);
             let (mut a, mut b) = (Vec::new(), Vec::new());
-            chebyshev_pairs(&p, reach, &mut Default::default(), &mut a);
+            chebyshev_pairs(&p, reach, &mut a);
             super::super::neighbors::Grid::new().pairs_within(&p, reach, &mut b);
             b.sort_unstable();
             assert_eq!(a, b, "reach {r}");
