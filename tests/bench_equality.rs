@@ -43,7 +43,16 @@ fn rel_err(a: &[f64], b: &[f64]) -> f64 {
 /// Step the law once on `snap` and compare with the dense reference. Returns the number of active
 /// collision rows of the step.
 fn check(label: &str, snap: &Snapshot) -> usize {
+    check_with(label, snap, None)
+}
+
+/// [`check`] with the law's KKT solver replaced by `solver` (to force a path).
+fn check_with(label: &str, snap: &Snapshot, solver: Option<kkt::KktSolver>) -> usize {
     let mut inp = StepInputs::from(snap);
+    if let Some(mut s) = solver {
+        s.warm_start = false;
+        inp.law.set_solver(s);
+    }
     let u_fast: Vec<f64> = inp
         .step()
         .unwrap_or_else(|e| panic!("{label}: law failed: {e}"))
@@ -141,6 +150,48 @@ fn short_runs_match_the_dense_solve() {
     assert!(
         collision_checks >= 5,
         "only {collision_checks} checks had collision rows"
+    );
+}
+
+/// Every component above 8 columns through CG (at the default tolerance), on the saved paper-mode
+/// snapshots and on short runs: `u` comes from `ẋ` on CG columns (first block row of eq. 12), and
+/// must still equal the dense solve to 1e-9.
+#[test]
+fn cg_path_matches_the_dense_solve() {
+    let forced = || {
+        let mut s = kkt::KktSolver::new().with_dense_max(8).with_direct_max(8);
+        s.large_method = kkt::LargeMethod::Cg;
+        s
+    };
+    let snap = Snapshot::load(&root().join("benches/snapshots/n80.snap")).expect("n80.snap");
+    check_with("n80.snap via CG", &snap, Some(forced()));
+    let cfg = config::load(root().join("configs/table1.toml")).expect("table1.toml is valid");
+    let mut cg_steps = 0;
+    for (k, n) in [40usize, 80, 160].into_iter().enumerate() {
+        let sc = bench::scenario(&cfg, n, 200 + k as u64, Some(1.0)).expect("scenario");
+        let mut sim = Simulation::new(sc);
+        for step in 0..=400 {
+            if step % 100 == 0 && step > 0 {
+                let snap = Snapshot::capture(&sim.scenario, &sim.states, sim.t).expect("capture");
+                check_with(
+                    &format!("CG run N = {n} step {step}"),
+                    &snap,
+                    Some(forced()),
+                );
+                let mut inp = StepInputs::from(&snap);
+                inp.law.set_solver(forced());
+                inp.step().expect("step");
+                if inp.law.solve_stats().cg_components > 0 {
+                    cg_steps += 1;
+                }
+            }
+            sim.control().expect("control");
+            sim.integrate().expect("integrate");
+        }
+    }
+    assert!(
+        cg_steps >= 4,
+        "only {cg_steps} of 12 checks went through CG"
     );
 }
 

@@ -276,7 +276,10 @@ pub struct KktSolver {
     /// Largest component solved by the bitmask LDLᵀ (at most 128, the mask width; default 128);
     /// larger ones go to [`KktSolver::large_method`].
     pub dense_max: usize,
-    /// Relative residual `‖f − H ẋ‖ / ‖f‖` at which CG stops.
+    /// Relative residual `‖f − H ẋ‖ / ‖f‖` at which CG stops (default 1e-11). Enough for `ẋ` and
+    /// for the control when the caller takes the constraint force of CG columns
+    /// ([`KktSolver::iterative_columns`]) from `M ẋ − f_nc`: both then equal the dense solve to
+    /// ~2e-11 on the benchmark swarms (tests/bench_equality.rs); from `λ` the control needed 1e-14.
     pub cg_tol: f64,
     /// CG gives up after `cg_max_iter_factor · size + 100` iterations.
     pub cg_max_iter_factor: usize,
@@ -354,6 +357,7 @@ pub struct KktSolver {
     bchol: Vec<Chol3>,
     brank: Vec<u8>,
     mindeg: MinDegree,
+    cg_cols: Vec<u32>,
     bpanel: Vec<[[f64; 4]; 3]>,
     bpnode: Vec<usize>,
     bl_adj: Vec<Vec<u32>>,
@@ -380,7 +384,7 @@ impl KktSolver {
     pub fn new() -> Self {
         Self {
             dense_max: MASK_BITS,
-            cg_tol: 1e-14,
+            cg_tol: 1e-11,
             cg_max_iter_factor: 20,
             large_method: LargeMethod::Direct,
             direct_max: 256,
@@ -433,6 +437,7 @@ impl KktSolver {
             bchol: Vec::new(),
             brank: Vec::new(),
             mindeg: MinDegree::default(),
+            cg_cols: Vec::new(),
             bpanel: Vec::new(),
             bpnode: Vec::new(),
             block_dense_max: MASK_BITS,
@@ -501,6 +506,14 @@ impl KktSolver {
         x
     }
 
+    /// The columns the last [`solve`](Self::solve) took from CG. Their `λ = (A ẋ − b̂)/α`
+    /// carries the CG residual amplified by `1/α`; their constraint force is better read from
+    /// the first block row of eq. 12, `−Aᵀλ = M ẋ − f_nc`, which CG meets to its tolerance.
+    /// Direct paths are exact either way and are not listed.
+    pub fn iterative_columns(&self) -> &[u32] {
+        &self.cg_cols
+    }
+
     /// Solves eq. 12 for diagonal `M = diag(m_diag)`: writes `ẋ` (length n = `m_diag.len()`) and
     /// `λ` (one per row).
     pub fn solve(
@@ -517,6 +530,7 @@ impl KktSolver {
             validate(m_diag, f_nc, rows, xdot, lambda)?;
         }
         let mut stats = SolveStats::default();
+        self.cg_cols.clear();
 
         // 1. Union–find over the columns of every row; `comp_of_col` marks touched columns.
         self.parent.clear();
@@ -691,6 +705,12 @@ impl KktSolver {
                     Ok(iters) => {
                         stats.cg_components += self.group.len();
                         stats.cg_iterations += iters;
+                        for &t in &self.group {
+                            let (a, b) =
+                                (self.col_start[t as usize], self.col_start[t as usize + 1]);
+                            self.cg_cols
+                                .extend_from_slice(&self.cols[a as usize..b as usize]);
+                        }
                         continue;
                     }
                     // CG stalled: fall back to the exact factorization below.

@@ -286,6 +286,11 @@ impl SwarmLaw {
                 self.fc[r.col[k] as usize] -= r.val[k] * l;
             }
         }
+        // Columns solved by CG: −Aᵀλ from the first block row of eq. 12 (well conditioned).
+        for &c in self.solver.iterative_columns() {
+            let c = c as usize;
+            self.fc[c] = self.m_diag[c] * self.xdot[c] - self.f_nc[c];
+        }
         self.inputs.clear();
         for (i, (k, par)) in drones.iter().zip(params).enumerate() {
             let f = Vector3::new(self.fc[4 * i], self.fc[4 * i + 1], self.fc[4 * i + 2]);
@@ -306,6 +311,11 @@ impl SwarmLaw {
     /// answer.
     pub fn set_warm_start(&mut self, on: bool) {
         self.solver.warm_start = on;
+    }
+    /// Replace the KKT solver (its thresholds and paths; tests force CG with it). Keeps the
+    /// warm-start setting of the solver handed in.
+    pub fn set_solver(&mut self, solver: KktSolver) {
+        self.solver = solver;
     }
     /// The active rows of the last tick.
     pub fn rows(&self) -> &[Row] {
