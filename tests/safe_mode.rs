@@ -549,3 +549,27 @@ fn paper_configs_stay_in_paper_mode_and_safe_sections_are_validated() {
     bad("priority = 1e6", "prority = 1e6", "prority");
     bad("side = \"right\"", "side = \"up\"", "collision");
 }
+
+/// Known defect (issue 7, open): in the Table I crush (80 drones from a 7 m cube onto one leader,
+/// d_safe = 0.4 m) safe mode diverges for seeds 3 and 5 at t ≈ 12.3–12.7 s, where paper mode
+/// flies on. Mechanism seen at seed 3: in the packed ball a separation row that pulled (λ > 0)
+/// is switched back on by the last-command predictor every other tick while the neighbouring
+/// rows and the envelope rows switch too; multipliers reach 1e10 and the snap of one drone jumps
+/// 5e2 → 6e3 → 6e4 → 3.5e5 m/s⁴ within 15 ms, the envelope rows' b̂ (which grows with the rates
+/// squared) closes the loop, and the state goes non-finite. Capping the envelope rows' demand
+/// avoids the NaN but not the chaos (tilt 77°, pairs 0.08 m apart); keeping such a row off
+/// unless the pair is inside d_safe does not stop seed 3 either. Run with
+/// `cargo test --release --test safe_mode -- --ignored`.
+#[test]
+#[ignore = "known divergence of safe mode in the Table I crush (issue 7)"]
+fn table1_safe_crush_does_not_diverge() {
+    let cfg = load("table1-safe.toml");
+    let mut failed = Vec::new();
+    for seed in [3u64, 5] {
+        let sc = swarmctl::bench::scenario(&cfg, 80, seed, Some(20.0)).expect("scenario");
+        if let Err(e) = sim::run(sc, sim::RunOptions::default()) {
+            failed.push(format!("seed {seed}: {e}"));
+        }
+    }
+    assert!(failed.is_empty(), "{failed:?}");
+}
