@@ -135,20 +135,7 @@ fn bench_kkt(c: &mut Criterion) {
             }
             continue;
         }
-        group.bench_with_input(BenchmarkId::from_parameter(n), &n, |b, _| {
-            b.iter(|| {
-                let st = solver
-                    .solve(
-                        black_box(&s.m),
-                        black_box(&s.f),
-                        black_box(&s.rows),
-                        &mut x,
-                        &mut l,
-                    )
-                    .expect("solve");
-                black_box(st)
-            })
-        });
+        bench_solve(&mut group, BenchmarkId::from_parameter(n), &mut solver, &s);
     }
     group.finish();
 }
@@ -211,23 +198,35 @@ fn bench_block(c: &mut Criterion) {
                 .solve(&s.m, &s.f, &s.rows, &mut x, &mut l)
                 .expect("solve");
             eprintln!("{name} K={k}: {st:?}");
-            group.bench_with_input(BenchmarkId::new(name, k), &k, |b, _| {
-                b.iter(|| {
-                    let st = solver
-                        .solve(
-                            black_box(&s.m),
-                            black_box(&s.f),
-                            black_box(&s.rows),
-                            &mut x,
-                            &mut l,
-                        )
-                        .expect("solve");
-                    black_box(st)
-                })
-            });
+            bench_solve(&mut group, BenchmarkId::new(name, k), &mut solver, &s);
         }
     }
     group.finish();
+}
+
+/// One criterion measurement of `solver.solve` on snapshot `s`.
+fn bench_solve(
+    group: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>,
+    id: BenchmarkId,
+    solver: &mut KktSolver,
+    s: &Snapshot,
+) {
+    let mut x = vec![0.0; s.m.len()];
+    let mut l = vec![0.0; s.rows.len()];
+    group.bench_function(id, |b| {
+        b.iter(|| {
+            let st = solver
+                .solve(
+                    black_box(&s.m),
+                    black_box(&s.f),
+                    black_box(&s.rows),
+                    &mut x,
+                    &mut l,
+                )
+                .expect("solve");
+            black_box(st)
+        })
+    });
 }
 
 criterion_group!(benches, bench_kkt, bench_block);

@@ -1080,7 +1080,7 @@ impl KktSolver {
                 pivot,
             })?;
             chol.push(c);
-            // W_is = H_is C⁻ᵀ: each row w of W solves C wᵀ = hᵀ (forward substitution).
+            // W_is = H_is C⁻ᵀ (chol3_right_solve).
             panel.clear();
             pnode.clear();
             let mut it = nb;
@@ -1088,14 +1088,7 @@ impl KktSolver {
                 let i = it.trailing_zeros() as usize;
                 it &= it - 1;
                 let h = &mut blk[i * nn + s];
-                for a in 0..3 {
-                    let w0 = h[3 * a] * c[0];
-                    let w1 = (h[3 * a + 1] - c[1] * w0) * c[2];
-                    let w2 = (h[3 * a + 2] - c[3] * w0 - c[4] * w1) * c[5];
-                    h[3 * a] = w0;
-                    h[3 * a + 1] = w1;
-                    h[3 * a + 2] = w2;
-                }
+                *h = chol3_right_solve(&c, h);
                 // Transposed and padded (`[c][b]`, b < 4): the update below then runs over
                 // b in whole vector lanes.
                 panel.push([
@@ -1267,8 +1260,8 @@ impl KktSolver {
             ids.append(&mut adj[ku]);
             kslot.clear();
             kslot.append(&mut slots[ku]);
-            // W_i = H_ik C⁻ᵀ (H_ik is the pool block, transposed when k < i): each row w of W
-            // solves C wᵀ = hᵀ (forward substitution). k leaves i's list.
+            // W_i = H_ik C⁻ᵀ (H_ik is the pool block, transposed when k < i; chol3_right_solve).
+            // k leaves i's list.
             w.clear();
             for (&i, &sl) in ids.iter().zip(kslot.iter()) {
                 let iu = i as usize;
@@ -1283,16 +1276,7 @@ impl KktSolver {
                     adj[iu].swap_remove(p);
                     slots[iu].swap_remove(p);
                 }
-                let mut wi = [0.0; 9];
-                for a in 0..3 {
-                    let w0 = h[3 * a] * c[0];
-                    let w1 = (h[3 * a + 1] - c[1] * w0) * c[2];
-                    let w2 = (h[3 * a + 2] - c[3] * w0 - c[4] * w1) * c[5];
-                    wi[3 * a] = w0;
-                    wi[3 * a + 1] = w1;
-                    wi[3 * a + 2] = w2;
-                }
-                w.push(wi);
+                w.push(chol3_right_solve(&c, &h));
             }
             // Schur complement: H_ii −= W_i W_iᵀ, and H_ij −= W_i W_jᵀ (i the smaller node)
             // once per pair a < b of neighbours, found through a scatter map of b's list.
@@ -1973,6 +1957,51 @@ fn chol3(a: &Block) -> Result<Chol3, f64> {
     Ok([i0, c10, i1, c20, c21, 1.0 / d2.sqrt()])
 }
 
+/// `z = C⁻¹ y` for a [`Chol3`] factor (forward substitution).
+#[inline]
+fn chol3_forward(c: &Chol3, y: [f64; 3]) -> [f64; 3] {
+    let z0 = y[0] * c[0];
+    let z1 = (y[1] - c[1] * z0) * c[2];
+    let z2 = (y[2] - c[3] * z0 - c[4] * z1) * c[5];
+    [z0, z1, z2]
+}
+
+/// `x = C⁻ᵀ y` for a [`Chol3`] factor (back substitution).
+#[inline]
+fn chol3_backward(c: &Chol3, y: [f64; 3]) -> [f64; 3] {
+    let x2 = y[2] * c[5];
+    let x1 = (y[1] - c[4] * x2) * c[2];
+    let x0 = (y[0] - c[1] * x1 - c[3] * x2) * c[0];
+    [x0, x1, x2]
+}
+
+/// `W = H C⁻ᵀ` for a 3×3 block `H` (row-major): each row `w` of `W` solves `C wᵀ = hᵀ`.
+#[inline]
+fn chol3_right_solve(c: &Chol3, h: &Block) -> Block {
+    let mut w = [0.0; 9];
+    for a in 0..3 {
+        let r = chol3_forward(c, [h[3 * a], h[3 * a + 1], h[3 * a + 2]]);
+        w[3 * a..3 * a + 3].copy_from_slice(&r);
+    }
+    w
+}
+
+/// `y −= W z` (the forward sweep's update of a later node).
+#[inline]
+fn sub_w_z(y: &mut [f64], w: &Block, z: &[f64; 3]) {
+    for a in 0..3 {
+        y[a] -= w[3 * a] * z[0] + w[3 * a + 1] * z[1] + w[3 * a + 2] * z[2];
+    }
+}
+
+/// `y −= Wᵀ x` (the backward sweep's update from a later node).
+#[inline]
+fn sub_wt_x(y: &mut [f64; 3], w: &Block, x: &[f64]) {
+    for (b, yb) in y.iter_mut().enumerate() {
+        *yb -= w[b] * x[0] + w[3 + b] * x[1] + w[6 + b] * x[2];
+    }
+}
+
 /// `H x = rhs` in place from the block factor of [`KktSolver::factor_block`] (`H = L Lᵀ` in
 /// step numbering: L's diagonal blocks `C_s`, off-diagonal `W_is` in `blk[i·nn + s]`, step s
 /// is node `order[s]`, which owns `rhs[3·order[s]..][..3]`): forward
@@ -1988,43 +2017,29 @@ fn block_solve(
 ) {
     let at = |s: usize| 3 * order[s] as usize;
     for s in 0..nn {
-        let (k, c) = (at(s), &chol[s]);
-        let z0 = rhs[k] * c[0];
-        let z1 = (rhs[k + 1] - c[1] * z0) * c[2];
-        let z2 = (rhs[k + 2] - c[3] * z0 - c[4] * z1) * c[5];
-        rhs[k] = z0;
-        rhs[k + 1] = z1;
-        rhs[k + 2] = z2;
+        let k = at(s);
+        let z = chol3_forward(&chol[s], [rhs[k], rhs[k + 1], rhs[k + 2]]);
+        rhs[k..k + 3].copy_from_slice(&z);
         let mut it = lmask[s];
         while it != 0 {
             let i = it.trailing_zeros() as usize;
             it &= it - 1;
-            let (w, p) = (&blk[i * nn + s], at(i));
-            for a in 0..3 {
-                rhs[p + a] -= w[3 * a] * z0 + w[3 * a + 1] * z1 + w[3 * a + 2] * z2;
-            }
+            let p = at(i);
+            sub_w_z(&mut rhs[p..p + 3], &blk[i * nn + s], &z);
         }
     }
     for s in (0..nn).rev() {
-        let (k, c) = (at(s), &chol[s]);
+        let k = at(s);
         let mut y = [rhs[k], rhs[k + 1], rhs[k + 2]];
         let mut it = lmask[s];
         while it != 0 {
             let i = it.trailing_zeros() as usize;
             it &= it - 1;
-            let (w, p) = (&blk[i * nn + s], at(i));
-            let x = &rhs[p..p + 3];
-            for (b, yb) in y.iter_mut().enumerate() {
-                *yb -= w[b] * x[0] + w[3 + b] * x[1] + w[6 + b] * x[2];
-            }
+            let p = at(i);
+            sub_wt_x(&mut y, &blk[i * nn + s], &rhs[p..p + 3]);
         }
-        // Cᵀ x = y (back substitution).
-        let x2 = y[2] * c[5];
-        let x1 = (y[1] - c[4] * x2) * c[2];
-        let x0 = (y[0] - c[1] * x1 - c[3] * x2) * c[0];
-        rhs[k] = x0;
-        rhs[k + 1] = x1;
-        rhs[k + 2] = x2;
+        let x = chol3_backward(&chol[s], y);
+        rhs[k..k + 3].copy_from_slice(&x);
     }
 }
 
@@ -2056,18 +2071,12 @@ fn block_list_solve(
 ) {
     for (s, (&node, c)) in order.iter().zip(chol).enumerate() {
         let k = 3 * node as usize;
-        let z0 = rhs[k] * c[0];
-        let z1 = (rhs[k + 1] - c[1] * z0) * c[2];
-        let z2 = (rhs[k + 2] - c[3] * z0 - c[4] * z1) * c[5];
-        rhs[k] = z0;
-        rhs[k + 1] = z1;
-        rhs[k + 2] = z2;
+        let z = chol3_forward(c, [rhs[k], rhs[k + 1], rhs[k + 2]]);
+        rhs[k..k + 3].copy_from_slice(&z);
         let (e0, e1) = (start[s] as usize, start[s + 1] as usize);
         for (&i, w) in idx[e0..e1].iter().zip(&val[e0..e1]) {
             let p = 3 * i as usize;
-            for a in 0..3 {
-                rhs[p + a] -= w[3 * a] * z0 + w[3 * a + 1] * z1 + w[3 * a + 2] * z2;
-            }
+            sub_w_z(&mut rhs[p..p + 3], w, &z);
         }
     }
     for (s, (&node, c)) in order.iter().zip(chol).enumerate().rev() {
@@ -2076,18 +2085,10 @@ fn block_list_solve(
         let (e0, e1) = (start[s] as usize, start[s + 1] as usize);
         for (&i, w) in idx[e0..e1].iter().zip(&val[e0..e1]) {
             let p = 3 * i as usize;
-            let x = &rhs[p..p + 3];
-            for (b, yb) in y.iter_mut().enumerate() {
-                *yb -= w[b] * x[0] + w[3 + b] * x[1] + w[6 + b] * x[2];
-            }
+            sub_wt_x(&mut y, w, &rhs[p..p + 3]);
         }
-        // Cᵀ x = y (back substitution).
-        let x2 = y[2] * c[5];
-        let x1 = (y[1] - c[4] * x2) * c[2];
-        let x0 = (y[0] - c[1] * x1 - c[3] * x2) * c[0];
-        rhs[k] = x0;
-        rhs[k + 1] = x1;
-        rhs[k + 2] = x2;
+        let x = chol3_backward(c, y);
+        rhs[k..k + 3].copy_from_slice(&x);
     }
 }
 
