@@ -241,6 +241,7 @@ fn sphere_law(priority: f64, d_safe: f64) -> SwarmLaw {
             gains: Baumgarte::from_beta([1558.5, 982.3, 233.73, 24.882]),
             max_snap: collision::DEFAULT_MAX_SNAP,
             contact_hysteresis: collision::DEFAULT_CONTACT_HYSTERESIS,
+            release_pulling: true,
             sidestep: None,
         },
         envelope: None,
@@ -550,26 +551,65 @@ fn paper_configs_stay_in_paper_mode_and_safe_sections_are_validated() {
     bad("side = \"right\"", "side = \"up\"", "collision");
 }
 
-/// Known defect (issue 7, open): in the Table I crush (80 drones from a 7 m cube onto one leader,
-/// d_safe = 0.4 m) safe mode diverges for seeds 3 and 5 at t ≈ 12.3–12.7 s, where paper mode
-/// flies on. Mechanism seen at seed 3: in the packed ball a separation row that pulled (λ > 0)
-/// is switched back on by the last-command predictor every other tick while the neighbouring
-/// rows and the envelope rows switch too; multipliers reach 1e10 and the snap of one drone jumps
-/// 5e2 → 6e3 → 6e4 → 3.5e5 m/s⁴ within 15 ms, the envelope rows' b̂ (which grows with the rates
-/// squared) closes the loop, and the state goes non-finite. Capping the envelope rows' demand
-/// avoids the NaN but not the chaos (tilt 77°, pairs 0.08 m apart); keeping such a row off
-/// unless the pair is inside d_safe does not stop seed 3 either. Run with
-/// `cargo test --release --test safe_mode -- --ignored`.
+/// The Table I crush (80 drones from a 7 m cube onto one leader, d_safe = 0.4 m) over the 20
+/// seeds of `swarmctl sweep configs/table1-safe.toml`. With strictly one solve per tick
+/// (`release_pulling = false`) 3 of these 20 seeds diverged (seed 3 at t = 12.685 s: a separation
+/// row that pulled was switched back on every other tick while its neighbours and the envelope
+/// rows switched too, multipliers reached 1e10 and the snap of one drone went 5e2 → 3.5e5 m/s⁴
+/// in 15 ms) and 7 still switched rows in the last 5 s. The release of pulling rows with one more
+/// solve (`safe` step 7) is what holds it.
 #[test]
-#[ignore = "known divergence of safe mode in the Table I crush (issue 7)"]
 fn table1_safe_crush_does_not_diverge() {
     let cfg = load("table1-safe.toml");
-    let mut failed = Vec::new();
-    for seed in [3u64, 5] {
-        let sc = swarmctl::bench::scenario(&cfg, 80, seed, Some(20.0)).expect("scenario");
-        if let Err(e) = sim::run(sc, sim::RunOptions::default()) {
-            failed.push(format!("seed {seed}: {e}"));
+    let report = sim::sweep::sweep(
+        &cfg,
+        sim::sweep::SweepOptions {
+            seeds: 20,
+            offset: 0.0,
+        },
+    );
+    print!("{}", sim::sweep::table(&report.summary));
+    let s = &report.summary;
+    assert_eq!(s.diverged, 0);
+    assert_eq!(s.chatter_runs, 0, "the active set comes to rest");
+    // Measured 0.376 m (0.372 m over 100 seeds) against d_safe = 0.4 m.
+    let closest = s.closest_after_1s_m.as_ref().unwrap().min;
+    assert!(closest >= 0.9 * 0.4, "closest after 1 s {closest} m");
+    let tilt = s.max_tilt_deg.as_ref().unwrap().max;
+    assert!(tilt <= 51.0, "tilt {tilt}°");
+}
+
+/// The release happens where it should and is a setting: in the crush (seed 3) some ticks drop
+/// pulling rows and solve again; with `release_pulling = false` no tick does, and the commands
+/// differ.
+#[test]
+fn release_of_pulling_rows_is_a_second_solve_and_a_setting() {
+    let on = load("table1-safe.toml");
+    let text = std::fs::read_to_string(&on.file).unwrap();
+    let text_off = text.replace("release_pulling = true", "release_pulling = false");
+    assert_ne!(text, text_off);
+    let off = config::from_str(&text_off, Path::new("off.toml")).unwrap();
+    let fly = |cfg: &config::Config| {
+        let sc = swarmctl::bench::scenario(cfg, 80, 3, Some(6.0)).expect("scenario");
+        let mut sim = sim::Simulation::new(sc);
+        let (mut ticks, mut released, mut snap_sum) = (0usize, 0usize, 0.0f64);
+        while sim.t < 6.0 - 1e-9 {
+            let stats = sim.control().expect("control");
+            ticks += (stats.released_rows > 0) as usize;
+            released += stats.released_rows;
+            let x = sim.law.xdot();
+            for i in 0..x.len() / 4 {
+                snap_sum += Vector3::new(x[4 * i], x[4 * i + 1], x[4 * i + 2]).norm();
+            }
+            sim.integrate().expect("integrate");
         }
-    }
-    assert!(failed.is_empty(), "{failed:?}");
+        (ticks, released, snap_sum)
+    };
+    let (ticks_on, released_on, snap_on) = fly(&on);
+    let (ticks_off, released_off, snap_off) = fly(&off);
+    println!("release on: {ticks_on} ticks, {released_on} rows, sum |snap| {snap_on:.1}");
+    println!("release off: {ticks_off} ticks, {released_off} rows, sum |snap| {snap_off:.1}");
+    assert!(ticks_on > 0 && released_on >= ticks_on);
+    assert_eq!((ticks_off, released_off), (0, 0));
+    assert_ne!(snap_on, snap_off);
 }

@@ -191,7 +191,7 @@ pub fn human(summary: &Summary) -> String {
             format!(
                 "\nsafe mode             closest after 1 s {c1}; thrust [{a:.2}, {b:.2}] m g; \
                  max |p|,|q| {pq:.2} rad/s; envelope rows peak {pe}, mean {me:.2}; \
-                 set changes in last 5 s {ch}",
+                 set changes in last 5 s {ch}; second solves on {ss} ticks",
                 c1 = f(summary.closest_after_1s_m, "m"),
                 a = summary.min_thrust_mg,
                 b = summary.max_thrust_mg,
@@ -199,6 +199,7 @@ pub fn human(summary: &Summary) -> String {
                 pe = summary.max_envelope_rows,
                 me = summary.mean_envelope_rows,
                 ch = summary.active_set_changes_last_5s,
+                ss = summary.second_solve_ticks,
             )
         } else {
             String::new()

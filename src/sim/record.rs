@@ -99,6 +99,8 @@ pub struct Summary {
     pub max_rows_by_class: RowsByClass,
     /// Rows switched on/off during the last 5 s (0 = the active set has come to rest).
     pub active_set_changes_last_5s: usize,
+    /// Ticks on which pulling rows were released and eq. 12 was solved a second time.
+    pub second_solve_ticks: usize,
     /// Smallest envelope margins over the run (null without that limit); negative = exceeded.
     pub min_thrust_margin_mg: Option<f64>,
     pub min_tilt_margin_deg: Option<f64>,
@@ -265,6 +267,7 @@ impl Recorder {
         let (mut max_env, mut sum_env) = (0usize, 0usize);
         let (mut mean_cls, mut max_cls) = (RowsByClass::default(), RowsByClass::default());
         let mut changes_5 = 0usize;
+        let mut second_solves = 0usize;
         let mut margin: [Option<f64>; 3] = [None; 3];
         let w = 1.0 / s.len() as f64;
         for x in s {
@@ -281,6 +284,7 @@ impl Recorder {
             let c = RowsByClass::of(&x.stats);
             mean_cls = mean_cls.add(c, w);
             max_cls = max_cls.max(c);
+            second_solves += (x.stats.released_rows > 0) as usize;
             if x.t > last.t - 5.0 {
                 changes_5 += x.stats.set_changes;
             }
@@ -366,6 +370,7 @@ impl Recorder {
             mean_rows_by_class: mean_cls,
             max_rows_by_class: max_cls,
             active_set_changes_last_5s: changes_5,
+            second_solve_ticks: second_solves,
             min_thrust_margin_mg: margin[0],
             min_tilt_margin_deg: margin[1],
             min_rate_margin_rad_s: margin[2],

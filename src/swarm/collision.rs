@@ -20,8 +20,8 @@
 //! would violate it, `n·(s⁰_i − s⁰_j) < b`, or when it was on in the previous tick with a
 //! multiplier that pushed the pair apart (`λ < 0`: the force `−Aᵀλ` is `+n` on i). A row therefore
 //! never stays on pulling two drones together, and it cannot chatter at a geometric boundary.
-//! The law adds a second predictor (the last command) and a few memory rules, see
-//! [`safe`](super::safe) step 4.
+//! The law adds a second predictor (the last command), a few memory rules and the release of
+//! rows that pull in the solve (a second solve), see [`safe`](super::safe) steps 4 and 7.
 //!
 //! **Cap.** The law uses [`limited_row`]: `b ≤ max_snap`, and coincident centres get the
 //! deterministic direction `e3`. Near `|Δp| → 0`, `b ∝ 1/|Δp|` otherwise blows up.
@@ -75,6 +75,10 @@ pub struct RawCollision {
     /// Contact hysteresis, m/s⁴ [5]: a row between two drones of one formation (same leader)
     /// within 2 % of `d_safe` stays on while it pulls by less than this (`α_c λ`); 0 disables.
     pub contact_hysteresis: Option<f64>,
+    /// Release pulling rows [true]: a row (separation, obstacle or envelope) that only a
+    /// predictor switched on and that pulls (λ > 0) in the solve is dropped, and eq. 12 is
+    /// solved once more — at most two solves per tick. `false` keeps strictly one solve.
+    pub release_pulling: Option<bool>,
     /// Keep-right sidestep against deadlock [on, see `sidestep`].
     pub sidestep: Option<RawSidestep>,
 }
@@ -94,6 +98,8 @@ pub struct CollisionSettings {
     pub max_snap: f64,
     /// Contact hysteresis (m/s⁴), see [`RawCollision::contact_hysteresis`].
     pub contact_hysteresis: f64,
+    /// See [`RawCollision::release_pulling`].
+    pub release_pulling: bool,
     pub sidestep: Option<SidestepSettings>,
 }
 
@@ -170,6 +176,7 @@ impl CollisionSettings {
             gains,
             max_snap,
             contact_hysteresis,
+            release_pulling: raw.release_pulling.unwrap_or(true),
             sidestep,
         }))
     }
@@ -355,6 +362,7 @@ mod tests {
             gains: gains(),
             max_snap: DEFAULT_MAX_SNAP,
             contact_hysteresis: DEFAULT_CONTACT_HYSTERESIS,
+            release_pulling: true,
             sidestep: None,
         };
         let (mut near, mut far) = (0, 0);

@@ -84,6 +84,9 @@ pub struct StepStats {
     pub rate_rows: usize,
     /// Safe mode: rows switched on or off since the previous tick (chatter measure).
     pub set_changes: usize,
+    /// Safe mode: rows a predictor switched on that pulled and were released before a second
+    /// solve of eq. 12 (0: this tick took one solve).
+    pub released_rows: usize,
 }
 
 #[derive(Debug, thiserror::Error)]

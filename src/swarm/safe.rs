@@ -2,7 +2,7 @@
 //! solve (issue 7). Paper mode (no `[collision]`/`[envelope]`, or `model = "paper-cuboid"` without
 //! `[envelope]`) never enters this module, so the paper's figures stay bit for bit.
 //!
-//! One tick of [`SwarmLaw`] in safe mode, still **one linear solve, no iteration**:
+//! One tick of [`SwarmLaw`] in safe mode: **one linear solve, and at most one more** (step 7):
 //! 1. `M`, `f_nc` (eq. 20/21) as in paper mode;
 //! 2. candidate pairs from the grid; the keep-right [`sidestep`](super::sidestep) shifts the
 //!    tracking targets of pairs that must pass each other;
@@ -28,11 +28,21 @@
 //!    tracking-only `s⁰` as their predictor the envelope rows switched on where the separation
 //!    rows had already changed the command, drove drones to their limits and diverged in 17 of
 //!    20 swap runs with 0.3 m start offsets; with the last command, none did;
-//! 6. eq. 12, `u = −B⁻¹Aᵀλ`; the signs of the multipliers decide which rows may stay on.
+//! 6. eq. 12, `u = −B⁻¹Aᵀλ`; the signs of the multipliers decide which rows may stay on;
+//! 7. **release** (`[collision] release_pulling`, on by default): rows that only a predictor
+//!    switched on (not pushing last tick, not held by the contact hysteresis) and that *pull* in
+//!    this solve (λ > 0: the row holds the command back to its boundary instead of pushing it
+//!    off) are dropped, and eq. 12 is solved once more with the rest; the command is the second
+//!    solve's. No further iteration: rows that pull in the second solve are only remembered
+//!    (step 4). Measured in the Table I crush (80 drones onto one leader, d_safe = 0.4 m): with
+//!    one solve, a pulling separation row and its neighbours and envelope rows switched on and
+//!    off in turn, multipliers reached 1e10 and 3 of 20 seeds diverged (seed 3 at 12.685 s);
+//!    with the release 0 of 100 diverge, closest after 1 s 0.372 m, tilt ≤ 46.2°, and the
+//!    second solve runs on ~9 % of the ticks (0.7 % in spiral10-safe, none in the nominal swap).
 //!
 //! Priorities are therefore per-row regularizations: envelope > separation > tracking.
-//! One solve cannot guarantee separation and envelope together; the sweep measures how far it
-//! gets.
+//! Two solves cannot guarantee separation and envelope together either; the sweep measures how far
+//! the law gets.
 
 // Per-axis loops index several arrays at once.
 #![allow(clippy::needless_range_loop)]
@@ -134,6 +144,7 @@ impl SafeSettings {
                     gains: Baumgarte::from_gains(&c.control.collision),
                     max_snap: collision::DEFAULT_MAX_SNAP,
                     contact_hysteresis: collision::DEFAULT_CONTACT_HYSTERESIS,
+                    release_pulling: true,
                     sidestep: None,
                 })
             }
@@ -151,6 +162,24 @@ const K_SEP: u64 = 1 << 60;
 const K_OBS: u64 = 2 << 60;
 const K_ENV: u64 = 3 << 60;
 const K_CUBOID: u64 = 4 << 60;
+
+/// Rows per class of a tick's keys: `[collision, obstacle, thrust, tilt, rate]`.
+fn class_counts(keys: &[u64]) -> [usize; 5] {
+    let mut c = [0; 5];
+    for k in keys {
+        let slot = match k >> 60 {
+            x if x == K_SEP >> 60 || x == K_CUBOID >> 60 => 0,
+            x if x == K_OBS >> 60 => 1,
+            _ => match k & 0xff {
+                x if x == EnvKind::ThrustMax as u64 || x == EnvKind::ThrustMin as u64 => 2,
+                x if x == EnvKind::Tilt as u64 => 3,
+                _ => 4,
+            },
+        };
+        c[slot] += 1;
+    }
+    c
+}
 
 /// Two attitude rows whose directions have |cos| above this are not both kept.
 const ATT_COLLINEAR: f64 = 0.7;
@@ -300,6 +329,9 @@ pub(crate) struct SafeState {
     active: Vec<u64>,
     active_prev: Vec<u64>,
     att: Vec<(EnvRow, f64)>,
+    /// Per non-tracking row (parallel to `keys`): switched on by a predictor alone (not pushing
+    /// last tick, not held by the contact hysteresis).
+    pred_on: Vec<bool>,
     /// Drone count of the last tick (the last `ẋ` is a predictor only for the same swarm).
     prev_n: usize,
 }
@@ -424,6 +456,7 @@ impl SwarmLaw {
         // The last tick's command is a predictor only for the same swarm.
         let have_prev = self.xdot.len() == 4 * n && st.prev_n == n;
         st.keys.clear();
+        st.pred_on.clear();
         st.blocked_next.clear();
         self.pairs.clear();
 
@@ -482,6 +515,7 @@ impl SwarmLaw {
                     alpha_c,
                 ));
                 st.keys.push(key);
+                st.pred_on.push(!pushing && !keep);
                 self.pairs.push((i, j));
             }
         } else {
@@ -504,10 +538,12 @@ impl SwarmLaw {
                     ));
                     st.keys
                         .push(pair_key(K_CUBOID, i as usize, 4 * j as usize + a));
+                    st.pred_on.push(false);
                 }
             }
         }
         let collision_rows = self.rows.len() - tracking_rows;
+        let sep_rows = collision_rows;
 
         // Obstacles (lost vehicles, constant velocity): the same rows on the live drone only.
         for (o_idx, o) in obstacles.iter().enumerate() {
@@ -528,6 +564,7 @@ impl SwarmLaw {
                     {
                         self.rows.push(snap_row(i, &r.n, r.b, alpha_c));
                         st.keys.push(key);
+                        st.pred_on.push(!pushing);
                     }
                 } else if active_set::cuboid_active(&d[0], &s.r) {
                     for a in 0..3 {
@@ -537,14 +574,13 @@ impl SwarmLaw {
                             .stabilized([d[0][a], d[1][a], d[2][a], d[3][a]], c);
                         self.rows.push(row(&[(4 * i + a, 1.0)], b_hat, alpha_c));
                         st.keys.push(pair_key(K_OBS, o_idx, 4 * i + a));
+                        st.pred_on.push(false);
                     }
                 }
             }
         }
-        let obstacle_rows = self.rows.len() - tracking_rows - collision_rows;
 
         // Envelope rows.
-        let (mut thrust_rows, mut tilt_rows, mut rate_rows) = (0, 0, 0);
         if let Some(env) = &safe.envelope {
             let alpha_e = s.alpha / env.priority;
             for (i, (k, par)) in drones.iter().zip(params).enumerate() {
@@ -577,7 +613,8 @@ impl SwarmLaw {
                         if on(&r, &st.pushing).is_some() {
                             self.rows.push(snap_row(i, &r.a, r.b, alpha_e));
                             st.keys.push(key(r.kind));
-                            thrust_rows += 1;
+                            st.pred_on
+                                .push(st.pushing.binary_search(&key(r.kind)).is_err());
                         }
                     }
                 }
@@ -621,11 +658,8 @@ impl SwarmLaw {
                 for (r, _) in st.att.iter() {
                     self.rows.push(snap_row(i, &r.a, r.b, alpha_e));
                     st.keys.push(key(r.kind));
-                    if r.kind.is_rate() {
-                        rate_rows += 1;
-                    } else {
-                        tilt_rows += 1;
-                    }
+                    st.pred_on
+                        .push(st.pushing.binary_search(&key(r.kind)).is_err());
                 }
             }
         }
@@ -643,6 +677,53 @@ impl SwarmLaw {
                 &mut self.lambda,
             )
             .map_err(LawError::Kkt)?;
+
+        // Release (at most one correction): rows that a predictor alone switched on and that
+        // pull in this solve are dropped and eq. 12 is solved once more (module docs, step 7).
+        let mut released_rows = 0;
+        if col.release_pulling {
+            let pulls = |l: f64, pred_on: bool| pred_on && l > 0.0;
+            let (keys, pred_on) = (&st.keys, &st.pred_on);
+            let lambda = &self.lambda[tracking_rows..];
+            if (0..keys.len()).any(|k| pulls(lambda[k], pred_on[k])) {
+                let (mut w, mut wp) = (0, 0);
+                for k in 0..st.keys.len() {
+                    let is_sep = sphere && k < sep_rows;
+                    if pulls(self.lambda[tracking_rows + k], st.pred_on[k]) {
+                        // A released separation row pulled: only the last command may ask
+                        // for it again (as for a row that pulled when on).
+                        if st.keys[k] >> 60 == K_SEP >> 60 {
+                            st.blocked_next.push(st.keys[k]);
+                        }
+                        continue;
+                    }
+                    self.rows[tracking_rows + w] = self.rows[tracking_rows + k];
+                    st.keys[w] = st.keys[k];
+                    if is_sep {
+                        self.pairs[wp] = self.pairs[k];
+                        wp += 1;
+                    }
+                    w += 1;
+                }
+                released_rows = st.keys.len() - w;
+                self.rows.truncate(tracking_rows + w);
+                st.keys.truncate(w);
+                if sphere {
+                    self.pairs.truncate(wp);
+                }
+                self.lambda.truncate(self.rows.len());
+                self.last_solve = self
+                    .solver
+                    .solve(
+                        &self.m_diag,
+                        &self.f_nc,
+                        &self.rows,
+                        &mut self.xdot,
+                        &mut self.lambda,
+                    )
+                    .map_err(LawError::Kkt)?;
+            }
+        }
 
         // Memory for the next tick: rows that pushed (λ < 0: −Aᵀλ acts along +a), and separation
         // rows that pulled (blocked from the s⁰ test until the last command asks for them).
@@ -670,6 +751,8 @@ impl SwarmLaw {
         std::mem::swap(&mut st.active, &mut st.active_prev);
         st.prev_n = n;
 
+        let [collision_rows, obstacle_rows, thrust_rows, tilt_rows, rate_rows] =
+            class_counts(&st.keys);
         self.controls_from_lambda(drones, params);
         self.stats = StepStats {
             tracking_rows,
@@ -681,6 +764,7 @@ impl SwarmLaw {
             tilt_rows,
             rate_rows,
             set_changes,
+            released_rows,
         };
         Ok(())
     }
