@@ -102,8 +102,10 @@ fn bench_kkt(c: &mut Criterion) {
     for n in sizes {
         let s = snapshot(n, 42 + n as u64);
         let mut solver = KktSolver::new();
-        // Every repeat solves the same system: a warm start would begin at the answer.
+        // Every repeat solves the same system: a warm start would begin at the answer, and the
+        // factors of the last repeat would be reused.
         solver.warm_start = false;
+        solver.reuse_factors = false;
         if let Ok(v) = std::env::var("KKT_DENSE_MAX") {
             solver.dense_max = v.parse().expect("KKT_DENSE_MAX");
         }
@@ -192,6 +194,7 @@ fn bench_block(c: &mut Criterion) {
         for (name, block_min) in [("block", 0), ("scalar", usize::MAX)] {
             let mut solver = KktSolver::new().with_block_min(block_min);
             solver.warm_start = false;
+            solver.reuse_factors = false;
             let mut x = vec![0.0; s.m.len()];
             let mut l = vec![0.0; s.rows.len()];
             let st = solver

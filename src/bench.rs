@@ -729,11 +729,13 @@ pub struct StepInputs {
 }
 
 impl From<&Snapshot> for StepInputs {
-    /// The law starts CG cold on every step: a replay of one snapshot would otherwise start
-    /// each repeat at the last answer (a closed loop only starts at the previous tick's).
+    /// The law starts CG cold and factors afresh on every step: a replay of one snapshot would
+    /// otherwise start each repeat at the last answer and with the last factors (a closed loop
+    /// only has the previous tick's).
     fn from(s: &Snapshot) -> Self {
         let mut law = s.law();
         law.set_warm_start(false);
+        law.set_reuse_factors(false);
         StepInputs {
             law,
             kinematics: s.kinematics(),

@@ -214,3 +214,35 @@ fn dense_reference_catches_a_wrong_solution() {
     x[3] += 1e-6 * scale;
     assert!(rel_err(&x, dense.xdot.as_slice()) > TOL);
 }
+
+/// Closed loop with the factors of an unchanged active set reused
+/// (`KktSolver::reuse_factors`, the default) against the same loop factoring afresh every
+/// tick: the flights are bit for bit the same and most ticks reuse; on snapshots taken along
+/// the way the law equals the dense solve, so the reusing one does too.
+#[test]
+fn reused_factors_fly_bit_for_bit() {
+    let cfg = config::load(root().join("configs/table1.toml")).expect("table1.toml is valid");
+    let sc = bench::scenario(&cfg, 80, 1, Some(14.0)).expect("scenario");
+    let mut reuse = Simulation::new(sc.clone());
+    let mut fresh = Simulation::new(sc);
+    fresh.law.set_reuse_factors(false);
+    let (mut ticks, mut reused) = (0usize, 0usize);
+    while reuse.t < 14.0 - 1e-9 {
+        reuse.control().expect("control");
+        fresh.control().expect("control");
+        assert_eq!(reuse.law.xdot(), fresh.law.xdot(), "t = {}", reuse.t);
+        assert_eq!(reuse.inputs, fresh.inputs, "t = {}", reuse.t);
+        assert!(!fresh.law.solve_stats().reused_structure);
+        ticks += 1;
+        reused += reuse.law.solve_stats().reused_structure as usize;
+        if ticks % 700 == 0 {
+            let snap = Snapshot::capture(&reuse.scenario, &reuse.states, reuse.t).expect("capture");
+            check(&format!("reuse run t = {:.2}", reuse.t), &snap);
+        }
+        reuse.integrate().expect("integrate");
+        fresh.integrate().expect("integrate");
+    }
+    // Measured: 2 092 of 2 800 ticks.
+    println!("{reused} of {ticks} ticks reused the last factors");
+    assert!(reused * 2 > ticks, "only {reused} of {ticks} ticks reused");
+}

@@ -67,6 +67,12 @@
 //!    safe-mode rows spanning axes) fails the O(nnz) check and is solved on its own,
 //! 5. recovers `λ_k = (a_k · ẋ − b̂_k) / α_k` row by row.
 //!
+//! Between calls ([`KktSolver::reuse_factors`]): when the rows (all but `b̂`), the masses and the
+//! settings equal the last call's, `H` is bit for bit the last one, so steps 1–2 are skipped and
+//! the small components are solved with their stored (packed) factors; only the right-hand sides
+//! are new. In the paper's law the rows are ±1 with one α, so this holds whenever the active set
+//! is unchanged (81 % of the ticks of the Table I set-up at N = 80).
+//!
 //! All buffers live in the solver and only grow, so a steady-state call does not allocate. Every
 //! input is validated (finite, `m > 0`, `α > 0`, columns in range) and failures are values
 //! ([`KktError`]).
@@ -234,6 +240,11 @@ pub struct SolveStats {
     pub block_list_components: usize,
     /// Off-diagonal 3×3 blocks of `L` summed over the block-list components that were factored.
     pub block_list_nnz: usize,
+    /// The structure equalled the last call's ([`KktSolver::reuse_factors`]): components were
+    /// not recomputed, and small components solved with their stored factors.
+    pub reused_structure: bool,
+    /// Small components solved with a stored factor (counted also in `dense_components`).
+    pub reused_factors: usize,
 }
 
 /// How components larger than [`KktSolver::dense_max`] are solved.
@@ -269,6 +280,19 @@ type Chol3 = [f64; 6];
 /// block path wins from 4 drones per component (0.12 vs 0.15 ms per 240-drone solve) and
 /// ties the scalar bitmask LDLᵀ within noise at 2.
 pub const BLOCK_MIN_COLS: usize = 6;
+
+/// The settings that decide how a structure is split and factored (for
+/// [`KktSolver::reuse_factors`]: a changed setting means a fresh analysis).
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct SettingsKey {
+    dense_max: usize,
+    large_method: LargeMethod,
+    direct_max: usize,
+    cg_alpha_spread: f64,
+    twin_shifts: usize,
+    block_min: usize,
+    block_dense_max: usize,
+}
 
 /// Reusable workspace of the fast diagonal-M solve. See the module doc.
 #[derive(Clone, Debug)]
@@ -312,6 +336,29 @@ pub struct KktSolver {
     /// would factor them (CG keeps the large single-priority ones). Tests force the list path
     /// with 1.
     pub block_dense_max: usize,
+    /// Reuse the last call's components and small-component factors when the rows' structure
+    /// (columns, values, α; not `b̂`), the masses and the settings are those of the last call:
+    /// `H` then is bit for bit the same, so only the right-hand sides are formed and solved.
+    /// In the paper's law the rows' values are ±1 and one α, so `H` depends on the active set
+    /// alone (Table I set-up, N = 80: the active set of 81 % of the ticks equals the last
+    /// one's). Default `true`; the answer is bit for bit that of a fresh factorization.
+    pub reuse_factors: bool,
+    /// Structure of the last call (rows, masses, settings) for `reuse_factors`.
+    prev_rows: Vec<Row>,
+    prev_m: Vec<f64>,
+    prev_settings: Option<SettingsKey>,
+    /// Components and free columns of the last structural analysis.
+    prev_ncomp: usize,
+    prev_free: usize,
+    /// Packed small-component factors: per component its first step and first entry in the
+    /// step arrays (`NONE`: not packed); per step the pivot's local column, `D`, and the end of
+    /// its `L` entries (local row, value) in `sf_idx`/`sf_val`.
+    sf_comp: Vec<(u32, u32)>,
+    sf_k: Vec<u8>,
+    sf_piv: Vec<f64>,
+    sf_end: Vec<u32>,
+    sf_idx: Vec<u8>,
+    sf_val: Vec<f64>,
     parent: Vec<u32>,
     comp_of_col: Vec<u32>,
     local: Vec<u32>,
@@ -392,6 +439,18 @@ impl KktSolver {
             twin_shifts: 3,
             warm_start: true,
             block_min: BLOCK_MIN_COLS,
+            reuse_factors: true,
+            prev_rows: Vec::new(),
+            prev_m: Vec::new(),
+            prev_settings: None,
+            prev_ncomp: 0,
+            prev_free: 0,
+            sf_comp: Vec::new(),
+            sf_k: Vec::new(),
+            sf_piv: Vec::new(),
+            sf_end: Vec::new(),
+            sf_idx: Vec::new(),
+            sf_val: Vec::new(),
             parent: Vec::new(),
             comp_of_col: Vec::new(),
             local: Vec::new(),
@@ -531,104 +590,29 @@ impl KktSolver {
         }
         let mut stats = SolveStats::default();
         self.cg_cols.clear();
-
-        // 1. Union–find over the columns of every row; `comp_of_col` marks touched columns.
-        self.parent.clear();
-        self.parent.extend(0..n as u32);
-        self.comp_of_col.clear();
-        self.comp_of_col.resize(n, NONE);
-        for r in rows {
-            let len = r.len as usize;
-            if len == 0 {
-                continue; // 0 · ẋ = b̂: touches nothing, λ = −b̂/α
-            }
-            self.comp_of_col[r.col[0] as usize] = 0;
-            if len < 2 {
-                continue;
-            }
-            let mut a = Self::find(&mut self.parent, r.col[0]);
-            for k in 1..len {
-                self.comp_of_col[r.col[k] as usize] = 0;
-                let b = Self::find(&mut self.parent, r.col[k]);
-                if a != b {
-                    // Link the larger index under the smaller one: parent[x] ≤ x always.
-                    let (lo, hi) = if a < b { (a, b) } else { (b, a) };
-                    self.parent[hi as usize] = lo;
-                    a = lo;
+        let reuse = self.same_structure(m_diag, rows);
+        stats.reused_structure = reuse;
+        let ncomp = if reuse {
+            for c in 0..n {
+                if self.comp_of_col[c] == NONE {
+                    xdot[c] = f_nc[c] / m_diag[c];
                 }
             }
-        }
-
-        // 2. Columns in increasing order: since parent[c] ≤ c, one forward pass compresses every
-        // path fully (parent[c]'s root is already final) and the root — the smallest column of
-        // its component — is met first, so components are numbered by their smallest column.
-        self.col_start.clear();
-        self.col_start.push(0);
-        let mut ncomp = 0usize;
-        for c in 0..n {
-            let root = self.parent[self.parent[c] as usize];
-            self.parent[c] = root;
-            if self.comp_of_col[c] == NONE {
-                // 3a. Free column (eq. 12 with no row): ẋ = f / m.
-                xdot[c] = f_nc[c] / m_diag[c];
-                stats.free_columns += 1;
-                continue;
-            }
-            let comp = if root as usize == c {
-                self.col_start.push(0);
-                ncomp += 1;
-                ncomp - 1
-            } else {
-                self.comp_of_col[root as usize] as usize
-            };
-            self.comp_of_col[c] = comp as u32;
-            self.col_start[comp + 1] += 1;
-        }
-        // Rows: component of each, counts.
-        self.row_start.clear();
-        self.row_start.resize(ncomp + 1, 0);
-        self.row_comp.clear();
-        self.row_comp.resize(rows.len(), NONE);
-        for (k, r) in rows.iter().enumerate() {
-            if r.len == 0 {
-                continue;
-            }
-            let comp = self.comp_of_col[r.col[0] as usize];
-            self.row_comp[k] = comp;
-            self.row_start[comp as usize + 1] += 1;
-        }
-        for k in 0..ncomp {
-            self.col_start[k + 1] += self.col_start[k];
-            self.row_start[k + 1] += self.row_start[k];
-        }
-        // Counting sort of columns.
-        self.cursor.clear();
-        self.cursor.extend_from_slice(&self.col_start[..ncomp]);
-        self.cols.clear();
-        self.cols.resize(n - stats.free_columns, 0);
-        self.local.clear();
-        self.local.resize(n, 0);
-        for c in 0..n {
-            let comp = self.comp_of_col[c];
-            if comp != NONE {
-                let pos = self.cursor[comp as usize];
-                self.cols[pos as usize] = c as u32;
-                self.local[c] = pos - self.col_start[comp as usize];
-                self.cursor[comp as usize] = pos + 1;
-            }
-        }
-        // Counting sort of rows by component tag.
-        self.cursor.clear();
-        self.cursor.extend_from_slice(&self.row_start[..ncomp]);
-        self.rows_sorted.clear();
-        self.rows_sorted.resize(self.row_start[ncomp] as usize, 0);
-        for (k, &comp) in self.row_comp.iter().enumerate() {
-            if comp != NONE {
-                let pos = self.cursor[comp as usize];
-                self.rows_sorted[pos as usize] = k as u32;
-                self.cursor[comp as usize] = pos + 1;
-            }
-        }
+            stats.free_columns = self.prev_free;
+            self.prev_ncomp
+        } else {
+            let ncomp = self.analyse(m_diag, f_nc, rows, xdot, &mut stats);
+            self.prev_ncomp = ncomp;
+            self.prev_free = stats.free_columns;
+            self.sf_comp.clear();
+            self.sf_comp.resize(ncomp, (NONE, NONE));
+            self.sf_k.clear();
+            self.sf_piv.clear();
+            self.sf_end.clear();
+            self.sf_idx.clear();
+            self.sf_val.clear();
+            ncomp
+        };
 
         // 3. Per component.
         stats.components = ncomp;
@@ -731,7 +715,12 @@ impl KktSolver {
                 stats.block_list_nnz += self.factor_block_list(comp, m_diag, rows)?;
             } else if small {
                 stats.dense_components += self.group.len();
-                self.factor_small(comp, m_diag, rows)?;
+                if reuse && self.sf_comp[comp].0 != NONE {
+                    stats.reused_factors += self.group.len();
+                } else {
+                    self.factor_small(comp, m_diag, rows)?;
+                    self.pack_small(comp, nc);
+                }
             } else {
                 stats.sparse_components += self.group.len();
                 let nnz = self.factor_sparse(comp, m_diag, rows)?;
@@ -760,12 +749,15 @@ impl KktSolver {
                         &mut rhs,
                     );
                 } else if small {
-                    ldl_solve_bitmask(
-                        &self.dense,
-                        nc,
-                        &self.order,
-                        &self.lmask,
-                        &self.piv,
+                    let (step, entry) = self.sf_comp[comp];
+                    let steps = step as usize..step as usize + nc;
+                    ldl_solve_packed(
+                        &self.sf_k[steps.clone()],
+                        &self.sf_piv[steps.clone()],
+                        &self.sf_end[steps],
+                        entry as usize,
+                        &self.sf_idx,
+                        &self.sf_val,
                         &mut rhs,
                     );
                 } else {
@@ -791,6 +783,159 @@ impl KktSolver {
             lambda[k] = (r.dot(xdot) - r.b_hat) / r.alpha;
         }
         Ok(stats)
+    }
+
+    /// Steps 1–2 of [`solve`](Self::solve): components of the column graph, columns and rows
+    /// counting-sorted into them; free columns get `ẋ = f/m`. Returns the number of components.
+    fn analyse(
+        &mut self,
+        m_diag: &[f64],
+        f_nc: &[f64],
+        rows: &[Row],
+        xdot: &mut [f64],
+        stats: &mut SolveStats,
+    ) -> usize {
+        let n = m_diag.len();
+        // 1. Union–find over the columns of every row; `comp_of_col` marks touched columns.
+        self.parent.clear();
+        self.parent.extend(0..n as u32);
+        self.comp_of_col.clear();
+        self.comp_of_col.resize(n, NONE);
+        for r in rows {
+            let len = r.len as usize;
+            if len == 0 {
+                continue; // 0 · ẋ = b̂: touches nothing, λ = −b̂/α
+            }
+            self.comp_of_col[r.col[0] as usize] = 0;
+            if len < 2 {
+                continue;
+            }
+            let mut a = Self::find(&mut self.parent, r.col[0]);
+            for k in 1..len {
+                self.comp_of_col[r.col[k] as usize] = 0;
+                let b = Self::find(&mut self.parent, r.col[k]);
+                if a != b {
+                    // Link the larger index under the smaller one: parent[x] ≤ x always.
+                    let (lo, hi) = if a < b { (a, b) } else { (b, a) };
+                    self.parent[hi as usize] = lo;
+                    a = lo;
+                }
+            }
+        }
+
+        // 2. Columns in increasing order: since parent[c] ≤ c, one forward pass compresses every
+        // path fully (parent[c]'s root is already final) and the root — the smallest column of
+        // its component — is met first, so components are numbered by their smallest column.
+        self.col_start.clear();
+        self.col_start.push(0);
+        let mut ncomp = 0usize;
+        for c in 0..n {
+            let root = self.parent[self.parent[c] as usize];
+            self.parent[c] = root;
+            if self.comp_of_col[c] == NONE {
+                // 3a. Free column (eq. 12 with no row): ẋ = f / m.
+                xdot[c] = f_nc[c] / m_diag[c];
+                stats.free_columns += 1;
+                continue;
+            }
+            let comp = if root as usize == c {
+                self.col_start.push(0);
+                ncomp += 1;
+                ncomp - 1
+            } else {
+                self.comp_of_col[root as usize] as usize
+            };
+            self.comp_of_col[c] = comp as u32;
+            self.col_start[comp + 1] += 1;
+        }
+        // Rows: component of each, counts.
+        self.row_start.clear();
+        self.row_start.resize(ncomp + 1, 0);
+        self.row_comp.clear();
+        self.row_comp.resize(rows.len(), NONE);
+        for (k, r) in rows.iter().enumerate() {
+            if r.len == 0 {
+                continue;
+            }
+            let comp = self.comp_of_col[r.col[0] as usize];
+            self.row_comp[k] = comp;
+            self.row_start[comp as usize + 1] += 1;
+        }
+        for k in 0..ncomp {
+            self.col_start[k + 1] += self.col_start[k];
+            self.row_start[k + 1] += self.row_start[k];
+        }
+        // Counting sort of columns.
+        self.cursor.clear();
+        self.cursor.extend_from_slice(&self.col_start[..ncomp]);
+        self.cols.clear();
+        self.cols.resize(n - stats.free_columns, 0);
+        self.local.clear();
+        self.local.resize(n, 0);
+        for c in 0..n {
+            let comp = self.comp_of_col[c];
+            if comp != NONE {
+                let pos = self.cursor[comp as usize];
+                self.cols[pos as usize] = c as u32;
+                self.local[c] = pos - self.col_start[comp as usize];
+                self.cursor[comp as usize] = pos + 1;
+            }
+        }
+        // Counting sort of rows by component tag.
+        self.cursor.clear();
+        self.cursor.extend_from_slice(&self.row_start[..ncomp]);
+        self.rows_sorted.clear();
+        self.rows_sorted.resize(self.row_start[ncomp] as usize, 0);
+        for (k, &comp) in self.row_comp.iter().enumerate() {
+            if comp != NONE {
+                let pos = self.cursor[comp as usize];
+                self.rows_sorted[pos as usize] = k as u32;
+                self.cursor[comp as usize] = pos + 1;
+            }
+        }
+
+        ncomp
+    }
+
+    /// Whether the rows (all but `b̂`), the masses and the settings equal the last call's; then
+    /// stores them for the next call. `false` whenever [`KktSolver::reuse_factors`] is off.
+    fn same_structure(&mut self, m_diag: &[f64], rows: &[Row]) -> bool {
+        let settings = SettingsKey {
+            dense_max: self.dense_max,
+            large_method: self.large_method,
+            direct_max: self.direct_max,
+            cg_alpha_spread: self.cg_alpha_spread,
+            twin_shifts: self.twin_shifts,
+            block_min: self.block_min,
+            block_dense_max: self.block_dense_max,
+        };
+        if !self.reuse_factors {
+            self.prev_settings = None;
+            return false;
+        }
+        let mut same = self.prev_settings == Some(settings)
+            && self.prev_rows.len() == rows.len()
+            && self.prev_m.as_slice() == m_diag;
+        if same {
+            for (p, r) in self.prev_rows.iter_mut().zip(rows) {
+                let len = r.len as usize;
+                if p.len != r.len
+                    || p.alpha != r.alpha
+                    || p.col[..len] != r.col[..len]
+                    || p.val[..len] != r.val[..len]
+                {
+                    same = false;
+                    *p = *r;
+                }
+            }
+        } else {
+            self.prev_rows.clear();
+            self.prev_rows.extend_from_slice(rows);
+            self.prev_m.clear();
+            self.prev_m.extend_from_slice(m_diag);
+            self.prev_settings = Some(settings);
+        }
+        same
     }
 
     /// Whether component `t` has exactly the matrix `H` of component `b`: its columns are `b`'s
@@ -853,7 +998,7 @@ impl KktSolver {
     /// pattern is held as one `u128` bitmask per column, the pivot order is minimum degree (chosen
     /// on the fly, fill included), values sit in a dense `nc × nc` buffer of which only the
     /// pattern is touched. On the tree-like graphs of a swarm the cost is Σ deg², not nc³.
-    /// Leaves the factor in `dense`, `order`, `lmask`, `piv` for [`ldl_solve_bitmask`].
+    /// Leaves the factor in `dense`, `order`, `lmask`, `piv` for [`KktSolver::pack_small`].
     fn factor_small(&mut self, comp: usize, m_diag: &[f64], rows: &[Row]) -> Result<(), KktError> {
         let c0 = self.col_start[comp] as usize;
         let c1 = self.col_start[comp + 1] as usize;
@@ -938,6 +1083,27 @@ impl KktSolver {
             piv.push(d);
         }
         Ok(())
+    }
+
+    /// Packs the factor [`factor_small`](Self::factor_small) left in `dense`/`order`/`lmask`/
+    /// `piv` as component `comp`'s entry of the `sf_*` arrays: per step the pivot, `D` and
+    /// the `L` entries in increasing local row, for [`ldl_solve_packed`] now and, while the
+    /// structure stays the same, for later calls ([`KktSolver::reuse_factors`]).
+    fn pack_small(&mut self, comp: usize, nc: usize) {
+        self.sf_comp[comp] = (self.sf_k.len() as u32, self.sf_idx.len() as u32);
+        for s in 0..nc {
+            let k = self.order[s] as usize;
+            self.sf_k.push(k as u8);
+            self.sf_piv.push(self.piv[s]);
+            let mut it = self.lmask[s];
+            while it != 0 {
+                let i = it.trailing_zeros() as usize;
+                it &= it - 1;
+                self.sf_idx.push(i as u8);
+                self.sf_val.push(self.dense[i * nc + k]);
+            }
+            self.sf_end.push(self.sf_idx.len() as u32);
+        }
     }
 
     /// Whether the sorted columns `cols[c0..c1]` of a component are complete drone triples:
@@ -1902,37 +2068,38 @@ fn add_entry(list: &mut Vec<(u32, f64)>, j: u32, v: f64) {
     }
 }
 
-/// `H x = rhs` in place from the bitmask LDLᵀ of [`KktSolver::factor_small`]:
-/// `L y = rhs; y /= D; Lᵀ x = y` in elimination order (L's column k is `h[i][k]`, i in `lmask`).
-fn ldl_solve_bitmask(
-    h: &[f64],
-    nc: usize,
-    order: &[u8],
-    lmask: &[Mask],
+/// `H x = rhs` in place from the bitmask LDLᵀ of [`KktSolver::factor_small`], packed by
+/// [`KktSolver::pack_small`]: `L y = rhs; y /= D; Lᵀ x = y` in elimination order. Step `s`
+/// pivots on local column `k[s]` with `D = piv[s]`; its `L` entries (column `k[s]`) are
+/// `(idx[q], val[q])` for `q` from the previous step's `end` (`first` for step 0) to `end[s]`.
+fn ldl_solve_packed(
+    k: &[u8],
     piv: &[f64],
+    end: &[u32],
+    first: usize,
+    idx: &[u8],
+    val: &[f64],
     rhs: &mut [f64],
 ) {
-    for s in 0..nc {
-        let k = order[s] as usize;
-        let yk = rhs[k];
-        let mut it = lmask[s];
-        while it != 0 {
-            let i = it.trailing_zeros() as usize;
-            it &= it - 1;
-            rhs[i] -= h[i * nc + k] * yk;
+    let mut q0 = first;
+    for s in 0..k.len() {
+        let kk = k[s] as usize;
+        let yk = rhs[kk];
+        let q1 = end[s] as usize;
+        for q in q0..q1 {
+            rhs[idx[q] as usize] -= val[q] * yk;
         }
-        rhs[k] = yk / piv[s];
+        rhs[kk] = yk / piv[s];
+        q0 = q1;
     }
-    for s in (0..nc).rev() {
-        let k = order[s] as usize;
-        let mut xk = rhs[k];
-        let mut it = lmask[s];
-        while it != 0 {
-            let i = it.trailing_zeros() as usize;
-            it &= it - 1;
-            xk -= h[i * nc + k] * rhs[i];
+    for s in (0..k.len()).rev() {
+        let kk = k[s] as usize;
+        let q0 = if s == 0 { first } else { end[s - 1] as usize };
+        let mut xk = rhs[kk];
+        for q in q0..end[s] as usize {
+            xk -= val[q] * rhs[idx[q] as usize];
         }
-        rhs[k] = xk;
+        rhs[kk] = xk;
     }
 }
 
@@ -2322,6 +2489,7 @@ mod tests {
     use rand::{seq::SliceRandom, Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
+    #[derive(Clone)]
     struct System {
         m: Vec<f64>,
         f: Vec<f64>,
@@ -2820,6 +2988,61 @@ mod tests {
                 assert!(st.sparse_components + st.cg_components > 0, "{st:?}");
             }
         }
+    }
+
+    #[test]
+    fn reused_factors_equal_a_fresh_factorization() {
+        let mut rng = ChaCha8Rng::seed_from_u64(29);
+        let base = swarm3(&mut rng, 80, 5.0, [1.0; 3], [1.0; 3]);
+        let mut solver = KktSolver::new();
+        let (_, _, st) = fast(&mut solver, &base);
+        assert!(!st.reused_structure && st.reused_factors == 0);
+        // New right-hand sides on the same structure: reused, and bit for bit a fresh solve.
+        let mut s = base.clone();
+        for f in &mut s.f {
+            *f = rng.gen_range(-5.0..5.0);
+        }
+        for r in &mut s.rows {
+            r.b_hat = rng.gen_range(-50.0..50.0);
+        }
+        let check = |solver: &mut KktSolver, s: &System, reused: bool, tag: &str| {
+            let (x, l, st) = fast(solver, s);
+            let mut fresh = KktSolver::new();
+            fresh.reuse_factors = false;
+            let (x0, l0, st0) = fast(&mut fresh, s);
+            assert_eq!((x, l), (x0, l0), "{tag}");
+            assert!(!st0.reused_structure, "{tag}");
+            assert_eq!(st.reused_structure, reused, "{tag}: {st:?}");
+            assert_eq!(st.reused_factors > 0, reused, "{tag}: {st:?}");
+            assert_eq!(st.dense_components, st0.dense_components, "{tag}");
+            st
+        };
+        let st = check(&mut solver, &s, true, "same structure");
+        assert_eq!(st.reused_factors, st.dense_components, "{st:?}");
+        assert_equal(&s, &mut solver, "reused vs dense");
+        // Any structural change is a fresh analysis: one α, one mass, one value, one row
+        // fewer, a setting.
+        let mut t = s.clone();
+        t.rows[5].alpha *= 2.0;
+        check(&mut solver, &t, false, "alpha");
+        check(&mut solver, &t, true, "alpha again");
+        t.m[3] *= 1.5;
+        check(&mut solver, &t, false, "mass");
+        let k = t.rows.iter().position(|r| r.len == 2).unwrap();
+        t.rows[k].val[1] = -t.rows[k].val[1];
+        check(&mut solver, &t, false, "value");
+        t.rows.pop();
+        check(&mut solver, &t, false, "row count");
+        solver.dense_max = 64;
+        let (x, _, st) = fast(&mut solver, &t);
+        assert!(!st.reused_structure);
+        let mut fresh = KktSolver::new().with_dense_max(64);
+        fresh.reuse_factors = false;
+        assert_eq!(x, fast(&mut fresh, &t).0, "setting");
+        // Off: never reused.
+        solver.reuse_factors = false;
+        let (_, _, st) = fast(&mut solver, &t);
+        assert!(!st.reused_structure && st.reused_factors == 0);
     }
 
     #[test]

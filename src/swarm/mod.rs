@@ -315,6 +315,12 @@ impl SwarmLaw {
     pub fn set_warm_start(&mut self, on: bool) {
         self.solver.warm_start = on;
     }
+    /// Reuse the last tick's factors when the active set's structure is unchanged
+    /// ([`KktSolver::reuse_factors`], on by default). A replay of one snapshot must switch it
+    /// off too, or every repeat after the first skips the factorization.
+    pub fn set_reuse_factors(&mut self, on: bool) {
+        self.solver.reuse_factors = on;
+    }
     /// Replace the KKT solver (its thresholds and paths; tests force CG with it). Keeps the
     /// warm-start setting of the solver handed in.
     pub fn set_solver(&mut self, solver: KktSolver) {
