@@ -343,6 +343,10 @@ pub struct KktSolver {
     /// alone (Table I set-up, N = 80: the active set of 81 % of the ticks equals the last
     /// one's). Default `true`; the answer is bit for bit that of a fresh factorization.
     pub reuse_factors: bool,
+    /// Systems with more rows than this are never stored for reuse (default 16 384, 1.5 MB):
+    /// large active sets hardly repeat (Table I set-up: 4 % of the ticks at N = 1000) and a
+    /// copy of the rows per tick would cost time and memory (250 000 rows at N = 10 000).
+    pub reuse_max_rows: usize,
     /// Structure of the last call (rows, masses, settings) for `reuse_factors`.
     prev_rows: Vec<Row>,
     prev_m: Vec<f64>,
@@ -359,6 +363,9 @@ pub struct KktSolver {
     sf_end: Vec<u32>,
     sf_idx: Vec<u8>,
     sf_val: Vec<f64>,
+    /// Twins found by the last analysis: component `c`'s are `tw_list[tw_span[c].0..tw_span[c].1]`.
+    tw_span: Vec<(u32, u32)>,
+    tw_list: Vec<u32>,
     parent: Vec<u32>,
     comp_of_col: Vec<u32>,
     local: Vec<u32>,
@@ -440,6 +447,7 @@ impl KktSolver {
             warm_start: true,
             block_min: BLOCK_MIN_COLS,
             reuse_factors: true,
+            reuse_max_rows: 16_384,
             prev_rows: Vec::new(),
             prev_m: Vec::new(),
             prev_settings: None,
@@ -451,6 +459,8 @@ impl KktSolver {
             sf_end: Vec::new(),
             sf_idx: Vec::new(),
             sf_val: Vec::new(),
+            tw_span: Vec::new(),
+            tw_list: Vec::new(),
             parent: Vec::new(),
             comp_of_col: Vec::new(),
             local: Vec::new(),
@@ -584,13 +594,31 @@ impl KktSolver {
         lambda: &mut [f64],
     ) -> Result<SolveStats, KktError> {
         let n = m_diag.len();
-        if !quick_valid(m_diag, f_nc, rows, xdot, lambda) {
-            // The quick branch-free check failed: find the first offender for the error value.
+        let settings = self.settings_key();
+        let reuse_on = self.reuse_factors && rows.len() <= self.reuse_max_rows;
+        let reuse = reuse_on
+            && self.prev_settings == Some(settings)
+            && self.structure_matches(m_diag, rows);
+        // The quick branch-free check; when it fails, `validate` finds the first offender for
+        // the error value. A reused structure was validated when it was stored: only the
+        // right-hand sides and the lengths are new.
+        let valid = if reuse {
+            f_nc.len() == n
+                && xdot.len() == n
+                && lambda.len() == rows.len()
+                && f_nc.iter().fold(true, |ok, f| ok & f.is_finite())
+                && rows.iter().fold(true, |ok, r| ok & r.b_hat.is_finite())
+        } else {
+            quick_valid(m_diag, f_nc, rows, xdot, lambda)
+        };
+        if !valid {
             validate(m_diag, f_nc, rows, xdot, lambda)?;
+        }
+        if !reuse {
+            self.store_structure(m_diag, rows, settings, reuse_on);
         }
         let mut stats = SolveStats::default();
         self.cg_cols.clear();
-        let reuse = self.same_structure(m_diag, rows);
         stats.reused_structure = reuse;
         let ncomp = if reuse {
             for c in 0..n {
@@ -606,6 +634,9 @@ impl KktSolver {
             self.prev_free = stats.free_columns;
             self.sf_comp.clear();
             self.sf_comp.resize(ncomp, (NONE, NONE));
+            self.tw_span.clear();
+            self.tw_span.resize(ncomp, (0, 0));
+            self.tw_list.clear();
             self.sf_k.clear();
             self.sf_piv.clear();
             self.sf_end.clear();
@@ -669,19 +700,31 @@ impl KktSolver {
             // factor once, solve one right-hand side per twin.
             self.group.clear();
             self.group.push(comp as u32);
-            let first = self.cols[c0] as usize;
-            for s in 1..=self.twin_shifts {
-                let Some(&t) = self.comp_of_col.get(first + s) else {
-                    break;
-                };
-                if t != NONE
-                    && !self.done[t as usize]
-                    && !self.group.contains(&t)
-                    && self.is_twin(comp, t as usize, s as u32, m_diag, rows)
-                {
+            if reuse {
+                // The same structure has the same twins.
+                let (a, b) = self.tw_span[comp];
+                for &t in &self.tw_list[a as usize..b as usize] {
                     self.done[t as usize] = true;
                     self.group.push(t);
                 }
+            } else {
+                let first = self.cols[c0] as usize;
+                for s in 1..=self.twin_shifts {
+                    let Some(&t) = self.comp_of_col.get(first + s) else {
+                        break;
+                    };
+                    if t != NONE
+                        && !self.done[t as usize]
+                        && !self.group.contains(&t)
+                        && self.is_twin(comp, t as usize, s as u32, m_diag, rows)
+                    {
+                        self.done[t as usize] = true;
+                        self.group.push(t);
+                    }
+                }
+                let a = self.tw_list.len() as u32;
+                self.tw_list.extend_from_slice(&self.group[1..]);
+                self.tw_span[comp] = (a, self.tw_list.len() as u32);
             }
             stats.twin_components += self.group.len() - 1;
             if cg {
@@ -897,10 +940,8 @@ impl KktSolver {
         ncomp
     }
 
-    /// Whether the rows (all but `b̂`), the masses and the settings equal the last call's; then
-    /// stores them for the next call. `false` whenever [`KktSolver::reuse_factors`] is off.
-    fn same_structure(&mut self, m_diag: &[f64], rows: &[Row]) -> bool {
-        let settings = SettingsKey {
+    fn settings_key(&self) -> SettingsKey {
+        SettingsKey {
             dense_max: self.dense_max,
             large_method: self.large_method,
             direct_max: self.direct_max,
@@ -908,34 +949,47 @@ impl KktSolver {
             twin_shifts: self.twin_shifts,
             block_min: self.block_min,
             block_dense_max: self.block_dense_max,
-        };
-        if !self.reuse_factors {
-            self.prev_settings = None;
-            return false;
         }
-        let mut same = self.prev_settings == Some(settings)
-            && self.prev_rows.len() == rows.len()
-            && self.prev_m.as_slice() == m_diag;
-        if same {
-            for (p, r) in self.prev_rows.iter_mut().zip(rows) {
-                let len = r.len as usize;
-                if p.len != r.len
-                    || p.alpha != r.alpha
-                    || p.col[..len] != r.col[..len]
-                    || p.val[..len] != r.val[..len]
-                {
-                    same = false;
-                    *p = *r;
-                }
+    }
+
+    /// Whether the rows (all but `b̂`) and the masses are bit for bit the stored ones (entries
+    /// past a row's `len` included: a difference there only costs a fresh analysis).
+    fn structure_matches(&self, m_diag: &[f64], rows: &[Row]) -> bool {
+        // Branch-free: the XOR of every word, OR-ed (a memcmp per array costs more).
+        let differs = |p: &Row, r: &Row| {
+            let mut d = u64::from(p.len ^ r.len) | (p.alpha.to_bits() ^ r.alpha.to_bits());
+            for e in 0..MAX_ROW_NNZ {
+                d |= u64::from(p.col[e] ^ r.col[e]) | (p.val[e].to_bits() ^ r.val[e].to_bits());
             }
-        } else {
-            self.prev_rows.clear();
-            self.prev_rows.extend_from_slice(rows);
-            self.prev_m.clear();
-            self.prev_m.extend_from_slice(m_diag);
-            self.prev_settings = Some(settings);
+            d
+        };
+        self.prev_rows.len() == rows.len()
+            && self.prev_m.len() == m_diag.len()
+            && self
+                .prev_m
+                .iter()
+                .zip(m_diag)
+                .all(|(a, b)| a.to_bits() == b.to_bits())
+            && self
+                .prev_rows
+                .iter()
+                .zip(rows)
+                .fold(0u64, |d, (p, r)| d | differs(p, r))
+                == 0
+    }
+
+    /// Stores a validated structure for the next call ([`KktSolver::reuse_factors`]); with the
+    /// reuse off (or too many rows), forgets it.
+    fn store_structure(&mut self, m_diag: &[f64], rows: &[Row], settings: SettingsKey, on: bool) {
+        if !on {
+            self.prev_settings = None;
+            return;
         }
-        same
+        self.prev_rows.clear();
+        self.prev_rows.extend_from_slice(rows);
+        self.prev_m.clear();
+        self.prev_m.extend_from_slice(m_diag);
+        self.prev_settings = Some(settings);
     }
 
     /// Whether component `t` has exactly the matrix `H` of component `b`: its columns are `b`'s
@@ -3039,6 +3093,15 @@ mod tests {
         let mut fresh = KktSolver::new().with_dense_max(64);
         fresh.reuse_factors = false;
         assert_eq!(x, fast(&mut fresh, &t).0, "setting");
+        // Above `reuse_max_rows`: never stored, never reused.
+        let (_, _, st) = fast(&mut solver, &t);
+        assert!(st.reused_structure);
+        solver.reuse_max_rows = t.rows.len() - 1;
+        for _ in 0..2 {
+            let (_, _, st) = fast(&mut solver, &t);
+            assert!(!st.reused_structure && st.reused_factors == 0);
+        }
+        solver.reuse_max_rows = t.rows.len();
         // Off: never reused.
         solver.reuse_factors = false;
         let (_, _, st) = fast(&mut solver, &t);
