@@ -647,6 +647,33 @@ impl KktSolver {
 
         // 3. Per component.
         stats.components = ncomp;
+        if let Err(e) = self.solve_components(reuse, ncomp, m_diag, f_nc, rows, xdot, &mut stats) {
+            // A call that stopped part-way leaves stored factors and twins incomplete: the next
+            // call analyses afresh.
+            self.prev_settings = None;
+            return Err(e);
+        }
+
+        // 5. λ = D⁻¹ (A ẋ − b̂)  (second block row of eq. 12).
+        for (k, r) in rows.iter().enumerate() {
+            lambda[k] = (r.dot(xdot) - r.b_hat) / r.alpha;
+        }
+        Ok(stats)
+    }
+
+    /// Step 3–4 of [`solve`](Self::solve): every component of the current analysis, by its
+    /// path; with `reuse`, twins and small factors come from the stored ones.
+    #[allow(clippy::too_many_arguments)]
+    fn solve_components(
+        &mut self,
+        reuse: bool,
+        ncomp: usize,
+        m_diag: &[f64],
+        f_nc: &[f64],
+        rows: &[Row],
+        xdot: &mut [f64],
+        stats: &mut SolveStats,
+    ) -> Result<(), KktError> {
         self.done.clear();
         self.done.resize(ncomp, false);
         for comp in 0..ncomp {
@@ -821,11 +848,7 @@ impl KktSolver {
             }
         }
 
-        // 5. λ = D⁻¹ (A ẋ − b̂)  (second block row of eq. 12).
-        for (k, r) in rows.iter().enumerate() {
-            lambda[k] = (r.dot(xdot) - r.b_hat) / r.alpha;
-        }
-        Ok(stats)
+        Ok(())
     }
 
     /// Steps 1–2 of [`solve`](Self::solve): components of the column graph, columns and rows
@@ -3102,6 +3125,18 @@ mod tests {
             assert!(!st.reused_structure && st.reused_factors == 0);
         }
         solver.reuse_max_rows = t.rows.len();
+        // A call that fails part-way (CG cannot meet a zero tolerance) stores nothing for reuse.
+        let mut cg = KktSolver::new()
+            .with_dense_max(1)
+            .with_large_method(LargeMethod::Cg);
+        cg.cg_tol = 0.0;
+        let (mut x, mut l) = (vec![0.0; t.m.len()], vec![0.0; t.rows.len()]);
+        let e = cg.solve(&t.m, &t.f, &t.rows, &mut x, &mut l);
+        assert!(matches!(e, Err(KktError::NotConverged { .. })), "{e:?}");
+        cg.cg_tol = 1e-11;
+        let (_, _, st) = fast(&mut cg, &t);
+        assert!(!st.reused_structure && st.cg_components > 0, "{st:?}");
+        assert!(fast(&mut cg, &t).2.reused_structure);
         // Off: never reused.
         solver.reuse_factors = false;
         let (_, _, st) = fast(&mut solver, &t);
