@@ -159,7 +159,7 @@ impl Grid {
             return Path::Empty;
         }
         if n < self.brute_force_below {
-            brute_force(p, reach, out);
+            all_pairs(p, reach, out);
             return Path::Brute;
         }
         let mut lo = [f64::INFINITY; 3];
@@ -440,8 +440,10 @@ fn scan(
     len
 }
 
-/// The all-pairs loop, `(i, j)` in lexicographic order. (A branch-free variant measured slower.)
-fn brute_force(p: &[Vector3<f64>], reach: Vector3<f64>, out: &mut Vec<(u32, u32)>) {
+/// The all-pairs loop: every pair `(i, j)`, `i < j`, with `|p_i − p_j|_a < reach_a` in all three
+/// axes, appended to `out` in lexicographic order (the grid's test; safe mode uses it directly
+/// for small swarms). A branch-free variant measured slower.
+pub fn all_pairs(p: &[Vector3<f64>], reach: Vector3<f64>, out: &mut Vec<(u32, u32)>) {
     for i in 0..p.len() {
         let pi = p[i];
         for (j, q) in p.iter().enumerate().skip(i + 1) {
@@ -518,6 +520,24 @@ mod tests {
             }
         }
         v
+    }
+
+    #[test]
+    fn all_pairs_is_the_lexicographic_loop_and_the_grid_set() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let p: Vec<Vector3<f64>> = (0..200)
+            .map(|_| Vector3::from_fn(|_, _| rng.gen_range(0.0..5.0)))
+            .collect();
+        for r in [0.3, 1.0, 7.0] {
+            let reach = Vector3::repeat(r);
+            let mut a = vec![(9, 9)];
+            a.clear();
+            all_pairs(&p, reach, &mut a);
+            assert_eq!(a, brute(&p, reach), "reach {r}: order and set");
+            let (g, _) = grid_pairs(&mut Grid::with_brute_force_below(0), &p, reach);
+            assert_eq!(a, g, "reach {r}: grid");
+            assert!(!a.is_empty());
+        }
     }
 
     /// The grid's pairs, checked to be unique and `i < j`, and sorted.

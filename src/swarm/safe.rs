@@ -60,7 +60,9 @@ use crate::model::{Kinematics, Params};
 
 use super::collision::{self, CollisionModel, CollisionSettings};
 use super::envelope::{self, EnvKind, EnvRow, EnvelopeSettings};
-use super::{active_set, sidestep, LawError, LawSettings, Obstacle, StepStats, SwarmLaw};
+use super::{
+    active_set, neighbors, sidestep, LawError, LawSettings, Obstacle, StepStats, SwarmLaw,
+};
 
 /// Errors of `[collision]` and `[envelope]`; every one names the file and the field.
 #[derive(Debug, thiserror::Error)]
@@ -221,20 +223,6 @@ fn snap_of(xdot: &[f64], i: usize) -> Vector3<f64> {
 /// the hash grid's 27-cell scan costs more (Table I set-up, N = 80 snapshot: 21-36 µs for the
 /// grid, 5-8 µs for the loop, whatever the reach).
 const BRUTE_FORCE_MAX: usize = 256;
-
-/// Every pair `(i, j)`, `i < j`, with `|p_i − p_j|_a < reach_a` in all three axes (the grid's
-/// test), in lexicographic order, into `out` (cleared first).
-fn chebyshev_pairs(p: &[Vector3<f64>], reach: Vector3<f64>, out: &mut Vec<(u32, u32)>) {
-    out.clear();
-    for (i, a) in p.iter().enumerate() {
-        for (j, b) in p.iter().enumerate().skip(i + 1) {
-            let d = a - b;
-            if d.x.abs() < reach.x && d.y.abs() < reach.y && d.z.abs() < reach.z {
-                out.push((i as u32, j as u32));
-            }
-        }
-    }
-}
 
 /// An upper bound on the closing speed `|Δv|` of every pair: for any reference `v̄`,
 /// `|v_i − v_j| ≤ |v_i − v̄| + |v_j − v̄|`, so the sum of the two largest deviations from the mean
@@ -399,7 +387,8 @@ impl SwarmLaw {
             s.r
         };
         if n <= BRUTE_FORCE_MAX {
-            chebyshev_pairs(&self.positions, reach, &mut self.candidates);
+            self.candidates.clear();
+            neighbors::all_pairs(&self.positions, reach, &mut self.candidates);
         } else {
             self.grid
                 .pairs_within(&self.positions, reach, &mut self.candidates);
@@ -819,30 +808,6 @@ mod tests {
             assert!(bound < 2.0 * v_max, "n = {n}");
         }
         assert_eq!(closing_speed_bound(&[at_rest()]), 0.0);
-    }
-
-    #[test]
-    fn chebyshev_pairs_match_the_grid() {
-        use rand::{Rng, SeedableRng};
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
-        let p: Vec<Vector3<f64>> = (0..120)
-            .map(|_| {
-                Vector3::new(
-                    rng.gen_range(0.0..5.0),
-                    rng.gen_range(0.0..5.0),
-                    rng.gen_range(0.0..5.0),
-                )
-            })
-            .collect();
-        for r in [0.3, 1.0, 7.0] {
-            let reach = Vector3::repeat(r);
-            let (mut a, mut b) = (Vec::new(), Vec::new());
-            chebyshev_pairs(&p, reach, &mut a);
-            super::super::neighbors::Grid::new().pairs_within(&p, reach, &mut b);
-            b.sort_unstable();
-            assert_eq!(a, b, "reach {r}");
-            assert!(!a.is_empty());
-        }
     }
 
     #[test]
