@@ -365,6 +365,14 @@ fn load(file: &str) -> config::Config {
     config::load(&path).expect("shipped config is valid")
 }
 
+/// `swarmctl sweep <file> --seeds <seeds> --offset <offset>` on a shipped config: its table is
+/// printed, its summary returned.
+fn sweep(file: &str, seeds: usize, offset: f64) -> sim::sweep::SweepSummary {
+    let report = sim::sweep::sweep(&load(file), sim::sweep::SweepOptions { seeds, offset });
+    print!("{}", sim::sweep::table(&report.summary));
+    report.summary
+}
+
 #[test]
 fn swap8_safe_nominal_flight() {
     let cfg = load("swap8-safe.toml");
@@ -395,16 +403,7 @@ fn swap8_safe_nominal_flight() {
 
 #[test]
 fn swap8_safe_with_offsets_never_deadlocks() {
-    let cfg = load("swap8-safe.toml");
-    let report = sim::sweep::sweep(
-        &cfg,
-        sim::sweep::SweepOptions {
-            seeds: 8,
-            offset: 0.3,
-        },
-    );
-    print!("{}", sim::sweep::table(&report.summary));
-    let s = &report.summary;
+    let s = &sweep("swap8-safe.toml", 8, 0.3);
     assert_eq!(s.diverged, 0);
     assert_eq!(s.deadlocks, 0);
     assert!(s.closest_m.as_ref().unwrap().min >= 1.0);
@@ -416,16 +415,7 @@ fn swap8_safe_with_offsets_never_deadlocks() {
 #[test]
 fn spiral10_safe_over_seeds() {
     // The 20 seeds.
-    let cfg = load("spiral10-safe.toml");
-    let report = sim::sweep::sweep(
-        &cfg,
-        sim::sweep::SweepOptions {
-            seeds: 20,
-            offset: 0.0,
-        },
-    );
-    print!("{}", sim::sweep::table(&report.summary));
-    let s = &report.summary;
+    let s = &sweep("spiral10-safe.toml", 20, 0.0);
     assert_eq!(s.diverged, 0);
     assert_eq!(s.deadlocks, 0, "every drone at rest in its formation place");
     assert!(s.closest_after_1s_m.as_ref().unwrap().min >= 1.0);
@@ -560,16 +550,7 @@ fn paper_configs_stay_in_paper_mode_and_safe_sections_are_validated() {
 /// solve (`safe` step 7) is what holds it.
 #[test]
 fn table1_safe_crush_does_not_diverge() {
-    let cfg = load("table1-safe.toml");
-    let report = sim::sweep::sweep(
-        &cfg,
-        sim::sweep::SweepOptions {
-            seeds: 20,
-            offset: 0.0,
-        },
-    );
-    print!("{}", sim::sweep::table(&report.summary));
-    let s = &report.summary;
+    let s = &sweep("table1-safe.toml", 20, 0.0);
     assert_eq!(s.diverged, 0);
     assert_eq!(s.chatter_runs, 0, "the active set comes to rest");
     // Measured 0.376 m (0.372 m over 100 seeds) against d_safe = 0.4 m.

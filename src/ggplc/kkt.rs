@@ -351,9 +351,6 @@ pub struct KktSolver {
     prev_rows: Vec<Row>,
     prev_m: Vec<f64>,
     prev_settings: Option<SettingsKey>,
-    /// Components and free columns of the last structural analysis.
-    prev_ncomp: usize,
-    prev_free: usize,
     /// Packed small-component factors: per component its first step and first entry in the
     /// step arrays (`NONE`: not packed); per step the pivot's local column, `D`, and the end of
     /// its `L` entries (local row, value) in `sf_idx`/`sf_val`.
@@ -451,8 +448,6 @@ impl KktSolver {
             prev_rows: Vec::new(),
             prev_m: Vec::new(),
             prev_settings: None,
-            prev_ncomp: 0,
-            prev_free: 0,
             sf_comp: Vec::new(),
             sf_k: Vec::new(),
             sf_piv: Vec::new(),
@@ -626,12 +621,12 @@ impl KktSolver {
                     xdot[c] = f_nc[c] / m_diag[c];
                 }
             }
-            stats.free_columns = self.prev_free;
-            self.prev_ncomp
+            // The stored analysis: `col_start` has one entry per component plus one, `cols`
+            // every touched column.
+            stats.free_columns = n - self.cols.len();
+            self.col_start.len() - 1
         } else {
             let ncomp = self.analyse(m_diag, f_nc, rows, xdot, &mut stats);
-            self.prev_ncomp = ncomp;
-            self.prev_free = stats.free_columns;
             self.sf_comp.clear();
             self.sf_comp.resize(ncomp, (NONE, NONE));
             self.tw_span.clear();
@@ -2960,29 +2955,52 @@ mod tests {
         for method in [LargeMethod::Direct, LargeMethod::Cg] {
             let mut solver = KktSolver::new().with_large_method(method);
             let _ = fast(&mut solver, &s);
-            let caps = |v: &KktSolver| {
-                [
-                    v.parent.as_ptr() as usize,
-                    v.rows_sorted.as_ptr() as usize,
-                    v.cols.as_ptr() as usize,
-                    v.dense.as_ptr() as usize,
-                    v.cg_p.as_ptr() as usize,
-                    v.local.as_ptr() as usize,
-                    v.sp_adj.as_ptr() as usize,
-                    v.l_idx.as_ptr() as usize,
-                    v.l_val.as_ptr() as usize,
-                    v.dense_rhs.as_ptr() as usize,
-                    v.sp_adj
-                        .iter()
-                        .map(|a| a.as_ptr() as usize)
-                        .fold(0, usize::wrapping_add),
+            assert_buffers_stay(&mut solver, &s, &format!("{method:?}"), |v| {
+                vec![
+                    addr(&v.parent),
+                    addr(&v.rows_sorted),
+                    addr(&v.cols),
+                    addr(&v.dense),
+                    addr(&v.cg_p),
+                    addr(&v.local),
+                    addr(&v.sp_adj),
+                    addr(&v.l_idx),
+                    addr(&v.l_val),
+                    addr(&v.dense_rhs),
+                    addrs(&v.sp_adj),
+                    addr(&v.prev_rows),
+                    addr(&v.sf_val),
+                    addr(&v.sf_idx),
                 ]
-            };
-            let before = caps(&solver);
+            });
+        }
+    }
+
+    fn addr<T>(v: &[T]) -> usize {
+        v.as_ptr() as usize
+    }
+
+    /// The heap addresses of nested buffers, combined.
+    fn addrs<T>(v: &[Vec<T>]) -> usize {
+        v.iter().map(|a| addr(a)).fold(0, usize::wrapping_add)
+    }
+
+    /// Solves `s` (once solved with `solver`) three times more factoring afresh, then three
+    /// times reusing the factors, and asserts that none of the `buffers` moved: the steady state
+    /// does not allocate.
+    fn assert_buffers_stay(
+        solver: &mut KktSolver,
+        s: &System,
+        tag: &str,
+        buffers: impl Fn(&KktSolver) -> Vec<usize>,
+    ) {
+        let before = buffers(solver);
+        for reuse in [false, true] {
+            solver.reuse_factors = reuse;
             for _ in 0..3 {
-                let _ = fast(&mut solver, &s);
+                let _ = fast(solver, s);
             }
-            assert_eq!(before, caps(&solver), "{method:?}");
+            assert_eq!(before, buffers(solver), "{tag}, reuse {reuse}");
         }
     }
 
@@ -3384,30 +3402,19 @@ mod tests {
         let mut solver = KktSolver::new();
         let st = fast(&mut solver, &s).2;
         assert_eq!(st.block_list_components, 1, "{st:?}");
-        let caps = |v: &KktSolver| {
-            [
-                v.bl_adj.as_ptr() as usize,
-                v.bl_diag.as_ptr() as usize,
-                v.bl_w.as_ptr() as usize,
-                v.bl_val.as_ptr() as usize,
-                v.bl_idx.as_ptr() as usize,
-                v.bl_chol.as_ptr() as usize,
-                v.bl_adj
-                    .iter()
-                    .map(|a| a.as_ptr() as usize)
-                    .fold(0, usize::wrapping_add),
-                v.bl_pool.as_ptr() as usize,
-                v.bl_slot
-                    .iter()
-                    .map(|a| a.as_ptr() as usize)
-                    .fold(0, usize::wrapping_add),
+        assert_buffers_stay(&mut solver, &s, "block list", |v| {
+            vec![
+                addr(&v.bl_adj),
+                addr(&v.bl_diag),
+                addr(&v.bl_w),
+                addr(&v.bl_val),
+                addr(&v.bl_idx),
+                addr(&v.bl_chol),
+                addrs(&v.bl_adj),
+                addr(&v.bl_pool),
+                addrs(&v.bl_slot),
             ]
-        };
-        let before = caps(&solver);
-        for _ in 0..3 {
-            let _ = fast(&mut solver, &s);
-        }
-        assert_eq!(before, caps(&solver));
+        });
     }
 
     #[test]

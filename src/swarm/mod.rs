@@ -239,19 +239,7 @@ impl SwarmLaw {
             }
         }
         let obstacle_rows = self.rows.len() - tracking_rows - collision_rows;
-        // Eq. 12.
-        self.xdot.resize(4 * n, 0.0);
-        self.lambda.resize(self.rows.len(), 0.0);
-        self.last_solve = self
-            .solver
-            .solve(
-                &self.m_diag,
-                &self.f_nc,
-                &self.rows,
-                &mut self.xdot,
-                &mut self.lambda,
-            )
-            .map_err(LawError::Kkt)?;
+        self.solve_kkt()?;
         self.controls_from_lambda(drones, params);
         self.stats = StepStats {
             tracking_rows,
@@ -277,6 +265,24 @@ impl SwarmLaw {
     /// Safe-mode settings, if on.
     pub fn safe_settings(&self) -> Option<&safe::SafeSettings> {
         self.safe_settings.as_ref()
+    }
+
+    /// Eq. 12 on the assembled `M`, `f_nc` and rows: sizes `ẋ` and `λ`, solves, keeps the
+    /// solver's counters.
+    fn solve_kkt(&mut self) -> Result<(), LawError> {
+        self.xdot.resize(self.m_diag.len(), 0.0);
+        self.lambda.resize(self.rows.len(), 0.0);
+        self.last_solve = self
+            .solver
+            .solve(
+                &self.m_diag,
+                &self.f_nc,
+                &self.rows,
+                &mut self.xdot,
+                &mut self.lambda,
+            )
+            .map_err(LawError::Kkt)?;
+        Ok(())
     }
 
     /// `f_c = −Aᵀλ` from the last solve, then `u = B⁻¹ f_c` per drone (§III-E).

@@ -531,8 +531,8 @@ impl SwarmLaw {
                 }
             }
         }
-        let collision_rows = self.rows.len() - tracking_rows;
-        let sep_rows = collision_rows;
+        // Collision rows come first among the non-tracking rows (sphere: one per `pairs` entry).
+        let sep_rows = self.rows.len() - tracking_rows;
 
         // Obstacles (lost vehicles, constant velocity): the same rows on the live drone only.
         for (o_idx, o) in obstacles.iter().enumerate() {
@@ -654,27 +654,15 @@ impl SwarmLaw {
         }
 
         // Eq. 12.
-        self.xdot.resize(4 * n, 0.0);
-        self.lambda.resize(self.rows.len(), 0.0);
-        self.last_solve = self
-            .solver
-            .solve(
-                &self.m_diag,
-                &self.f_nc,
-                &self.rows,
-                &mut self.xdot,
-                &mut self.lambda,
-            )
-            .map_err(LawError::Kkt)?;
+        self.solve_kkt()?;
+        let st = &mut self.safe;
 
         // Release (at most one correction): rows that a predictor alone switched on and that
         // pull in this solve are dropped and eq. 12 is solved once more (module docs, step 7).
         let mut released_rows = 0;
         if col.release_pulling {
             let pulls = |l: f64, pred_on: bool| pred_on && l > 0.0;
-            let (keys, pred_on) = (&st.keys, &st.pred_on);
-            let lambda = &self.lambda[tracking_rows..];
-            if (0..keys.len()).any(|k| pulls(lambda[k], pred_on[k])) {
+            if (0..st.keys.len()).any(|k| pulls(self.lambda[tracking_rows + k], st.pred_on[k])) {
                 let (mut w, mut wp) = (0, 0);
                 for k in 0..st.keys.len() {
                     let is_sep = sphere && k < sep_rows;
@@ -688,6 +676,7 @@ impl SwarmLaw {
                     }
                     self.rows[tracking_rows + w] = self.rows[tracking_rows + k];
                     st.keys[w] = st.keys[k];
+                    st.pred_on[w] = st.pred_on[k];
                     if is_sep {
                         self.pairs[wp] = self.pairs[k];
                         wp += 1;
@@ -700,19 +689,11 @@ impl SwarmLaw {
                 if sphere {
                     self.pairs.truncate(wp);
                 }
-                self.lambda.truncate(self.rows.len());
-                self.last_solve = self
-                    .solver
-                    .solve(
-                        &self.m_diag,
-                        &self.f_nc,
-                        &self.rows,
-                        &mut self.xdot,
-                        &mut self.lambda,
-                    )
-                    .map_err(LawError::Kkt)?;
+                st.pred_on.truncate(w);
+                self.solve_kkt()?;
             }
         }
+        let st = &mut self.safe;
 
         // Memory for the next tick: rows that pushed (λ < 0: −Aᵀλ acts along +a), and separation
         // rows that pulled (blocked from the s⁰ test until the last command asks for them).
