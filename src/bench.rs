@@ -729,13 +729,14 @@ pub struct StepInputs {
 }
 
 impl From<&Snapshot> for StepInputs {
-    /// The law starts CG cold and factors afresh on every step: a replay of one snapshot would
-    /// otherwise start each repeat at the last answer and with the last factors (a closed loop
-    /// only has the previous tick's).
+    /// The law starts CG cold, factors afresh and searches the pairs afresh on every step: a
+    /// replay of one snapshot would otherwise start each repeat at the last answer, with the
+    /// last factors and the last pair list (a closed loop only has the previous tick's).
     fn from(s: &Snapshot) -> Self {
         let mut law = s.law();
         law.set_warm_start(false);
         law.set_reuse_factors(false);
+        law.set_pair_list(false);
         StepInputs {
             law,
             kinematics: s.kinematics(),

@@ -216,20 +216,23 @@ fn dense_reference_catches_a_wrong_solution() {
 }
 
 /// Closed loop with the factors of an unchanged active set reused
-/// (`KktSolver::reuse_factors`, the default) against the same loop factoring afresh every
-/// tick: the flights are bit for bit the same and most ticks reuse; on snapshots taken along
-/// the way the law equals the dense solve, so the reusing one does too.
+/// (`KktSolver::reuse_factors`) and the candidate pairs kept between ticks
+/// (`neighbors::PairList`), both the default, against the same loop factoring and searching
+/// afresh every tick: the flights are bit for bit the same, most ticks reuse, few search; on
+/// snapshots taken along the way the law equals the dense solve, so the reusing one does too.
 #[test]
-fn reused_factors_fly_bit_for_bit() {
+fn reused_factors_and_pair_list_fly_bit_for_bit() {
     let cfg = config::load(root().join("configs/table1.toml")).expect("table1.toml is valid");
     let sc = bench::scenario(&cfg, 80, 1, Some(14.0)).expect("scenario");
     let mut reuse = Simulation::new(sc.clone());
     let mut fresh = Simulation::new(sc);
     fresh.law.set_reuse_factors(false);
+    fresh.law.set_pair_list(false);
     let (mut ticks, mut reused) = (0usize, 0usize);
     while reuse.t < 14.0 - 1e-9 {
         reuse.control().expect("control");
         fresh.control().expect("control");
+        assert_eq!(reuse.law.pairs(), fresh.law.pairs(), "t = {}", reuse.t);
         assert_eq!(reuse.law.xdot(), fresh.law.xdot(), "t = {}", reuse.t);
         assert_eq!(reuse.inputs, fresh.inputs, "t = {}", reuse.t);
         assert!(!fresh.law.solve_stats().reused_structure);
@@ -242,7 +245,13 @@ fn reused_factors_fly_bit_for_bit() {
         reuse.integrate().expect("integrate");
         fresh.integrate().expect("integrate");
     }
-    // Measured: 2 092 of 2 800 ticks.
-    println!("{reused} of {ticks} ticks reused the last factors");
+    let builds = reuse.law.pair_list_builds() as usize;
+    // Measured: 2 092 of 2 800 ticks reused the factors; the pairs were searched on 246.
+    println!("{reused} of {ticks} ticks reused the last factors; {builds} pair searches");
     assert!(reused * 2 > ticks, "only {reused} of {ticks} ticks reused");
+    assert!(
+        builds * 4 < ticks,
+        "{builds} pair searches in {ticks} ticks"
+    );
+    assert_eq!(fresh.law.pair_list_builds(), 0);
 }

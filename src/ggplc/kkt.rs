@@ -60,8 +60,9 @@
 //!    rows shifted by `s` with equal α and values equal up to one sign per row. Their `H` is
 //!    then bit-for-bit the same (a row's contribution `a aᵀ/α` ignores its sign), so one
 //!    factorization serves all of them and only the right-hand sides `f + Aᵀ D⁻¹ b̂` differ;
-//!    on the CG path the twins run side by side (up to four right-hand sides interleaved, one
-//!    pass over the rows per iteration for all of them).
+//!    on the small-component path their right-hand sides are interleaved and solved in one
+//!    pass over the packed factor, on the CG path the twins run side by side (up to four
+//!    right-hand sides interleaved, one pass over the rows per iteration for all of them).
 //!    In the paper's swarm (same pairs on x, y, z, coefficients ±1, one α, M = m on each
 //!    axis) every x component has a y and a z twin; anything else (per-axis α or masses,
 //!    safe-mode rows spanning axes) fails the O(nnz) check and is solved on its own,
@@ -71,7 +72,10 @@
 //! settings equal the last call's, `H` is bit for bit the last one, so steps 1–2 are skipped and
 //! the small components are solved with their stored (packed) factors; only the right-hand sides
 //! are new. In the paper's law the rows are ±1 with one α, so this holds whenever the active set
-//! is unchanged (81 % of the ticks of the Table I set-up at N = 80).
+//! is unchanged (81 % of the ticks of the Table I set-up at N = 80). The structure is stored as
+//! words (`len`, α, then column and value per entry: half the bytes of the rows), compared up
+//! to the first differing row; rows before it need no validation but for `b̂`, and only the rows
+//! from it on are stored again.
 //!
 //! All buffers live in the solver and only grow, so a steady-state call does not allocate. Every
 //! input is validated (finite, `m > 0`, `α > 0`, columns in range) and failures are values
@@ -167,8 +171,8 @@ impl Row {
     fn dot(&self, x: &[f64]) -> f64 {
         let n = self.len as usize;
         let mut s = 0.0;
-        for k in 0..n {
-            s += self.val[k] * x[self.col[k] as usize];
+        for (&c, &v) in self.col[..n].iter().zip(&self.val[..n]) {
+            s += v * x[c as usize];
         }
         s
     }
@@ -347,8 +351,9 @@ pub struct KktSolver {
     /// large active sets hardly repeat (Table I set-up: 4 % of the ticks at N = 1000) and a
     /// copy of the rows per tick would cost time and memory (250 000 rows at N = 10 000).
     pub reuse_max_rows: usize,
-    /// Structure of the last call (rows, masses, settings) for `reuse_factors`.
-    prev_rows: Vec<Row>,
+    /// Structure of the last call (rows, masses, settings) for `reuse_factors`: the rows as
+    /// words ([`push_structure`]), about half the bytes of the rows themselves.
+    prev_struct: Vec<u64>,
     prev_m: Vec<f64>,
     prev_settings: Option<SettingsKey>,
     /// Packed small-component factors: per component its first step and first entry in the
@@ -445,7 +450,7 @@ impl KktSolver {
             block_min: BLOCK_MIN_COLS,
             reuse_factors: true,
             reuse_max_rows: 16_384,
-            prev_rows: Vec::new(),
+            prev_struct: Vec::new(),
             prev_m: Vec::new(),
             prev_settings: None,
             sf_comp: Vec::new(),
@@ -591,26 +596,26 @@ impl KktSolver {
         let n = m_diag.len();
         let settings = self.settings_key();
         let reuse_on = self.reuse_factors && rows.len() <= self.reuse_max_rows;
-        let reuse = reuse_on
-            && self.prev_settings == Some(settings)
-            && self.structure_matches(m_diag, rows);
-        // The quick branch-free check; when it fails, `validate` finds the first offender for
-        // the error value. A reused structure was validated when it was stored: only the
-        // right-hand sides and the lengths are new.
-        let valid = if reuse {
-            f_nc.len() == n
-                && xdot.len() == n
-                && lambda.len() == rows.len()
-                && f_nc.iter().fold(true, |ok, f| ok & f.is_finite())
-                && rows.iter().fold(true, |ok, r| ok & r.b_hat.is_finite())
+        // The first row (and its word offset) that differs from the stored structure; `None`:
+        // all equal, `H` is the last call's.
+        // Masses equal to the stored (validated) ones need no check.
+        let masses_known =
+            reuse_on && self.prev_settings == Some(settings) && self.same_masses(m_diag);
+        let differs = if masses_known {
+            first_difference(&self.prev_struct, rows)
         } else {
-            quick_valid(m_diag, f_nc, rows, xdot, lambda)
+            Some((0, 0))
         };
-        if !valid {
+        let reuse = differs.is_none();
+        // The quick branch-free check; when it fails, `validate` finds the first offender for
+        // the error value. Rows equal to the stored (validated) structure need only their `b̂`
+        // checked.
+        let from = differs.map_or(rows.len(), |(k, _)| k);
+        if !quick_valid(m_diag, f_nc, rows, from, masses_known, xdot, lambda) {
             validate(m_diag, f_nc, rows, xdot, lambda)?;
         }
-        if !reuse {
-            self.store_structure(m_diag, rows, settings, reuse_on);
+        if let Some((k, word)) = differs {
+            self.store_structure(m_diag, rows, settings, reuse_on, k, word);
         }
         let mut stats = SolveStats::default();
         self.cg_cols.clear();
@@ -791,10 +796,47 @@ impl KktSolver {
                 let nnz = self.factor_sparse(comp, m_diag, rows)?;
                 stats.sparse_factor_nnz += nnz;
             }
+            if small && (2..=4).contains(&self.group.len()) {
+                // Twins of a small component: their right-hand sides interleaved, one pass over
+                // the packed factor for all of them.
+                let kk = self.group.len();
+                let mut rhs = std::mem::take(&mut self.dense_rhs);
+                rhs.clear();
+                rhs.resize(nc * kk, 0.0);
+                for (g, &t) in self.group.iter().enumerate() {
+                    self.assemble_rhs(t as usize, f_nc, rows, &mut rhs, kk, g);
+                }
+                let (step, entry) = self.sf_comp[comp];
+                let steps = step as usize..step as usize + nc;
+                let solve = match kk {
+                    2 => ldl_solve_packed_multi::<2>,
+                    3 => ldl_solve_packed_multi::<3>,
+                    _ => ldl_solve_packed_multi::<4>,
+                };
+                solve(
+                    &self.sf_k[steps.clone()],
+                    &self.sf_piv[steps.clone()],
+                    &self.sf_end[steps],
+                    entry as usize,
+                    &self.sf_idx,
+                    &self.sf_val,
+                    &mut rhs,
+                );
+                for (g, &t) in self.group.iter().enumerate() {
+                    let t0 = self.col_start[t as usize] as usize;
+                    for (i, &c) in self.cols[t0..t0 + nc].iter().enumerate() {
+                        xdot[c as usize] = rhs[i * kk + g];
+                    }
+                }
+                self.dense_rhs = rhs;
+                continue;
+            }
             for g in 0..self.group.len() {
                 let t = self.group[g] as usize;
                 let mut rhs = std::mem::take(&mut self.dense_rhs);
-                self.assemble_rhs(t, f_nc, rows, &mut rhs);
+                rhs.clear();
+                rhs.resize(nc, 0.0);
+                self.assemble_rhs(t, f_nc, rows, &mut rhs, 1, 0);
                 if block {
                     block_solve(
                         &self.blk,
@@ -970,41 +1012,34 @@ impl KktSolver {
         }
     }
 
-    /// Whether the rows (all but `b̂`) and the masses are bit for bit the stored ones (entries
-    /// past a row's `len` included: a difference there only costs a fresh analysis).
-    fn structure_matches(&self, m_diag: &[f64], rows: &[Row]) -> bool {
-        // Branch-free: the XOR of every word, OR-ed (a memcmp per array costs more).
-        let differs = |p: &Row, r: &Row| {
-            let mut d = u64::from(p.len ^ r.len) | (p.alpha.to_bits() ^ r.alpha.to_bits());
-            for e in 0..MAX_ROW_NNZ {
-                d |= u64::from(p.col[e] ^ r.col[e]) | (p.val[e].to_bits() ^ r.val[e].to_bits());
-            }
-            d
-        };
-        self.prev_rows.len() == rows.len()
-            && self.prev_m.len() == m_diag.len()
+    /// Whether the masses are bit for bit the stored ones.
+    fn same_masses(&self, m_diag: &[f64]) -> bool {
+        self.prev_m.len() == m_diag.len()
             && self
                 .prev_m
                 .iter()
                 .zip(m_diag)
-                .all(|(a, b)| a.to_bits() == b.to_bits())
-            && self
-                .prev_rows
-                .iter()
-                .zip(rows)
-                .fold(0u64, |d, (p, r)| d | differs(p, r))
-                == 0
+                .fold(true, |ok, (a, b)| ok & (a.to_bits() == b.to_bits()))
     }
 
-    /// Stores a validated structure for the next call ([`KktSolver::reuse_factors`]); with the
-    /// reuse off (or too many rows), forgets it.
-    fn store_structure(&mut self, m_diag: &[f64], rows: &[Row], settings: SettingsKey, on: bool) {
+    /// Stores a validated structure for the next call ([`KktSolver::reuse_factors`]): the rows
+    /// from `k` on (the stored words up to `word` are those of `rows[..k]`); with the reuse off
+    /// (or too many rows), forgets it.
+    fn store_structure(
+        &mut self,
+        m_diag: &[f64],
+        rows: &[Row],
+        settings: SettingsKey,
+        on: bool,
+        k: usize,
+        word: usize,
+    ) {
         if !on {
             self.prev_settings = None;
             return;
         }
-        self.prev_rows.clear();
-        self.prev_rows.extend_from_slice(rows);
+        self.prev_struct.truncate(word);
+        push_structure(&mut self.prev_struct, &rows[k..]);
         self.prev_m.clear();
         self.prev_m.extend_from_slice(m_diag);
         self.prev_settings = Some(settings);
@@ -1049,19 +1084,30 @@ impl KktSolver {
             })
     }
 
-    /// Right-hand side `f + Aᵀ D⁻¹ b̂` of one component in its local numbering.
-    fn assemble_rhs(&self, comp: usize, f_nc: &[f64], rows: &[Row], rhs: &mut Vec<f64>) {
+    /// Right-hand side `f + Aᵀ D⁻¹ b̂` of one component in its local numbering, written to
+    /// `rhs[i * stride + off]` for local column `i` (`stride` right-hand sides interleaved).
+    fn assemble_rhs(
+        &self,
+        comp: usize,
+        f_nc: &[f64],
+        rows: &[Row],
+        rhs: &mut [f64],
+        stride: usize,
+        off: usize,
+    ) {
         let c0 = self.col_start[comp] as usize;
         let c1 = self.col_start[comp + 1] as usize;
-        rhs.clear();
-        rhs.extend(self.cols[c0..c1].iter().map(|&c| f_nc[c as usize]));
+        for (i, &c) in self.cols[c0..c1].iter().enumerate() {
+            rhs[i * stride + off] = f_nc[c as usize];
+        }
         let r0 = self.row_start[comp] as usize;
         let r1 = self.row_start[comp + 1] as usize;
         for &k in &self.rows_sorted[r0..r1] {
             let r = &rows[k as usize];
             let wb = r.b_hat / r.alpha;
-            for p in 0..r.len as usize {
-                rhs[self.local[r.col[p] as usize] as usize] += r.val[p] * wb;
+            let len = r.len as usize;
+            for (&c, &v) in r.col[..len].iter().zip(&r.val[..len]) {
+                rhs[self.local[c as usize] as usize * stride + off] += v * wb;
             }
         }
     }
@@ -1076,9 +1122,16 @@ impl KktSolver {
         let c1 = self.col_start[comp + 1] as usize;
         let nc = c1 - c0;
         debug_assert!(nc <= MASK_BITS);
+        // `dense` is all zeros between calls (`pack_small` clears what was touched): only the
+        // pattern is written, not nc² entries (44 KB at nc = 74).
         let h = &mut self.dense;
-        h.clear();
-        h.resize(nc * nc, 0.0);
+        if h.len() < nc * nc {
+            h.resize(nc * nc, 0.0);
+        }
+        debug_assert!(
+            h[..nc * nc].iter().all(|&x| x == 0.0),
+            "dense buffer left dirty"
+        );
         let adj = &mut self.adj;
         adj.clear();
         adj.resize(nc, 0);
@@ -1122,6 +1175,7 @@ impl KktSolver {
             let nb = adj[k] & remaining;
             let d = h[k * nc + k];
             if d.is_nan() || d <= 0.0 {
+                h[..nc * nc].fill(0.0);
                 return Err(KktError::NotPositiveDefinite {
                     component: comp,
                     pivot: d,
@@ -1175,6 +1229,17 @@ impl KktSolver {
                 self.sf_val.push(self.dense[i * nc + k]);
             }
             self.sf_end.push(self.sf_idx.len() as u32);
+        }
+        // Back to zeros: every entry the factorization wrote lies in the final (filled)
+        // pattern `adj` or on the diagonal.
+        for (i, &a) in self.adj[..nc].iter().enumerate() {
+            let row = &mut self.dense[i * nc..(i + 1) * nc];
+            row[i] = 0.0;
+            let mut it = a;
+            while it != 0 {
+                row[it.trailing_zeros() as usize] = 0.0;
+                it &= it - 1;
+            }
         }
     }
 
@@ -1821,17 +1886,16 @@ impl KktSolver {
             v.clear();
             v.resize(len, 0.0);
         }
+        let mut rhs = std::mem::take(&mut self.cg_rhs);
         for (g, &t) in chunk.iter().enumerate() {
             let t = t as usize;
-            let mut one = std::mem::take(&mut self.dense_rhs);
-            self.assemble_rhs(t, f_nc, rows, &mut one);
+            self.assemble_rhs(t, f_nc, rows, &mut rhs, K, g);
             let t0 = self.col_start[t] as usize;
-            for (i, (&c, &b)) in self.cols[t0..t0 + nc].iter().zip(&one).enumerate() {
-                self.cg_rhs[i * K + g] = b;
+            for (i, &c) in self.cols[t0..t0 + nc].iter().enumerate() {
                 self.cg_x[i * K + g] = xdot[c as usize];
             }
-            self.dense_rhs = one;
         }
+        self.cg_rhs = rhs;
         let op = CompactH {
             d0: &self.cg_d0,
             edge: &self.lc_edge,
@@ -2158,8 +2222,8 @@ fn ldl_solve_packed(
         let kk = k[s] as usize;
         let yk = rhs[kk];
         let q1 = end[s] as usize;
-        for q in q0..q1 {
-            rhs[idx[q] as usize] -= val[q] * yk;
+        for (&i, &l) in idx[q0..q1].iter().zip(&val[q0..q1]) {
+            rhs[i as usize] -= l * yk;
         }
         rhs[kk] = yk / piv[s];
         q0 = q1;
@@ -2168,10 +2232,56 @@ fn ldl_solve_packed(
         let kk = k[s] as usize;
         let q0 = if s == 0 { first } else { end[s - 1] as usize };
         let mut xk = rhs[kk];
-        for q in q0..end[s] as usize {
-            xk -= val[q] * rhs[idx[q] as usize];
+        let q1 = end[s] as usize;
+        for (&i, &l) in idx[q0..q1].iter().zip(&val[q0..q1]) {
+            xk -= l * rhs[i as usize];
         }
         rhs[kk] = xk;
+    }
+}
+
+/// [`ldl_solve_packed`] on `K` right-hand sides interleaved (`rhs[i * K + g]`): one pass over
+/// the factor serves them all; each one sees the arithmetic of `ldl_solve_packed`, in its
+/// order, so the results are bit for bit the same.
+fn ldl_solve_packed_multi<const K: usize>(
+    k: &[u8],
+    piv: &[f64],
+    end: &[u32],
+    first: usize,
+    idx: &[u8],
+    val: &[f64],
+    rhs: &mut [f64],
+) {
+    let mut q0 = first;
+    for s in 0..k.len() {
+        let kk = k[s] as usize * K;
+        let mut y = [0.0; K];
+        y.copy_from_slice(&rhs[kk..kk + K]);
+        let q1 = end[s] as usize;
+        for (&i, &l) in idx[q0..q1].iter().zip(&val[q0..q1]) {
+            let r = &mut rhs[i as usize * K..i as usize * K + K];
+            for g in 0..K {
+                r[g] -= l * y[g];
+            }
+        }
+        for g in 0..K {
+            rhs[kk + g] = y[g] / piv[s];
+        }
+        q0 = q1;
+    }
+    for s in (0..k.len()).rev() {
+        let kk = k[s] as usize * K;
+        let q0 = if s == 0 { first } else { end[s - 1] as usize };
+        let mut x = [0.0; K];
+        x.copy_from_slice(&rhs[kk..kk + K]);
+        let q1 = end[s] as usize;
+        for (&i, &l) in idx[q0..q1].iter().zip(&val[q0..q1]) {
+            let r = &rhs[i as usize * K..i as usize * K + K];
+            for g in 0..K {
+                x[g] -= l * r[g];
+            }
+        }
+        rhs[kk..kk + K].copy_from_slice(&x);
     }
 }
 
@@ -2362,16 +2472,28 @@ fn ldl_solve_lists(
 
 /// Branch-free acceptance test with exactly the accept set of [`validate`] (which runs only when
 /// this one fails, to name the offender).
-fn quick_valid(m_diag: &[f64], f_nc: &[f64], rows: &[Row], xdot: &[f64], lambda: &[f64]) -> bool {
+///
+/// `rows[..from]` are known valid but for `b̂` (equal to a validated structure): only their
+/// `b̂` is checked; so are the masses when `masses_known`.
+fn quick_valid(
+    m_diag: &[f64],
+    f_nc: &[f64],
+    rows: &[Row],
+    from: usize,
+    masses_known: bool,
+    xdot: &[f64],
+    lambda: &[f64],
+) -> bool {
     let n = m_diag.len();
     if f_nc.len() != n || xdot.len() != n || lambda.len() != rows.len() || n >= NONE as usize {
         return false;
     }
-    let ok_m = m_diag
-        .iter()
-        .fold(true, |ok, &m| ok & m.is_finite() & (m > 0.0));
+    let ok_m = masses_known || m_diag.iter().all(|&m| m > 0.0 && m <= f64::MAX);
     let ok_f = f_nc.iter().fold(true, |ok, &f| ok & f.is_finite());
-    let ok_r = rows.iter().fold(true, |ok, r| {
+    let ok_b = rows[..from]
+        .iter()
+        .fold(true, |ok, r| ok & r.b_hat.is_finite());
+    let ok_r = rows[from..].iter().fold(true, |ok, r| {
         let len = r.len as usize;
         let mut o = ok & (len <= MAX_ROW_NNZ) & r.alpha.is_finite() & (r.alpha > 0.0);
         o &= r.b_hat.is_finite();
@@ -2380,7 +2502,47 @@ fn quick_valid(m_diag: &[f64], f_nc: &[f64], rows: &[Row], xdot: &[f64], lambda:
         }
         o
     });
-    ok_m & ok_f & ok_r
+    ok_m & ok_f & ok_b & ok_r
+}
+
+/// Appends the structure of validated `rows` (all but `b̂`) to `out`, row after row: `len`,
+/// α's bits, then per entry its column and its value's bits.
+fn push_structure(out: &mut Vec<u64>, rows: &[Row]) {
+    for r in rows {
+        out.push(u64::from(r.len));
+        out.push(r.alpha.to_bits());
+        for e in 0..r.len as usize {
+            out.push(u64::from(r.col[e]));
+            out.push(r.val[e].to_bits());
+        }
+    }
+}
+
+/// The first row of `rows` whose structure is not the one stored in `words` by
+/// [`push_structure`], with its word offset; `None` if every row (and their number) is equal,
+/// bit for bit. Rows past the stored ones, or fewer of them, differ.
+fn first_difference(words: &[u64], rows: &[Row]) -> Option<(usize, usize)> {
+    let mut o = 0;
+    for (k, r) in rows.iter().enumerate() {
+        // A stored row has len ≤ MAX_ROW_NNZ, so a longer one differs in the first word.
+        let head = match words.get(o..o + 2) {
+            Some(w) => (w[0] ^ u64::from(r.len)) | (w[1] ^ r.alpha.to_bits()),
+            None => return Some((k, o)),
+        };
+        let len = r.len as usize;
+        let Some(w) = words.get(o + 2..o + 2 + 2 * len).filter(|_| head == 0) else {
+            return Some((k, o));
+        };
+        let mut d = 0;
+        for e in 0..len {
+            d |= (w[2 * e] ^ u64::from(r.col[e])) | (w[2 * e + 1] ^ r.val[e].to_bits());
+        }
+        if d != 0 {
+            return Some((k, o));
+        }
+        o += 2 + 2 * len;
+    }
+    (o != words.len()).then_some((rows.len(), o))
 }
 
 fn validate(
@@ -2968,7 +3130,7 @@ mod tests {
                     addr(&v.l_val),
                     addr(&v.dense_rhs),
                     addrs(&v.sp_adj),
-                    addr(&v.prev_rows),
+                    addr(&v.prev_struct),
                     addr(&v.sf_val),
                     addr(&v.sf_idx),
                 ]
@@ -3128,6 +3290,34 @@ mod tests {
         check(&mut solver, &t, false, "value");
         t.rows.pop();
         check(&mut solver, &t, false, "row count");
+        // Only the rows from the first difference on are stored again; the stored words are
+        // always those of the whole current system.
+        let stored_is = |solver: &KktSolver, t: &System, tag: &str| {
+            let mut w = Vec::new();
+            push_structure(&mut w, &t.rows);
+            assert_eq!(solver.prev_struct, w, "{tag}: stored structure");
+        };
+        stored_is(&solver, &t, "row count");
+        let last = t.rows.len() - 1;
+        t.rows[last].val[0] *= 1.25;
+        check(&mut solver, &t, false, "last value");
+        stored_is(&solver, &t, "last value");
+        t.rows.remove(last / 2);
+        check(&mut solver, &t, false, "middle row removed");
+        stored_is(&solver, &t, "middle row removed");
+        t.rows.push(Row::pair(0, 4, 1.0, 0.5, 1e-3));
+        check(&mut solver, &t, false, "row appended");
+        stored_is(&solver, &t, "row appended");
+        // Entries past a row's `len` are not part of it.
+        t.rows[last / 3].val[MAX_ROW_NNZ - 1] = 7.0;
+        check(&mut solver, &t, true, "past len");
+        // A rejected system leaves the stored one as it was.
+        let mut bad = t.clone();
+        bad.rows[last].val[0] = f64::NAN;
+        let (mut x, mut l) = (vec![0.0; bad.m.len()], vec![0.0; bad.rows.len()]);
+        let e = solver.solve(&bad.m, &bad.f, &bad.rows, &mut x, &mut l);
+        assert!(matches!(e, Err(KktError::NonFinite { .. })), "{e:?}");
+        check(&mut solver, &t, true, "after a rejected system");
         solver.dense_max = 64;
         let (x, _, st) = fast(&mut solver, &t);
         assert!(!st.reused_structure);
@@ -3159,6 +3349,68 @@ mod tests {
         solver.reuse_factors = false;
         let (_, _, st) = fast(&mut solver, &t);
         assert!(!st.reused_structure && st.reused_factors == 0);
+    }
+
+    /// The interleaved solve of K right-hand sides is, bit for bit, K single solves.
+    #[test]
+    fn packed_solve_on_several_right_hand_sides_is_each_single_solve() {
+        let mut rng = ChaCha8Rng::seed_from_u64(31);
+        let s = swarm3(&mut rng, 60, 5.0, [1.0; 3], [1.0; 3]);
+        let mut solver = KktSolver::new();
+        fast(&mut solver, &s);
+        // The largest packed component's factor.
+        let comp = (0..solver.sf_comp.len())
+            .filter(|&c| solver.sf_comp[c].0 != NONE)
+            .max_by_key(|&c| solver.col_start[c + 1] - solver.col_start[c])
+            .unwrap();
+        let nc = (solver.col_start[comp + 1] - solver.col_start[comp]) as usize;
+        assert!(nc > 10, "{nc}");
+        let (step, entry) = solver.sf_comp[comp];
+        let st = step as usize..step as usize + nc;
+        let rhs: Vec<Vec<f64>> = (0..4)
+            .map(|_| (0..nc).map(|_| rng.gen_range(-9.0..9.0)).collect())
+            .collect();
+        let single: Vec<Vec<f64>> = rhs
+            .iter()
+            .map(|b| {
+                let mut b = b.clone();
+                ldl_solve_packed(
+                    &solver.sf_k[st.clone()],
+                    &solver.sf_piv[st.clone()],
+                    &solver.sf_end[st.clone()],
+                    entry as usize,
+                    &solver.sf_idx,
+                    &solver.sf_val,
+                    &mut b,
+                );
+                b
+            })
+            .collect();
+        let multi = |k: usize| {
+            let mut b: Vec<f64> = (0..nc * k).map(|q| rhs[q % k][q / k]).collect();
+            let f = match k {
+                2 => ldl_solve_packed_multi::<2>,
+                3 => ldl_solve_packed_multi::<3>,
+                _ => ldl_solve_packed_multi::<4>,
+            };
+            f(
+                &solver.sf_k[st.clone()],
+                &solver.sf_piv[st.clone()],
+                &solver.sf_end[st.clone()],
+                entry as usize,
+                &solver.sf_idx,
+                &solver.sf_val,
+                &mut b,
+            );
+            b
+        };
+        for k in 2..=4 {
+            let b = multi(k);
+            for g in 0..k {
+                let got: Vec<f64> = (0..nc).map(|i| b[i * k + g]).collect();
+                assert_eq!(got, single[g], "K = {k}, right-hand side {g}");
+            }
+        }
     }
 
     #[test]

@@ -108,7 +108,10 @@ pub enum LawError {
 pub struct SwarmLaw {
     pub settings: Option<LawSettings>,
     positions: Vec<Vector3<f64>>,
+    /// Safe mode's candidate pairs (its reach changes every tick).
     grid: neighbors::Grid,
+    /// Paper mode's candidate pairs, kept between ticks.
+    pair_list: neighbors::PairList,
     candidates: Vec<(u32, u32)>,
     pairs: Vec<(u32, u32)>,
     rows: Vec<Row>,
@@ -197,7 +200,7 @@ impl SwarmLaw {
         // Collision active set (eq. 23-26).
         self.positions.clear();
         self.positions.extend(drones.iter().map(|d| d.p));
-        self.grid
+        self.pair_list
             .pairs_within(&self.positions, s.r, &mut self.candidates);
         self.pairs.clear();
         for &(i, j) in &self.candidates {
@@ -326,6 +329,16 @@ impl SwarmLaw {
     /// off too, or every repeat after the first skips the factorization.
     pub fn set_reuse_factors(&mut self, on: bool) {
         self.solver.reuse_factors = on;
+    }
+    /// Keep paper mode's candidate pairs from tick to tick ([`neighbors::PairList`], on by
+    /// default). A replay of one snapshot must switch it off, or every repeat after the first
+    /// skips the pair search.
+    pub fn set_pair_list(&mut self, on: bool) {
+        self.pair_list.set_enabled(on);
+    }
+    /// How many times paper mode's candidate pairs were searched afresh.
+    pub fn pair_list_builds(&self) -> u64 {
+        self.pair_list.builds()
     }
     /// Replace the KKT solver (its thresholds and paths; tests force CG with it). Keeps the
     /// warm-start setting of the solver handed in.

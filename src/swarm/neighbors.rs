@@ -45,6 +45,12 @@
 //! offsets. Callers must not rely on it.
 //!
 //! All buffers are kept in the [`Grid`] between calls: no heap allocation in the steady state.
+//!
+//! # Between ticks
+//!
+//! [`PairList`] keeps the grid's pairs within a wider reach (a Verlet list) and only re-tests
+//! those while the drones' relative displacements stay inside the skin: the same set, exactly
+//! (paper mode; safe mode's reach changes every tick, so it calls the grid directly).
 
 use nalgebra::Vector3;
 
@@ -440,6 +446,129 @@ fn scan(
     len
 }
 
+/// Default skin of a [`PairList`], as a fraction of the reach per axis.
+pub const PAIR_LIST_SKIN: f64 = 0.25;
+
+/// Candidate pairs kept from tick to tick (a Verlet list): the pairs within `reach · (1 + skin)`
+/// are found by the [`Grid`] once, and each call only tests those against `reach`, until the
+/// drones have moved too far relative to each other.
+///
+/// Exact, not approximate: a pair left out of the list was at least `skin · reach_a` beyond
+/// `reach_a` in some axis `a` when the list was built. If the displacements since then
+/// (`p_i − p0_i`) spread over at most `skin · reach_a / 2` in every axis, no pair can have
+/// closed that gap, so the list holds every pair within `reach`, and the exact test decides as in
+/// [`Grid::pairs_within`]: the same set. The order is the list's, that of the grid at the
+/// build; below the grid's all-pairs threshold that is lexicographic, as the grid's own.
+/// A common translation of the swarm costs no rebuild (only the spread counts). The list is
+/// built again when that spread is exceeded, when the number of drones or the reach changes, or
+/// when a position is not finite or beyond `1e9` (where round-off could eat the margin).
+///
+/// Measured on the Table I set-up at N = 80 (`swarmctl bench`, callgrind): see the README.
+#[derive(Debug, Clone)]
+pub struct PairList {
+    grid: Grid,
+    /// Skin as a fraction of the reach per axis; `0`: off (every call is the grid's).
+    skin: f64,
+    /// Pairs within `reach0 · (1 + skin)` at the build, in the grid's order.
+    list: Vec<(u32, u32)>,
+    /// Positions at the build.
+    p0: Vec<Vector3<f64>>,
+    /// The reach the list was built for; `None`: no list.
+    reach0: Option<Vector3<f64>>,
+    /// Builds so far.
+    builds: u64,
+}
+
+impl Default for PairList {
+    fn default() -> Self {
+        Self::new(PAIR_LIST_SKIN)
+    }
+}
+
+impl PairList {
+    /// A list with the given skin (fraction of the reach; `0` switches it off).
+    pub fn new(skin: f64) -> Self {
+        PairList {
+            grid: Grid::new(),
+            skin: if skin > 0.0 && skin.is_finite() {
+                skin
+            } else {
+                0.0
+            },
+            list: Vec::new(),
+            p0: Vec::new(),
+            reach0: None,
+            builds: 0,
+        }
+    }
+
+    /// Keep the list between calls (`true`, the default) or find the pairs afresh on every call
+    /// (a replay of one snapshot must, or every repeat after the first skips the search).
+    pub fn set_enabled(&mut self, on: bool) {
+        self.skin = if on { PAIR_LIST_SKIN } else { 0.0 };
+        self.reach0 = None;
+    }
+
+    /// How many times the list was built (each one a full search by the grid).
+    pub fn builds(&self) -> u64 {
+        self.builds
+    }
+
+    /// Every pair `(i, j)`, `i < j`, with `|p_i − p_j|_a < reach_a` in all three axes, written
+    /// to `out` (cleared first): the set of [`Grid::pairs_within`].
+    pub fn pairs_within(
+        &mut self,
+        p: &[Vector3<f64>],
+        reach: Vector3<f64>,
+        out: &mut Vec<(u32, u32)>,
+    ) {
+        if self.skin == 0.0 {
+            self.grid.pairs_within(p, reach, out);
+            return;
+        }
+        if !self.still_valid(p, reach) {
+            let wide = reach * (1.0 + self.skin);
+            self.grid.pairs_within(p, wide, &mut self.list);
+            self.p0.clear();
+            self.p0.extend_from_slice(p);
+            self.reach0 = Some(reach);
+            self.builds += 1;
+        }
+        out.clear();
+        for &(i, j) in &self.list {
+            let d = p[i as usize] - p[j as usize];
+            if (d.x.abs() < reach.x) & (d.y.abs() < reach.y) & (d.z.abs() < reach.z) {
+                out.push((i, j));
+            }
+        }
+    }
+
+    /// Whether the stored list still holds every pair within `reach` of `p` (see the type).
+    fn still_valid(&self, p: &[Vector3<f64>], reach: Vector3<f64>) -> bool {
+        let same_reach = self.reach0.is_some_and(|r| {
+            r.iter()
+                .zip(reach.iter())
+                .all(|(a, b)| a.to_bits() == b.to_bits())
+        });
+        if !same_reach || self.p0.len() != p.len() {
+            return false;
+        }
+        let mut lo = [f64::INFINITY; 3];
+        let mut hi = [f64::NEG_INFINITY; 3];
+        let mut bounded = true;
+        for (q, q0) in p.iter().zip(&self.p0) {
+            for a in 0..3 {
+                let d = q[a] - q0[a];
+                lo[a] = lo[a].min(d);
+                hi[a] = hi[a].max(d);
+                // False for NaN, now or at the build (`min`/`max` would skip it).
+                bounded &= (q[a].abs() <= 1e9) & (d.abs() <= 1e9);
+            }
+        }
+        bounded && (0..3).all(|a| hi[a] - lo[a] <= 0.5 * self.skin * reach[a])
+    }
+}
+
 /// The all-pairs loop: every pair `(i, j)`, `i < j`, with `|p_i − p_j|_a < reach_a` in all three
 /// axes, appended to `out` in lexicographic order (the grid's test; safe mode uses it directly
 /// for small swarms). A branch-free variant measured slower.
@@ -538,6 +667,72 @@ mod tests {
             assert_eq!(a, g, "reach {r}: grid");
             assert!(!a.is_empty());
         }
+    }
+
+    /// A pair list along random walks (small relative moves, common translations, jumps, a
+    /// NaN, a new reach, a new count) gives the all-pairs set on every call, in the all-pairs
+    /// order below the grid's threshold, and is rebuilt only when needed.
+    #[test]
+    fn pair_list_is_the_all_pairs_set_along_a_walk() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        for n in [2usize, 40, 80, 150, 400] {
+            let edge = 0.8 * (n as f64).cbrt();
+            let mut p = cube(n, edge, n as u64);
+            let mut list = PairList::default();
+            let mut reach = Vector3::new(0.4, 0.3, 0.5);
+            let mut out = vec![(5, 5)];
+            let steps = 300;
+            for step in 0..steps {
+                match step {
+                    100 => p[n / 2].x += 3.0,
+                    150 => p
+                        .iter_mut()
+                        .for_each(|q| *q += Vector3::new(5.0, -2.0, 1.0)),
+                    200 => reach.y = 0.35,
+                    250 => p[0].z = f64::NAN,
+                    251 => p[0].z = 0.0,
+                    _ => {
+                        for q in p.iter_mut() {
+                            *q += Vector3::from_fn(|_, _| rng.gen_range(-0.004..0.004));
+                        }
+                    }
+                }
+                let before = list.builds();
+                list.pairs_within(&p, reach, &mut out);
+                let want = brute(&p, reach);
+                if n < BRUTE_FORCE_BELOW {
+                    assert_eq!(out, want, "n = {n}, step {step}: set and order");
+                } else {
+                    let mut got = out.clone();
+                    got.sort_unstable();
+                    assert_eq!(got, want, "n = {n}, step {step}: set");
+                }
+                let built = list.builds() > before;
+                // A common translation keeps the list; a jump, a new reach, a NaN (and the
+                // call after it) rebuild it.
+                if step == 150 {
+                    assert!(!built, "n = {n}: a translation rebuilt the list");
+                }
+                if [100, 200, 250, 251].contains(&step) && n > 2 {
+                    assert!(built, "n = {n}, step {step}: not rebuilt");
+                }
+            }
+            assert!(
+                list.builds() < steps as u64 / 4,
+                "n = {n}: {} builds",
+                list.builds()
+            );
+            // Fewer drones: rebuilt, still right.
+            p.truncate(n - 1);
+            list.pairs_within(&p, reach, &mut out);
+            out.sort_unstable();
+            assert_eq!(out, brute(&p, reach), "n = {n} - 1");
+        }
+        // Off: every call searches, nothing is counted.
+        let p = cube(50, 3.0, 2);
+        let mut list = PairList::new(0.0);
+        list.pairs_within(&p, Vector3::repeat(0.5), &mut vec![]);
+        assert_eq!(list.builds(), 0);
     }
 
     /// The grid's pairs, checked to be unique and `i < j`, and sorted.
