@@ -1195,8 +1195,10 @@ impl KktSolver {
                     jt &= jt - 1;
                     h[i * nc + j] -= lik * h[j * nc + k];
                 }
-                adj[i] |= nb & !((1 as Mask) << i);
-                md.set_degree(i, (adj[i] & remaining).count_ones());
+                let new = nb & !adj[i] & !((1 as Mask) << i);
+                adj[i] |= new;
+                md.add_fill(i, new);
+                debug_assert_eq!(md.deg[i] as u32, (adj[i] & remaining).count_ones());
             }
             let mut it = nb;
             while it != 0 {
@@ -1311,8 +1313,10 @@ impl KktSolver {
             while it != 0 {
                 let i = it.trailing_zeros() as usize;
                 it &= it - 1;
-                adj[i] |= nb & !((1 as Mask) << i);
-                md.set_degree(i, (adj[i] & remaining).count_ones());
+                let new = nb & !adj[i] & !((1 as Mask) << i);
+                adj[i] |= new;
+                md.add_fill(i, new);
+                debug_assert_eq!(md.deg[i] as u32, (adj[i] & remaining).count_ones());
             }
             order.push(k as u8);
             lmask.push(nb);
@@ -2182,6 +2186,20 @@ impl MinDegree {
         self.bucket[self.deg[k] as usize] &= !bit;
         self.remaining &= !bit;
         k
+    }
+
+    /// Remaining node `i`, a neighbour of the pivot just taken, gained the fill edges `new`
+    /// (remaining nodes it was not adjacent to): its degree loses the pivot and gains `new`,
+    /// counted bit by bit (fill is sparse; `count_ones` on a `u128` is a software popcount on
+    /// the x86-64 baseline).
+    #[inline]
+    fn add_fill(&mut self, i: usize, mut new: Mask) {
+        let mut d = self.deg[i] as u32 - 1;
+        while new != 0 {
+            new &= new - 1;
+            d += 1;
+        }
+        self.set_degree(i, d);
     }
 
     /// Remaining node `i` now has degree `d`.
