@@ -140,6 +140,10 @@ pub struct BenchOptions {
     pub seed: u64,
     /// Save each size's peak-rows snapshot there.
     pub snapshot_dir: Option<PathBuf>,
+    /// Fly each size this many times (≥ 1) and keep, tick by tick, the least time: the closed
+    /// loop is deterministic, so every run does the same work on every tick, and the minimum
+    /// strips what other jobs on a shared machine added. 1: one run, the plain figures.
+    pub repeat: usize,
 }
 
 /// Edge of the start cube for `n` drones: 7 up to N = 80, then `7 (N/80)^(1/3)` (constant density).
@@ -223,37 +227,54 @@ pub struct SingleRun {
 }
 
 /// Run one scenario in this process and measure it. `keep_snapshot` keeps the swarm at its
-/// first instant of peak active collision rows.
-pub fn measure(scenario: Scenario, keep_snapshot: bool) -> Result<SingleRun, BenchError> {
+/// first instant of peak active collision rows. With `repeat > 1` the scenario is flown that many
+/// times and each tick's control and step times are the least over the runs (the runs are
+/// identical: same inputs, same arithmetic, same active sets).
+pub fn measure(
+    scenario: Scenario,
+    keep_snapshot: bool,
+    repeat: usize,
+) -> Result<SingleRun, BenchError> {
     let n = scenario.n();
     let steps = scenario.steps().max(1);
-    let mut sim = Simulation::new(scenario);
     // Preallocated: no allocation in the loop below.
-    let mut control_s: Vec<f64> = Vec::with_capacity(steps);
+    let mut control_s: Vec<f64> = vec![f64::INFINITY; steps];
+    let mut step_s: Vec<f64> = vec![f64::INFINITY; steps];
     let mut snap_states: Vec<State> = Vec::with_capacity(if keep_snapshot { n } else { 0 });
     let mut snap_t = 0.0;
-    let mut step_s_total = 0.0;
     let mut rows_total: u64 = 0;
     let mut rows_peak: usize = 0;
-    for k in 0..steps {
-        let t0 = Instant::now();
-        let stats = sim.control()?;
-        let t_control = t0.elapsed();
-        control_s.push(sim.last_control_s);
-        rows_total += stats.collision_rows as u64;
-        if stats.collision_rows > rows_peak || k == 0 {
-            rows_peak = rows_peak.max(stats.collision_rows);
-            if keep_snapshot {
-                // The states the command was computed from (integrate() has not run yet).
-                snap_states.clear();
-                snap_states.extend_from_slice(&sim.states);
-                snap_t = sim.t;
+    let mut last = None;
+    for run in 0..repeat.max(1) {
+        // One simulation alive at a time (peak memory is that of one run).
+        drop(last.take());
+        let mut sim = Simulation::new(scenario.clone());
+        let first = run == 0;
+        for k in 0..steps {
+            let t0 = Instant::now();
+            let stats = sim.control()?;
+            let t_control = t0.elapsed();
+            control_s[k] = control_s[k].min(sim.last_control_s);
+            if first {
+                rows_total += stats.collision_rows as u64;
+                if stats.collision_rows > rows_peak || k == 0 {
+                    rows_peak = rows_peak.max(stats.collision_rows);
+                    if keep_snapshot {
+                        // The states the command was computed from (integrate() has not run yet).
+                        snap_states.clear();
+                        snap_states.extend_from_slice(&sim.states);
+                        snap_t = sim.t;
+                    }
+                }
             }
+            let t1 = Instant::now();
+            sim.integrate()?;
+            step_s[k] = step_s[k].min((t_control + t1.elapsed()).as_secs_f64());
         }
-        let t1 = Instant::now();
-        sim.integrate()?;
-        step_s_total += (t_control + t1.elapsed()).as_secs_f64();
+        last = Some(sim);
     }
+    let sim = last.expect("at least one run");
+    let step_s_total: f64 = step_s.iter().sum();
     let count = control_s.len() as f64;
     let control_us_mean = control_s.iter().sum::<f64>() / count * 1e6;
     control_s.sort_unstable_by(f64::total_cmp);
@@ -281,7 +302,7 @@ pub fn run_single(opts: &BenchOptions, n: usize) -> Result<BenchRow, BenchError>
     let base = config::load(&opts.config)?;
     let sc = scenario(&base, n, opts.seed, opts.t_end)?;
     let safe = sc.safe.is_some();
-    let run = measure(sc, opts.snapshot_dir.is_some())?;
+    let run = measure(sc, opts.snapshot_dir.is_some(), opts.repeat)?;
     if let (Some(dir), Some(mut snap)) = (&opts.snapshot_dir, run.snapshot) {
         std::fs::create_dir_all(dir).map_err(io_err(dir))?;
         snap.header.config = Some(opts.config.display().to_string());
@@ -309,6 +330,9 @@ pub fn run_in_child(exe: &Path, opts: &BenchOptions, n: usize) -> Result<BenchRo
     }
     if let Some(d) = &opts.snapshot_dir {
         cmd.arg("--snapshot-dir").arg(d);
+    }
+    if opts.repeat > 1 {
+        cmd.arg("--repeat").arg(opts.repeat.to_string());
     }
     let out = cmd
         .stdin(Stdio::null())
@@ -823,6 +847,28 @@ mod tests {
 
     fn root() -> &'static Path {
         Path::new(env!("CARGO_MANIFEST_DIR"))
+    }
+
+    /// Repeated flights are the same flight: rows, peak and snapshot do not depend on `repeat`.
+    #[test]
+    fn repeated_flights_measure_the_same_flight() {
+        let cfg = config::load(root().join("configs/table1.toml")).unwrap();
+        let sc = scenario(&cfg, 20, 3, Some(4.0)).unwrap();
+        let one = measure(sc.clone(), true, 1).unwrap();
+        let three = measure(sc, true, 3).unwrap();
+        assert_eq!(one.row.active_rows_mean, three.row.active_rows_mean);
+        assert_eq!(one.row.active_rows_peak, three.row.active_rows_peak);
+        assert!(one.row.active_rows_peak > 0);
+        let (a, b) = (one.snapshot.unwrap(), three.snapshot.unwrap());
+        assert_eq!(a.header.t, b.header.t);
+        assert_eq!(a.states, b.states);
+        for r in [&one.row, &three.row] {
+            assert!(
+                r.control_us_mean > 0.0 && r.control_us_mean.is_finite(),
+                "{r:?}"
+            );
+            assert!(r.control_us_p99 >= 0.0 && r.step_us_mean > 0.0, "{r:?}");
+        }
     }
 
     #[test]

@@ -60,6 +60,10 @@ enum Cmd {
         /// Save every size's snapshot (swarm at its peak active rows) there as n{N}.snap.
         #[arg(long)]
         snapshot_dir: Option<PathBuf>,
+        /// Fly each size K times and keep each tick's least time (the flights are identical;
+        /// the minimum strips the interference of other jobs on a shared machine).
+        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=1000))]
+        repeat: u32,
         /// Internal: run one size in this process and print its JSON row (the parent spawns this).
         #[arg(long, hide = true)]
         single: Option<usize>,
@@ -178,6 +182,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             seed,
             config,
             snapshot_dir,
+            repeat,
             single,
         } => {
             let opts = bench::BenchOptions {
@@ -186,6 +191,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 t_end,
                 seed,
                 snapshot_dir,
+                repeat: repeat as usize,
             };
             if let Some(n) = single {
                 let row = bench::run_single(&opts, n)?;
@@ -204,6 +210,9 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 outln!("{}", serde_json::to_string(&bench::BenchReport { rows })?);
             } else {
                 let mode = bench::mode_label(&cfg)?;
+                if repeat > 1 {
+                    outln!("each tick: the least of {repeat} identical flights");
+                }
                 out!(
                     "{}",
                     bench::table(
