@@ -247,7 +247,8 @@ pub struct SolveStats {
     /// The structure equalled the last call's ([`KktSolver::reuse_factors`]): components were
     /// not recomputed, and small components solved with their stored factors.
     pub reused_structure: bool,
-    /// Small components solved with a stored factor (counted also in `dense_components`).
+    /// Small or list-LDLᵀ components solved with a stored factor (counted also in
+    /// `dense_components` / `sparse_components`).
     pub reused_factors: usize,
 }
 
@@ -365,6 +366,15 @@ pub struct KktSolver {
     sf_end: Vec<u32>,
     sf_idx: Vec<u8>,
     sf_val: Vec<f64>,
+    /// Stored list-LDLᵀ factors (components above `dense_max`), the same way: per component its
+    /// first step in `ss_order`/`ss_piv` and its first entry in `ss_start` (`NONE`: not stored);
+    /// `ss_start` holds per component `nc + 1` absolute offsets into `ss_idx`/`ss_val`.
+    ss_comp: Vec<(u32, u32)>,
+    ss_order: Vec<u32>,
+    ss_piv: Vec<f64>,
+    ss_start: Vec<u32>,
+    ss_idx: Vec<u32>,
+    ss_val: Vec<f64>,
     /// Twins found by the last analysis: component `c`'s are `tw_list[tw_span[c].0..tw_span[c].1]`.
     tw_span: Vec<(u32, u32)>,
     tw_list: Vec<u32>,
@@ -459,6 +469,12 @@ impl KktSolver {
             sf_end: Vec::new(),
             sf_idx: Vec::new(),
             sf_val: Vec::new(),
+            ss_comp: Vec::new(),
+            ss_order: Vec::new(),
+            ss_piv: Vec::new(),
+            ss_start: Vec::new(),
+            ss_idx: Vec::new(),
+            ss_val: Vec::new(),
             tw_span: Vec::new(),
             tw_list: Vec::new(),
             parent: Vec::new(),
@@ -642,6 +658,13 @@ impl KktSolver {
             self.sf_end.clear();
             self.sf_idx.clear();
             self.sf_val.clear();
+            self.ss_comp.clear();
+            self.ss_comp.resize(ncomp, (NONE, NONE));
+            self.ss_order.clear();
+            self.ss_piv.clear();
+            self.ss_start.clear();
+            self.ss_idx.clear();
+            self.ss_val.clear();
             ncomp
         };
 
@@ -793,8 +816,13 @@ impl KktSolver {
                 }
             } else {
                 stats.sparse_components += self.group.len();
-                let nnz = self.factor_sparse(comp, m_diag, rows)?;
-                stats.sparse_factor_nnz += nnz;
+                if reuse && self.ss_comp[comp].0 != NONE {
+                    stats.reused_factors += self.group.len();
+                } else {
+                    let nnz = self.factor_sparse(comp, m_diag, rows)?;
+                    stats.sparse_factor_nnz += nnz;
+                    self.pack_sparse(comp);
+                }
             }
             if small && (2..=4).contains(&self.group.len()) {
                 // Twins of a small component: their right-hand sides interleaved, one pass over
@@ -868,12 +896,14 @@ impl KktSolver {
                         &mut rhs,
                     );
                 } else {
+                    let (step, start) = self.ss_comp[comp];
+                    let (step, start) = (step as usize, start as usize);
                     ldl_solve_lists(
-                        &self.sp_order,
-                        &self.l_start,
-                        &self.l_idx,
-                        &self.l_val,
-                        &self.piv,
+                        &self.ss_order[step..step + nc],
+                        &self.ss_start[start..start + nc + 1],
+                        &self.ss_idx,
+                        &self.ss_val,
+                        &self.ss_piv[step..step + nc],
                         &mut rhs,
                     );
                 }
@@ -1243,6 +1273,20 @@ impl KktSolver {
                 it &= it - 1;
             }
         }
+    }
+
+    /// Stores the factor [`factor_sparse`](Self::factor_sparse) left in `sp_order`/`l_start`/
+    /// `l_idx`/`l_val`/`piv` as component `comp`'s entry of the `ss_*` arrays, solved from there
+    /// now and, while the structure stays the same, in later calls
+    /// ([`KktSolver::reuse_factors`]; Table I set-up at N = 160: two thirds of the ticks).
+    fn pack_sparse(&mut self, comp: usize) {
+        self.ss_comp[comp] = (self.ss_order.len() as u32, self.ss_start.len() as u32);
+        self.ss_order.extend_from_slice(&self.sp_order);
+        self.ss_piv.extend_from_slice(&self.piv);
+        let base = self.ss_idx.len() as u32;
+        self.ss_start.extend(self.l_start.iter().map(|&e| e + base));
+        self.ss_idx.extend_from_slice(&self.l_idx);
+        self.ss_val.extend_from_slice(&self.l_val);
     }
 
     /// Whether the sorted columns `cols[c0..c1]` of a component are complete drone triples:
@@ -3151,6 +3195,8 @@ mod tests {
                     addr(&v.prev_struct),
                     addr(&v.sf_val),
                     addr(&v.sf_idx),
+                    addr(&v.ss_val),
+                    addr(&v.ss_idx),
                 ]
             });
         }
@@ -3367,6 +3413,43 @@ mod tests {
         solver.reuse_factors = false;
         let (_, _, st) = fast(&mut solver, &t);
         assert!(!st.reused_structure && st.reused_factors == 0);
+    }
+
+    /// List-LDLᵀ components (above `dense_max`) keep their factors too: on the same structure
+    /// they are reused, and the answer is bit for bit a fresh factorization's.
+    #[test]
+    fn reused_list_factors_equal_a_fresh_factorization() {
+        let mut rng = ChaCha8Rng::seed_from_u64(37);
+        let base = swarm3(&mut rng, 120, 6.0, [1.0; 3], [1.0; 3]);
+        let mut solver = KktSolver::new().with_dense_max(6);
+        let (_, _, st) = fast(&mut solver, &base);
+        assert!(st.sparse_components > 0 && st.reused_factors == 0, "{st:?}");
+        let mut s = base.clone();
+        for f in &mut s.f {
+            *f = rng.gen_range(-5.0..5.0);
+        }
+        for r in &mut s.rows {
+            r.b_hat = rng.gen_range(-50.0..50.0);
+        }
+        let (x, l, st) = fast(&mut solver, &s);
+        assert!(st.reused_structure, "{st:?}");
+        assert_eq!(
+            st.reused_factors,
+            st.dense_components + st.sparse_components,
+            "{st:?}"
+        );
+        let mut fresh = KktSolver::new().with_dense_max(6);
+        fresh.reuse_factors = false;
+        let (x0, l0, st0) = fast(&mut fresh, &s);
+        assert!(!st0.reused_structure && st0.sparse_components == st.sparse_components);
+        assert_eq!((x, l), (x0, l0), "reused list factors");
+        assert_equal(&s, &mut solver, "reused list factors vs dense");
+        // One value changed: factored afresh, still equal.
+        let k = s.rows.iter().position(|r| r.len == 2).unwrap();
+        s.rows[k].val[0] *= 1.5;
+        let (x, _, st) = fast(&mut solver, &s);
+        assert!(!st.reused_structure && st.reused_factors == 0, "{st:?}");
+        assert_eq!(x, fast(&mut fresh, &s).0);
     }
 
     /// The interleaved solve of K right-hand sides is, bit for bit, K single solves.
