@@ -70,8 +70,8 @@
 //!
 //! Between calls ([`KktSolver::reuse_factors`]): when the rows (all but `b̂`), the masses and the
 //! settings equal the last call's, `H` is bit for bit the last one, so steps 1–2 are skipped and
-//! the small components are solved with their stored (packed) factors; only the right-hand sides
-//! are new. In the paper's law the rows are ±1 with one α, so this holds whenever the active set
+//! the small and list-LDLᵀ components are solved with their stored (packed) factors; only the
+//! right-hand sides are new. In the paper's law the rows are ±1 with one α, so this holds whenever the active set
 //! is unchanged (81 % of the ticks of the Table I set-up at N = 80). The structure is stored as
 //! words (`len`, α, then column and value per entry: half the bytes of the rows), compared up
 //! to the first differing row; rows before it need no validation but for `b̂`, and only the rows
@@ -245,7 +245,7 @@ pub struct SolveStats {
     /// Off-diagonal 3×3 blocks of `L` summed over the block-list components that were factored.
     pub block_list_nnz: usize,
     /// The structure equalled the last call's ([`KktSolver::reuse_factors`]): components were
-    /// not recomputed, and small components solved with their stored factors.
+    /// not recomputed, and small and list-LDLᵀ components solved with their stored factors.
     pub reused_structure: bool,
     /// Small or list-LDLᵀ components solved with a stored factor (counted also in
     /// `dense_components` / `sparse_components`).
@@ -349,7 +349,7 @@ pub struct KktSolver {
     /// one's). Default `true`; the answer is bit for bit that of a fresh factorization.
     pub reuse_factors: bool,
     /// Systems with more rows than this are never stored for reuse (default 16 384, 1.5 MB):
-    /// large active sets hardly repeat (Table I set-up: 4 % of the ticks at N = 1000) and a
+    /// large active sets hardly repeat (Table I set-up: 8 % of the ticks at N = 1000) and a
     /// copy of the rows per tick would cost time and memory (250 000 rows at N = 10 000).
     pub reuse_max_rows: usize,
     /// Structure of the last call (rows, masses, settings) for `reuse_factors`: the rows as
@@ -612,9 +612,9 @@ impl KktSolver {
         let n = m_diag.len();
         let settings = self.settings_key();
         let reuse_on = self.reuse_factors && rows.len() <= self.reuse_max_rows;
-        // The first row (and its word offset) that differs from the stored structure; `None`:
-        // all equal, `H` is the last call's.
-        // Masses equal to the stored (validated) ones need no check.
+        // Masses equal to the stored (validated) ones need no check; then the first row (and its
+        // word offset) that differs from the stored structure, `None`: all equal, `H` is the
+        // last call's.
         let masses_known =
             reuse_on && self.prev_settings == Some(settings) && self.same_masses(m_diag);
         let differs = if masses_known {
