@@ -2586,18 +2586,18 @@ fn push_structure(out: &mut Vec<u64>, rows: &[Row]) {
 fn first_difference(words: &[u64], rows: &[Row]) -> Option<(usize, usize)> {
     let mut o = 0;
     for (k, r) in rows.iter().enumerate() {
-        // A stored row has len ≤ MAX_ROW_NNZ, so a longer one differs in the first word.
-        let head = match words.get(o..o + 2) {
-            Some(w) => (w[0] ^ u64::from(r.len)) | (w[1] ^ r.alpha.to_bits()),
-            None => return Some((k, o)),
-        };
         let len = r.len as usize;
-        let Some(w) = words.get(o + 2..o + 2 + 2 * len).filter(|_| head == 0) else {
+        let Some(w) = words.get(o..o + 2 + 2 * len) else {
             return Some((k, o));
         };
+        // A stored row has len ≤ MAX_ROW_NNZ, so a longer one differs here, before its
+        // entries are read.
+        if (w[0] ^ u64::from(r.len)) | (w[1] ^ r.alpha.to_bits()) != 0 {
+            return Some((k, o));
+        }
         let mut d = 0;
         for e in 0..len {
-            d |= (w[2 * e] ^ u64::from(r.col[e])) | (w[2 * e + 1] ^ r.val[e].to_bits());
+            d |= (w[2 + 2 * e] ^ u64::from(r.col[e])) | (w[3 + 2 * e] ^ r.val[e].to_bits());
         }
         if d != 0 {
             return Some((k, o));

@@ -463,7 +463,7 @@ pub const PAIR_LIST_SKIN: f64 = 0.25;
 /// built again when that spread is exceeded, when the number of drones or the reach changes, or
 /// when a position is not finite or beyond `1e9` (where round-off could eat the margin).
 ///
-/// Measured on the Table I set-up at N = 80: 246 searches in 2 800 ticks (14 s), and 8 % fewer
+/// Measured on the Table I set-up at N = 80: 246 searches in 2 800 ticks (14 s), and 7 % fewer
 /// instructions for the whole 20 s flight (callgrind); a skin of 0.1 or 1.0 costs 1–2 % more
 /// than 0.25 or 0.5.
 #[derive(Debug, Clone)]
