@@ -244,10 +244,7 @@ pub fn measure(
     let mut snap_t = 0.0;
     let mut rows_total: u64 = 0;
     let mut rows_peak: usize = 0;
-    let mut last = None;
     for run in 0..repeat.max(1) {
-        // One simulation alive at a time (peak memory is that of one run).
-        drop(last.take());
         let mut sim = Simulation::new(scenario.clone());
         let first = run == 0;
         for k in 0..steps {
@@ -271,9 +268,7 @@ pub fn measure(
             sim.integrate()?;
             step_s[k] = step_s[k].min((t_control + t1.elapsed()).as_secs_f64());
         }
-        last = Some(sim);
     }
-    let sim = last.expect("at least one run");
     let step_s_total: f64 = step_s.iter().sum();
     let count = control_s.len() as f64;
     let control_us_mean = control_s.iter().sum::<f64>() / count * 1e6;
@@ -289,7 +284,7 @@ pub fn measure(
         peak_rss_mb: 0.0,
     };
     let snapshot = if keep_snapshot {
-        Some(Snapshot::capture(&sim.scenario, &snap_states, snap_t)?)
+        Some(Snapshot::capture(&scenario, &snap_states, snap_t)?)
     } else {
         None
     };

@@ -824,36 +824,39 @@ impl KktSolver {
                     self.pack_sparse(comp);
                 }
             }
-            if small && (2..=4).contains(&self.group.len()) {
-                // Twins of a small component: their right-hand sides interleaved, one pass over
-                // the packed factor for all of them.
-                let kk = self.group.len();
-                let mut rhs = std::mem::take(&mut self.dense_rhs);
-                rhs.clear();
-                rhs.resize(nc * kk, 0.0);
-                for (g, &t) in self.group.iter().enumerate() {
-                    self.assemble_rhs(t as usize, f_nc, rows, &mut rhs, kk, g);
-                }
+            if small {
+                // A small component and its twins: their right-hand sides interleaved (up to four
+                // at a time), one pass over the packed factor for all of them.
                 let (step, entry) = self.sf_comp[comp];
                 let steps = step as usize..step as usize + nc;
-                let solve = match kk {
-                    2 => ldl_solve_packed_multi::<2>,
-                    3 => ldl_solve_packed_multi::<3>,
-                    _ => ldl_solve_packed_multi::<4>,
-                };
-                solve(
-                    &self.sf_k[steps.clone()],
-                    &self.sf_piv[steps.clone()],
-                    &self.sf_end[steps],
-                    entry as usize,
-                    &self.sf_idx,
-                    &self.sf_val,
-                    &mut rhs,
-                );
-                for (g, &t) in self.group.iter().enumerate() {
-                    let t0 = self.col_start[t as usize] as usize;
-                    for (i, &c) in self.cols[t0..t0 + nc].iter().enumerate() {
-                        xdot[c as usize] = rhs[i * kk + g];
+                let mut rhs = std::mem::take(&mut self.dense_rhs);
+                for chunk in self.group.chunks(4) {
+                    let kk = chunk.len();
+                    rhs.clear();
+                    rhs.resize(nc * kk, 0.0);
+                    for (g, &t) in chunk.iter().enumerate() {
+                        self.assemble_rhs(t as usize, f_nc, rows, &mut rhs, kk, g);
+                    }
+                    let solve = match kk {
+                        1 => ldl_solve_packed::<1>,
+                        2 => ldl_solve_packed::<2>,
+                        3 => ldl_solve_packed::<3>,
+                        _ => ldl_solve_packed::<4>,
+                    };
+                    solve(
+                        &self.sf_k[steps.clone()],
+                        &self.sf_piv[steps.clone()],
+                        &self.sf_end[steps.clone()],
+                        entry as usize,
+                        &self.sf_idx,
+                        &self.sf_val,
+                        &mut rhs,
+                    );
+                    for (g, &t) in chunk.iter().enumerate() {
+                        let t0 = self.col_start[t as usize] as usize;
+                        for (i, &c) in self.cols[t0..t0 + nc].iter().enumerate() {
+                            xdot[c as usize] = rhs[i * kk + g];
+                        }
                     }
                 }
                 self.dense_rhs = rhs;
@@ -881,18 +884,6 @@ impl KktSolver {
                         &self.bl_start,
                         &self.bl_idx,
                         &self.bl_val,
-                        &mut rhs,
-                    );
-                } else if small {
-                    let (step, entry) = self.sf_comp[comp];
-                    let steps = step as usize..step as usize + nc;
-                    ldl_solve_packed(
-                        &self.sf_k[steps.clone()],
-                        &self.sf_piv[steps.clone()],
-                        &self.sf_end[steps],
-                        entry as usize,
-                        &self.sf_idx,
-                        &self.sf_val,
                         &mut rhs,
                     );
                 } else {
@@ -2267,45 +2258,12 @@ fn add_entry(list: &mut Vec<(u32, f64)>, j: u32, v: f64) {
 }
 
 /// `H x = rhs` in place from the bitmask LDLᵀ of [`KktSolver::factor_small`], packed by
-/// [`KktSolver::pack_small`]: `L y = rhs; y /= D; Lᵀ x = y` in elimination order. Step `s`
-/// pivots on local column `k[s]` with `D = piv[s]`; its `L` entries (column `k[s]`) are
-/// `(idx[q], val[q])` for `q` from the previous step's `end` (`first` for step 0) to `end[s]`.
-fn ldl_solve_packed(
-    k: &[u8],
-    piv: &[f64],
-    end: &[u32],
-    first: usize,
-    idx: &[u8],
-    val: &[f64],
-    rhs: &mut [f64],
-) {
-    let mut q0 = first;
-    for s in 0..k.len() {
-        let kk = k[s] as usize;
-        let yk = rhs[kk];
-        let q1 = end[s] as usize;
-        for (&i, &l) in idx[q0..q1].iter().zip(&val[q0..q1]) {
-            rhs[i as usize] -= l * yk;
-        }
-        rhs[kk] = yk / piv[s];
-        q0 = q1;
-    }
-    for s in (0..k.len()).rev() {
-        let kk = k[s] as usize;
-        let q0 = if s == 0 { first } else { end[s - 1] as usize };
-        let mut xk = rhs[kk];
-        let q1 = end[s] as usize;
-        for (&i, &l) in idx[q0..q1].iter().zip(&val[q0..q1]) {
-            xk -= l * rhs[i as usize];
-        }
-        rhs[kk] = xk;
-    }
-}
-
-/// [`ldl_solve_packed`] on `K` right-hand sides interleaved (`rhs[i * K + g]`): one pass over
-/// the factor serves them all; each one sees the arithmetic of `ldl_solve_packed`, in its
-/// order, so the results are bit for bit the same.
-fn ldl_solve_packed_multi<const K: usize>(
+/// [`KktSolver::pack_small`], for `K` right-hand sides interleaved (`rhs[i * K + g]`: twins share
+/// the factor, and one pass over it serves them all): `L y = rhs; y /= D; Lᵀ x = y` in elimination
+/// order. Step `s` pivots on local column `k[s]` with `D = piv[s]`; its `L` entries (column
+/// `k[s]`) are `(idx[q], val[q])` for `q` from the previous step's `end` (`first` for step 0) to
+/// `end[s]`. Each right-hand side sees the same arithmetic in the same order whatever `K`.
+fn ldl_solve_packed<const K: usize>(
     k: &[u8],
     piv: &[f64],
     end: &[u32],
@@ -3452,7 +3410,7 @@ mod tests {
         assert_eq!(x, fast(&mut fresh, &s).0);
     }
 
-    /// The interleaved solve of K right-hand sides is, bit for bit, K single solves.
+    /// The interleaved solve of K right-hand sides is, bit for bit, K solves of one.
     #[test]
     fn packed_solve_on_several_right_hand_sides_is_each_single_solve() {
         let mut rng = ChaCha8Rng::seed_from_u64(31);
@@ -3475,7 +3433,7 @@ mod tests {
             .iter()
             .map(|b| {
                 let mut b = b.clone();
-                ldl_solve_packed(
+                ldl_solve_packed::<1>(
                     &solver.sf_k[st.clone()],
                     &solver.sf_piv[st.clone()],
                     &solver.sf_end[st.clone()],
@@ -3490,9 +3448,9 @@ mod tests {
         let multi = |k: usize| {
             let mut b: Vec<f64> = (0..nc * k).map(|q| rhs[q % k][q / k]).collect();
             let f = match k {
-                2 => ldl_solve_packed_multi::<2>,
-                3 => ldl_solve_packed_multi::<3>,
-                _ => ldl_solve_packed_multi::<4>,
+                2 => ldl_solve_packed::<2>,
+                3 => ldl_solve_packed::<3>,
+                _ => ldl_solve_packed::<4>,
             };
             f(
                 &solver.sf_k[st.clone()],

@@ -54,6 +54,8 @@
 
 use nalgebra::Vector3;
 
+use super::active_set::cuboid_active;
+
 /// Below this many drones the all-pairs loop is used. Measured (benches/neighbors.rs,
 /// `NEIGHBORS_THRESHOLD`) on the densest n drones of the N = 1000 snapshot, ~19 pairs per drone:
 /// all-pairs 3.1 µs vs grid 5–6 µs at n = 80, 9 vs 11 µs at n = 128, 27 vs 14 µs at n = 160; on
@@ -539,7 +541,7 @@ impl PairList {
         out.clear();
         for &(i, j) in &self.list {
             let d = p[i as usize] - p[j as usize];
-            if (d.x.abs() < reach.x) & (d.y.abs() < reach.y) & (d.z.abs() < reach.z) {
+            if cuboid_active(&d, &reach) {
                 out.push((i, j));
             }
         }
@@ -578,8 +580,7 @@ pub fn all_pairs(p: &[Vector3<f64>], reach: Vector3<f64>, out: &mut Vec<(u32, u3
     for i in 0..p.len() {
         let pi = p[i];
         for (j, q) in p.iter().enumerate().skip(i + 1) {
-            let d = pi - q;
-            if d.x.abs() < reach.x && d.y.abs() < reach.y && d.z.abs() < reach.z {
+            if cuboid_active(&(pi - q), &reach) {
                 out.push((i as u32, j as u32));
             }
         }
