@@ -51,7 +51,8 @@
 //!    the list LDLᵀ if it stalls.
 //!    CG applies `H` matrix-free from a compact copy of the component: masses plus one-entry
 //!    rows as a diagonal, rows `v ẋ_i − v ẋ_j` as Laplacian edges of weight `v²/α` (the
-//!    paper's pair rows, 16 bytes each), other rows in CSR; it starts from the `ẋ` handed in
+//!    paper's pair rows: 8 bytes each when all weights are equal, as in the paper, else 16),
+//!    other rows in CSR; it starts from the `ẋ` handed in
 //!    (the previous tick's, [`KktSolver::warm_start`]) when that beats the Jacobi guess.
 //!    (On the dense 3-D clusters of a crowded swarm the fill of the list LDLᵀ explodes, which
 //!    is why CG takes the large single-priority components.)
@@ -62,11 +63,16 @@
 //!    factorization serves all of them and only the right-hand sides `f + Aᵀ D⁻¹ b̂` differ;
 //!    on the small-component path their right-hand sides are interleaved and solved in one
 //!    pass over the packed factor, on the CG path the twins run side by side (up to four
-//!    right-hand sides interleaved, one pass over the rows per iteration for all of them).
+//!    right-hand sides interleaved, one pass over the rows per iteration for all of them;
+//!    three twins run in four lanes, one idle, and where the CPU has AVX2 a node's four lanes
+//!    are one vector operation, with the scalar loops' bits: [`KktSolver::simd`]).
 //!    In the paper's swarm (same pairs on x, y, z, coefficients ±1, one α, M = m on each
 //!    axis) every x component has a y and a z twin; anything else (per-axis α or masses,
 //!    safe-mode rows spanning axes) fails the O(nnz) check and is solved on its own,
 //! 5. recovers `λ_k = (a_k · ẋ − b̂_k) / α_k` row by row.
+//!
+//! [`KktSolver::control_force`] then gives `f_c = −Aᵀλ` per component: from the rows of the
+//! directly solved ones, from `M ẋ − f_nc` for those CG solved (their rows are not read again).
 //!
 //! Between calls ([`KktSolver::reuse_factors`]): when the rows (all but `b̂`), the masses and the
 //! settings equal the last call's, `H` is bit for bit the last one, so steps 1–2 are skipped and
@@ -306,8 +312,8 @@ pub struct KktSolver {
     /// larger ones go to [`KktSolver::large_method`].
     pub dense_max: usize,
     /// Relative residual `‖f − H ẋ‖ / ‖f‖` at which CG stops (default 1e-11). Enough for `ẋ` and
-    /// for the control when the caller takes the constraint force of CG columns
-    /// ([`KktSolver::iterative_columns`]) from `M ẋ − f_nc`: both then equal the dense solve to
+    /// for the control when the constraint force of CG columns is taken from `M ẋ − f_nc`
+    /// ([`KktSolver::control_force`]): both then equal the dense solve to
     /// ~2e-11 on the benchmark swarms (tests/bench_equality.rs); from `λ` the control needed 1e-14.
     pub cg_tol: f64,
     /// CG gives up after `cg_max_iter_factor · size + 100` iterations.
@@ -330,6 +336,11 @@ pub struct KktSolver {
     /// that beats the Jacobi guess. Default `true`; benchmarks that replay one snapshot again and
     /// again switch it off, or every repeat after the first would start at the answer.
     pub warm_start: bool,
+    /// CG runs its four-lane kernels (three twins and an idle lane, or four twins) as AVX2
+    /// vectors where the CPU has AVX2 (detected at run time). Default `true`. The results are
+    /// bit for bit those of the scalar loops (the same IEEE operations in the same order, no
+    /// FMA); `false` runs the scalar loops.
+    pub simd: bool,
     /// Components of complete drone triples (see [`KktSolver::factor_block`]) with more than
     /// this many columns take a block LDLᵀ over nodes (bitmask up to
     /// [`KktSolver::block_dense_max`] nodes, lists above) before any scalar path; `usize::MAX`
@@ -423,7 +434,10 @@ pub struct KktSolver {
     bchol: Vec<Chol3>,
     brank: Vec<u8>,
     mindeg: MinDegree,
-    cg_cols: Vec<u32>,
+    /// Per component of the last solve: solved by CG.
+    comp_cg: Vec<bool>,
+    /// Some component of the last solve was solved by CG.
+    any_cg: bool,
     bpanel: Vec<[[f64; 4]; 3]>,
     bpnode: Vec<usize>,
     bl_adj: Vec<Vec<u32>>,
@@ -457,6 +471,7 @@ impl KktSolver {
             cg_alpha_spread: 10.0,
             twin_shifts: 3,
             warm_start: true,
+            simd: true,
             block_min: BLOCK_MIN_COLS,
             reuse_factors: true,
             reuse_max_rows: 16_384,
@@ -522,7 +537,8 @@ impl KktSolver {
             bchol: Vec::new(),
             brank: Vec::new(),
             mindeg: MinDegree::default(),
-            cg_cols: Vec::new(),
+            comp_cg: Vec::new(),
+            any_cg: false,
             bpanel: Vec::new(),
             bpnode: Vec::new(),
             block_dense_max: MASK_BITS,
@@ -591,12 +607,69 @@ impl KktSolver {
         x
     }
 
-    /// The columns the last [`solve`](Self::solve) took from CG. Their `λ = (A ẋ − b̂)/α`
-    /// carries the CG residual amplified by `1/α`; their constraint force is better read from
-    /// the first block row of eq. 12, `−Aᵀλ = M ẋ − f_nc`, which CG meets to its tolerance.
-    /// Direct paths are exact either way and are not listed.
-    pub fn iterative_columns(&self) -> &[u32] {
-        &self.cg_cols
+    /// `f_c = −Aᵀλ` (eq. 6) of the last successful [`solve`](Self::solve) on these `rows`,
+    /// written to `out` (length n), per component of that solve:
+    /// - a component solved by CG takes the first block row of eq. 12, `−Aᵀλ = M ẋ − f_nc`,
+    ///   which CG meets to its tolerance (its `λ = (A ẋ − b̂)/α` carries the CG residual
+    ///   amplified by `1/α`); its rows are not read;
+    /// - a directly solved component sums `−a_k λ_k` over its rows in row order, bit for bit
+    ///   [`constraint_force`];
+    /// - a column no row touches gets 0.
+    pub fn control_force(
+        &self,
+        m_diag: &[f64],
+        f_nc: &[f64],
+        rows: &[Row],
+        xdot: &[f64],
+        lambda: &[f64],
+        out: &mut [f64],
+    ) -> Result<(), KktError> {
+        let n = self.comp_of_col.len();
+        for (what, got, expected) in [
+            ("m_diag", m_diag.len(), n),
+            ("f_nc", f_nc.len(), n),
+            ("xdot", xdot.len(), n),
+            ("out", out.len(), n),
+            ("rows", rows.len(), self.row_comp.len()),
+            ("lambda", lambda.len(), self.row_comp.len()),
+        ] {
+            if got != expected {
+                return Err(KktError::Dimension {
+                    what,
+                    expected,
+                    got,
+                });
+            }
+        }
+        out.fill(0.0);
+        if !self.any_cg {
+            // The same sums in the same order (a column's rows are its component's, in row
+            // order), without the indirection.
+            for (r, &l) in rows.iter().zip(lambda) {
+                for e in 0..r.len as usize {
+                    out[r.col[e] as usize] -= r.val[e] * l;
+                }
+            }
+            return Ok(());
+        }
+        for (comp, &cg) in self.comp_cg.iter().enumerate() {
+            if cg {
+                let (c0, c1) = (self.col_start[comp], self.col_start[comp + 1]);
+                for &c in &self.cols[c0 as usize..c1 as usize] {
+                    let c = c as usize;
+                    out[c] = m_diag[c] * xdot[c] - f_nc[c];
+                }
+            } else {
+                let (r0, r1) = (self.row_start[comp], self.row_start[comp + 1]);
+                for &k in &self.rows_sorted[r0 as usize..r1 as usize] {
+                    let (r, l) = (&rows[k as usize], lambda[k as usize]);
+                    for e in 0..r.len as usize {
+                        out[r.col[e] as usize] -= r.val[e] * l;
+                    }
+                }
+            }
+        }
+        Ok(())
     }
 
     /// Solves eq. 12 for diagonal `M = diag(m_diag)`: writes `ẋ` (length n = `m_diag.len()`) and
@@ -633,9 +706,10 @@ impl KktSolver {
         if let Some((k, word)) = differs {
             self.store_structure(m_diag, rows, settings, reuse_on, k, word);
         }
-        let mut stats = SolveStats::default();
-        self.cg_cols.clear();
-        stats.reused_structure = reuse;
+        let mut stats = SolveStats {
+            reused_structure: reuse,
+            ..Default::default()
+        };
         let ncomp = if reuse {
             for c in 0..n {
                 if self.comp_of_col[c] == NONE {
@@ -699,6 +773,9 @@ impl KktSolver {
     ) -> Result<(), KktError> {
         self.done.clear();
         self.done.resize(ncomp, false);
+        self.comp_cg.clear();
+        self.comp_cg.resize(ncomp, false);
+        self.any_cg = false;
         for comp in 0..ncomp {
             if self.done[comp] {
                 continue;
@@ -783,11 +860,9 @@ impl KktSolver {
                         stats.cg_components += self.group.len();
                         stats.cg_iterations += iters;
                         for &t in &self.group {
-                            let (a, b) =
-                                (self.col_start[t as usize], self.col_start[t as usize + 1]);
-                            self.cg_cols
-                                .extend_from_slice(&self.cols[a as usize..b as usize]);
+                            self.comp_cg[t as usize] = true;
                         }
+                        self.any_cg = true;
                         continue;
                     }
                     // CG stalled: fall back to the exact factorization below.
@@ -925,11 +1000,16 @@ impl KktSolver {
         self.parent.extend(0..n as u32);
         self.comp_of_col.clear();
         self.comp_of_col.resize(n, NONE);
-        for r in rows {
+        // `row_comp` holds each row's first column until the components are numbered (the rows
+        // are read once here, not again below).
+        self.row_comp.clear();
+        self.row_comp.resize(rows.len(), NONE);
+        for (r, first) in rows.iter().zip(self.row_comp.iter_mut()) {
             let len = r.len as usize;
             if len == 0 {
                 continue; // 0 · ẋ = b̂: touches nothing, λ = −b̂/α
             }
+            *first = r.col[0];
             self.comp_of_col[r.col[0] as usize] = 0;
             if len < 2 {
                 continue;
@@ -975,14 +1055,12 @@ impl KktSolver {
         // Rows: component of each, counts.
         self.row_start.clear();
         self.row_start.resize(ncomp + 1, 0);
-        self.row_comp.clear();
-        self.row_comp.resize(rows.len(), NONE);
-        for (k, r) in rows.iter().enumerate() {
-            if r.len == 0 {
+        for rc in self.row_comp.iter_mut() {
+            if *rc == NONE {
                 continue;
             }
-            let comp = self.comp_of_col[r.col[0] as usize];
-            self.row_comp[k] = comp;
+            let comp = self.comp_of_col[*rc as usize];
+            *rc = comp;
             self.row_start[comp as usize + 1] += 1;
         }
         for k in 0..ncomp {
@@ -1820,7 +1898,8 @@ impl KktSolver {
             let r = match chunk.len() {
                 1 => self.cg_multi::<1>(chunk, m_diag, f_nc, rows, xdot),
                 2 => self.cg_multi::<2>(chunk, m_diag, f_nc, rows, xdot),
-                3 => self.cg_multi::<3>(chunk, m_diag, f_nc, rows, xdot),
+                // Three twins (the paper's x, y, z) run in four lanes, the fourth idle: whole
+                // 4-wide vector operations instead of a 2-wide one and a scalar one.
                 _ => self.cg_multi::<4>(chunk, m_diag, f_nc, rows, xdot),
             };
             match r {
@@ -1835,17 +1914,59 @@ impl KktSolver {
         out.map(|()| iters)
     }
 
-    /// Jacobi-preconditioned CG on `K` components that share one `H` (twins), run side by side:
+    /// Jacobi-preconditioned CG on the (at most `K`) components of `chunk`, which share one `H`
+    /// (twins), run side by side:
     /// one pass over the rows serves all `K` right-hand sides (the vectors are interleaved,
     /// `v[i·K + g]`). `H` is applied matrix-free from a compact copy of the component's rows in
     /// local numbering (`H p = M p + Aᵀ D⁻¹ (A p)`). The start is the caller's `ẋ` (the previous
     /// tick's solution, [`KktSolver::warm_start`]) when that is a better start than the Jacobi
     /// guess `D_H⁻¹ rhs`. Stops at `‖rhs − H ẋ‖ ≤ cg_tol ‖rhs‖` per right-hand side, checked
     /// against the true residual; returns the iterations.
-    // `!(x <= y)` is deliberate (true for NaN); the interleaved vectors are indexed `i·K + g`.
-    #[allow(clippy::neg_cmp_op_on_partial_ord, clippy::needless_range_loop)]
+    ///
+    /// `chunk` may hold fewer than `K` components: the lanes past it are idle (zero right-hand
+    /// side, zero start, never active, never failing), so the others run exactly as in a run
+    /// of `chunk.len()` lanes.
+    ///
+    /// On x86-64 CPUs with AVX2 the same code runs compiled for AVX2 (detected at run time): the
+    /// same IEEE operations in the same order (no FMA contraction), so the same bits.
     fn cg_multi<const K: usize>(
         &mut self,
+        chunk: &[u32],
+        m_diag: &[f64],
+        f_nc: &[f64],
+        rows: &[Row],
+        xdot: &mut [f64],
+    ) -> Result<usize, KktError> {
+        #[cfg(target_arch = "x86_64")]
+        if self.simd && std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2 (checked just above).
+            return unsafe { self.cg_multi_avx2::<K>(chunk, m_diag, f_nc, rows, xdot) };
+        }
+        self.cg_run::<K>(false, chunk, m_diag, f_nc, rows, xdot)
+    }
+
+    /// [`KktSolver::cg_multi`] compiled for AVX2.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn cg_multi_avx2<const K: usize>(
+        &mut self,
+        chunk: &[u32],
+        m_diag: &[f64],
+        f_nc: &[f64],
+        rows: &[Row],
+        xdot: &mut [f64],
+    ) -> Result<usize, KktError> {
+        self.cg_run::<K>(true, chunk, m_diag, f_nc, rows, xdot)
+    }
+
+    /// The body of [`KktSolver::cg_multi`]; `avx2`: the caller runs on a CPU with AVX2, and
+    /// the four-lane kernels may use it.
+    // `!(x <= y)` is deliberate (true for NaN); the interleaved vectors are indexed `i·K + g`.
+    #[inline(always)]
+    #[allow(clippy::neg_cmp_op_on_partial_ord, clippy::needless_range_loop)]
+    fn cg_run<const K: usize>(
+        &mut self,
+        avx2: bool,
         chunk: &[u32],
         m_diag: &[f64],
         f_nc: &[f64],
@@ -1939,6 +2060,11 @@ impl KktSolver {
             d0: &self.cg_d0,
             edge: &self.lc_edge,
             w: &self.lc_w,
+            w_one: self
+                .lc_w
+                .first()
+                .copied()
+                .filter(|w0| self.lc_w.iter().all(|w| w.to_bits() == w0.to_bits())),
             start: &self.lc_start,
             col: &self.lc_col,
             val: &self.lc_val,
@@ -2020,12 +2146,7 @@ impl KktSolver {
             while iters < max_iter && active.contains(&true) {
                 iters += 1;
                 op.apply::<K>(p, q);
-                let mut pq = [0.0; K];
-                for (pc, qc) in p.chunks_exact(K).zip(q.chunks_exact(K)) {
-                    for g in 0..K {
-                        pq[g] += pc[g] * qc[g];
-                    }
-                }
+                let pq = lanes_dot::<K>(avx2, p, q);
                 let mut a = [0.0; K];
                 for g in 0..K {
                     if active[g] && pq[g] > 0.0 {
@@ -2034,23 +2155,15 @@ impl KktSolver {
                         active[g] = false;
                     }
                 }
-                let mut rz_new = [0.0; K];
-                let mut rr_new = [0.0; K];
-                for ((((xc, rc), zc), (pc, qc)), &id) in x
-                    .chunks_exact_mut(K)
-                    .zip(r.chunks_exact_mut(K))
-                    .zip(z.chunks_exact_mut(K))
-                    .zip(p.chunks_exact(K).zip(q.chunks_exact(K)))
-                    .zip(inv_diag.iter())
-                {
-                    for g in 0..K {
-                        xc[g] += a[g] * pc[g];
-                        rc[g] -= a[g] * qc[g];
-                        zc[g] = rc[g] * id;
-                        rz_new[g] += rc[g] * zc[g];
-                        rr_new[g] += rc[g] * rc[g];
-                    }
-                }
+                let step = CgStep {
+                    x,
+                    r,
+                    z,
+                    p,
+                    q,
+                    inv_diag,
+                };
+                let (rz_new, rr_new) = cg_update::<K>(avx2, step, a);
                 let mut beta = [0.0; K];
                 for g in 0..K {
                     if active[g] {
@@ -2063,11 +2176,7 @@ impl KktSolver {
                         }
                     }
                 }
-                for (pc, zc) in p.chunks_exact_mut(K).zip(z.chunks_exact(K)) {
-                    for g in 0..K {
-                        pc[g] = zc[g] + beta[g] * pc[g];
-                    }
-                }
+                cg_direction::<K>(avx2, p, z, beta);
             }
             // Accept on the true residual (the recurrence drifts).
             op.apply::<K>(x, q);
@@ -2108,6 +2217,8 @@ struct CompactH<'a> {
     /// Rows `v ẋ_i − v ẋ_j` as edges `(i, j)` with weight `w = v²/α`.
     edge: &'a [[u32; 2]],
     w: &'a [f64],
+    /// `Some(w)` when every edge has the weight `w` (bit for bit).
+    w_one: Option<f64>,
     /// General row `k` has entries `start[k]..start[k + 1]` of `col`/`val`.
     start: &'a [u32],
     col: &'a [u32],
@@ -2118,7 +2229,7 @@ struct CompactH<'a> {
 
 impl CompactH<'_> {
     /// `y = H x` for `K` interleaved vectors (`x[i·K + g]`).
-    #[inline]
+    #[inline(always)]
     #[allow(clippy::needless_range_loop)]
     fn apply<const K: usize>(&self, x: &[f64], y: &mut [f64]) {
         for ((yc, xc), &d) in y
@@ -2130,18 +2241,21 @@ impl CompactH<'_> {
                 yc[g] = d * xc[g];
             }
         }
-        for (&[i, j], &w) in self.edge.iter().zip(self.w) {
-            let (i, j) = (i as usize * K, j as usize * K);
-            let (xi, xj) = (&x[i..i + K], &x[j..j + K]);
-            let mut t = [0.0; K];
-            for g in 0..K {
-                t[g] = w * (xi[g] - xj[g]);
+        // One weight for every edge (the paper's pair rows: ±1, one α) is not read per edge:
+        // half the bytes streamed per product.
+        // Whole nodes (`K` values each), so an edge costs one bounds check per end.
+        let (xn, _) = x.as_chunks::<K>();
+        let (yn, _) = y.as_chunks_mut::<K>();
+        match self.w_one {
+            Some(w) => {
+                for &[i, j] in self.edge {
+                    edge_product::<K>(xn, yn, i as usize, j as usize, w);
+                }
             }
-            for (yg, tg) in y[i..i + K].iter_mut().zip(&t) {
-                *yg += tg;
-            }
-            for (yg, tg) in y[j..j + K].iter_mut().zip(&t) {
-                *yg -= tg;
+            None => {
+                for (&[i, j], &w) in self.edge.iter().zip(self.w) {
+                    edge_product::<K>(xn, yn, i as usize, j as usize, w);
+                }
             }
         }
         for (k, &ia) in self.ia.iter().enumerate() {
@@ -2164,6 +2278,224 @@ impl CompactH<'_> {
                 }
             }
         }
+    }
+}
+
+// The vector kernels of CG on `K` interleaved systems (`v[i·K + g]`, lane `g` of node `i`).
+// Each is written once for any `K`; for `K = 4` on a CPU with AVX2 the same operations in the
+// same order run on whole nodes (one 4-wide multiply or add per node and operation, no FMA), so
+// the results are bit for bit those of the loops (LLVM does not vectorize the lane reductions
+// itself). `kernels_agree_bit_for_bit` tests this.
+
+/// `Σ_i p_i q_i` per lane.
+#[inline(always)]
+#[allow(clippy::needless_range_loop)]
+fn lanes_dot<const K: usize>(avx2: bool, p: &[f64], q: &[f64]) -> [f64; K] {
+    #[cfg(target_arch = "x86_64")]
+    if K == 4 && avx2 {
+        let mut out = [0.0; K];
+        // SAFETY: `avx2` is true only on a CPU with AVX2 (`KktSolver::cg_multi`).
+        out.copy_from_slice(&unsafe { avx2::dot(p, q) });
+        return out;
+    }
+    lanes_dot_any::<K>(p, q)
+}
+
+#[inline(always)]
+#[allow(clippy::needless_range_loop)]
+fn lanes_dot_any<const K: usize>(p: &[f64], q: &[f64]) -> [f64; K] {
+    let mut pq = [0.0; K];
+    for (pc, qc) in p.as_chunks::<K>().0.iter().zip(q.as_chunks::<K>().0) {
+        for g in 0..K {
+            pq[g] += pc[g] * qc[g];
+        }
+    }
+    pq
+}
+
+/// The vectors one CG step reads and writes, `K` interleaved lanes per node (`v[i·K + g]`).
+struct CgStep<'a> {
+    x: &'a mut [f64],
+    r: &'a mut [f64],
+    z: &'a mut [f64],
+    p: &'a [f64],
+    q: &'a [f64],
+    inv_diag: &'a [f64],
+}
+
+/// Node `i` of a [`CgStep`]: `(x_i, r_i, z_i, p_i, q_i, D⁻¹_ii)`.
+type CgNode<'s, const K: usize> = (
+    &'s mut [f64; K],
+    &'s mut [f64; K],
+    &'s mut [f64; K],
+    &'s [f64; K],
+    &'s [f64; K],
+    f64,
+);
+
+impl CgStep<'_> {
+    #[inline(always)]
+    fn nodes<const K: usize>(&mut self) -> impl Iterator<Item = CgNode<'_, K>> {
+        self.x
+            .as_chunks_mut::<K>()
+            .0
+            .iter_mut()
+            .zip(self.r.as_chunks_mut::<K>().0.iter_mut())
+            .zip(self.z.as_chunks_mut::<K>().0.iter_mut())
+            .zip(
+                self.p
+                    .as_chunks::<K>()
+                    .0
+                    .iter()
+                    .zip(self.q.as_chunks::<K>().0),
+            )
+            .zip(self.inv_diag)
+            .map(|((((x, r), z), (p, q)), &d)| (x, r, z, p, q, d))
+    }
+}
+
+/// The CG step: `x += a p`, `r −= a q`, `z = D⁻¹ r` per node; returns `(rᵀz, rᵀr)` per lane.
+#[inline(always)]
+fn cg_update<const K: usize>(avx2: bool, step: CgStep, a: [f64; K]) -> ([f64; K], [f64; K]) {
+    #[cfg(target_arch = "x86_64")]
+    if K == 4 && avx2 {
+        let (mut rz, mut rr) = ([0.0; K], [0.0; K]);
+        // SAFETY: `avx2` is true only on a CPU with AVX2 (`KktSolver::cg_multi`).
+        let (rz4, rr4) = unsafe { avx2::update(step, [a[0], a[1], a[2], a[3]]) };
+        rz.copy_from_slice(&rz4);
+        rr.copy_from_slice(&rr4);
+        return (rz, rr);
+    }
+    cg_update_any::<K>(step, a)
+}
+
+#[inline(always)]
+#[allow(clippy::needless_range_loop)]
+fn cg_update_any<const K: usize>(mut step: CgStep, a: [f64; K]) -> ([f64; K], [f64; K]) {
+    let mut rz = [0.0; K];
+    let mut rr = [0.0; K];
+    for (xc, rc, zc, pc, qc, id) in step.nodes::<K>() {
+        for g in 0..K {
+            xc[g] += a[g] * pc[g];
+            rc[g] -= a[g] * qc[g];
+            zc[g] = rc[g] * id;
+            rz[g] += rc[g] * zc[g];
+            rr[g] += rc[g] * rc[g];
+        }
+    }
+    (rz, rr)
+}
+
+/// The new search direction `p = z + β p`.
+#[inline(always)]
+#[allow(clippy::needless_range_loop)]
+fn cg_direction<const K: usize>(avx2: bool, p: &mut [f64], z: &[f64], beta: [f64; K]) {
+    #[cfg(target_arch = "x86_64")]
+    if K == 4 && avx2 {
+        // SAFETY: `avx2` is true only on a CPU with AVX2 (`KktSolver::cg_multi`).
+        unsafe { avx2::direction(p, z, [beta[0], beta[1], beta[2], beta[3]]) };
+        return;
+    }
+    cg_direction_any::<K>(p, z, beta);
+}
+
+#[inline(always)]
+#[allow(clippy::needless_range_loop)]
+fn cg_direction_any<const K: usize>(p: &mut [f64], z: &[f64], beta: [f64; K]) {
+    for (pc, zc) in p
+        .as_chunks_mut::<K>()
+        .0
+        .iter_mut()
+        .zip(z.as_chunks::<K>().0)
+    {
+        for g in 0..K {
+            pc[g] = zc[g] + beta[g] * pc[g];
+        }
+    }
+}
+
+/// The `K = 4` kernels on whole nodes: a node is one 256-bit vector.
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use super::CgStep;
+    use std::arch::x86_64::{
+        __m256d, _mm256_add_pd, _mm256_loadu_pd, _mm256_mul_pd, _mm256_set1_pd, _mm256_setzero_pd,
+        _mm256_storeu_pd, _mm256_sub_pd,
+    };
+
+    #[inline(always)]
+    fn load(v: &[f64; 4]) -> __m256d {
+        // SAFETY: `v` is four readable f64 (an unaligned load).
+        unsafe { _mm256_loadu_pd(v.as_ptr()) }
+    }
+
+    #[inline(always)]
+    fn store(v: &mut [f64; 4], x: __m256d) {
+        // SAFETY: `v` is four writable f64 (an unaligned store).
+        unsafe { _mm256_storeu_pd(v.as_mut_ptr(), x) }
+    }
+
+    #[inline(always)]
+    fn lanes(x: __m256d) -> [f64; 4] {
+        let mut out = [0.0; 4];
+        store(&mut out, x);
+        out
+    }
+
+    #[target_feature(enable = "avx2")]
+    pub(super) fn dot(p: &[f64], q: &[f64]) -> [f64; 4] {
+        let mut acc = _mm256_setzero_pd();
+        for (pc, qc) in p.as_chunks::<4>().0.iter().zip(q.as_chunks::<4>().0) {
+            acc = _mm256_add_pd(acc, _mm256_mul_pd(load(pc), load(qc)));
+        }
+        lanes(acc)
+    }
+
+    #[target_feature(enable = "avx2")]
+    pub(super) fn update(mut step: CgStep, a: [f64; 4]) -> ([f64; 4], [f64; 4]) {
+        let a = load(&a);
+        let (mut rz, mut rr) = (_mm256_setzero_pd(), _mm256_setzero_pd());
+        for (xc, rc, zc, pc, qc, id) in step.nodes::<4>() {
+            let xv = _mm256_add_pd(load(xc), _mm256_mul_pd(a, load(pc)));
+            let rv = _mm256_sub_pd(load(rc), _mm256_mul_pd(a, load(qc)));
+            let zv = _mm256_mul_pd(rv, _mm256_set1_pd(id));
+            rz = _mm256_add_pd(rz, _mm256_mul_pd(rv, zv));
+            rr = _mm256_add_pd(rr, _mm256_mul_pd(rv, rv));
+            store(xc, xv);
+            store(rc, rv);
+            store(zc, zv);
+        }
+        (lanes(rz), lanes(rr))
+    }
+
+    #[target_feature(enable = "avx2")]
+    pub(super) fn direction(p: &mut [f64], z: &[f64], beta: [f64; 4]) {
+        let b = load(&beta);
+        for (pc, zc) in p
+            .as_chunks_mut::<4>()
+            .0
+            .iter_mut()
+            .zip(z.as_chunks::<4>().0)
+        {
+            store(pc, _mm256_add_pd(load(zc), _mm256_mul_pd(b, load(pc))));
+        }
+    }
+}
+
+/// `y_i += w (x_i − x_j)`, `y_j −= w (x_i − x_j)` for `K` interleaved vectors: one Laplacian
+/// edge of [`CompactH`].
+#[inline(always)]
+fn edge_product<const K: usize>(x: &[[f64; K]], y: &mut [[f64; K]], i: usize, j: usize, w: f64) {
+    let (xi, xj) = (&x[i], &x[j]);
+    let mut t = [0.0; K];
+    for g in 0..K {
+        t[g] = w * (xi[g] - xj[g]);
+    }
+    for (yg, tg) in y[i].iter_mut().zip(&t) {
+        *yg += tg;
+    }
+    for (yg, tg) in y[j].iter_mut().zip(&t) {
+        *yg -= tg;
     }
 }
 
@@ -3131,6 +3463,61 @@ mod tests {
     }
 
     #[test]
+    fn control_force_is_minus_a_transpose_lambda() {
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        // Direct paths only: bit for bit `constraint_force`, also on a reused structure.
+        let mut rng = ChaCha8Rng::seed_from_u64(14);
+        let s = block_system(&mut rng, &[1, 3, 7, 60], 3, 1.5);
+        let mut solver = KktSolver::new();
+        for _ in 0..2 {
+            let (x, l, _) = fast(&mut solver, &s);
+            let (mut fc, mut fc_ref) = (vec![f64::NAN; s.m.len()], vec![0.0; s.m.len()]);
+            solver
+                .control_force(&s.m, &s.f, &s.rows, &x, &l, &mut fc)
+                .unwrap();
+            constraint_force(&s.rows, &l, &mut fc_ref).unwrap();
+            assert_eq!(bits(&fc), bits(&fc_ref));
+        }
+        // A crowded swarm with a CG component: its columns take M ẋ − f_nc, the others (small
+        // components of yaw columns tied in pairs) the rows.
+        let mut s = swarm3(&mut rng, 200, 5.0, [1.0; 3], [1.0; 3]);
+        for i in 0..10u32 {
+            let b = rng.gen_range(-3.0..3.0);
+            s.rows.push(Row::pair(8 * i + 3, 8 * i + 7, 1.0, b, 1e-4));
+        }
+        let mut solver = KktSolver::new().with_large_method(LargeMethod::Cg);
+        let (x, l, st) = fast(&mut solver, &s);
+        assert!(st.cg_components >= 3 && st.dense_components > 0, "{st:?}");
+        let n = s.m.len();
+        let mut fc = vec![f64::NAN; n];
+        solver
+            .control_force(&s.m, &s.f, &s.rows, &x, &l, &mut fc)
+            .unwrap();
+        let mut from_rows = vec![0.0; n];
+        constraint_force(&s.rows, &l, &mut from_rows).unwrap();
+        let (mut from_m, mut from_r) = (0, 0);
+        for c in 0..n {
+            let first_row = s.m[c] * x[c] - s.f[c];
+            if fc[c].to_bits() == first_row.to_bits() && fc[c] != from_rows[c] {
+                from_m += 1;
+            } else {
+                assert_eq!(fc[c].to_bits(), from_rows[c].to_bits(), "column {c}");
+                from_r += 1;
+            }
+        }
+        assert!(from_m > 0 && from_r > 0, "{from_m} {from_r}");
+        // The same force either way, up to CG's residual amplified by 1/α in λ (the dense
+        // comparison of the control is tests/bench_equality.rs).
+        assert!(rel(&fc, &from_rows) < 1e-6, "{}", rel(&fc, &from_rows));
+        // Sizes that do not match the last solve are an error, not a panic.
+        let err = solver.control_force(&s.m, &s.f, &s.rows, &x, &l[1..], &mut fc);
+        assert!(
+            matches!(err, Err(KktError::Dimension { what: "lambda", .. })),
+            "{err:?}"
+        );
+    }
+
+    #[test]
     fn steady_state_does_not_grow_buffers() {
         let mut rng = ChaCha8Rng::seed_from_u64(17);
         let s = block_system(&mut rng, &[1, 2, 5, 70, 30], 4, 1.0);
@@ -3234,6 +3621,85 @@ mod tests {
             }
         }
         System { m, f, rows }
+    }
+
+    #[test]
+    fn kernels_agree_bit_for_bit() {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if !std::arch::is_x86_feature_detected!("avx2") {
+                eprintln!("no AVX2 on this CPU: only the scalar kernels run");
+                return;
+            }
+            let mut rng = ChaCha8Rng::seed_from_u64(5);
+            for nodes in [0, 1, 7, 64, 301] {
+                // Values over many magnitudes, so that any change of order or fusion shows.
+                let mut v = || -> Vec<f64> {
+                    (0..4 * nodes)
+                        .map(|_| rng.gen_range(-1.0..1.0) * 10f64.powi(rng.gen_range(-8..9)))
+                        .collect()
+                };
+                let (x, r, z, p, q) = (v(), v(), v(), v(), v());
+                let inv_diag: Vec<f64> = (0..nodes).map(|_| rng.gen_range(0.1..3.0)).collect();
+                let (a, beta) = ([0.3, -1.7e-3, 0.0, 12.5], [0.9, 0.0, 1e-6, 3.1]);
+                let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+
+                let d1 = lanes_dot::<4>(true, &p, &q);
+                let d0 = lanes_dot_any::<4>(&p, &q);
+                assert_eq!(bits(&d1), bits(&d0), "dot, {nodes} nodes");
+
+                let (mut x1, mut r1, mut z1) = (x.clone(), r.clone(), z.clone());
+                let (mut x0, mut r0, mut z0) = (x.clone(), r.clone(), z.clone());
+                let step = |x, r, z| CgStep {
+                    x,
+                    r,
+                    z,
+                    p: &p,
+                    q: &q,
+                    inv_diag: &inv_diag,
+                };
+                let s1 = cg_update::<4>(true, step(&mut x1, &mut r1, &mut z1), a);
+                let s0 = cg_update_any::<4>(step(&mut x0, &mut r0, &mut z0), a);
+                assert_eq!(bits(&s1.0), bits(&s0.0), "rᵀz, {nodes} nodes");
+                assert_eq!(bits(&s1.1), bits(&s0.1), "rᵀr, {nodes} nodes");
+                for (w1, w0, what) in [(&x1, &x0, "x"), (&r1, &r0, "r"), (&z1, &z0, "z")] {
+                    assert_eq!(bits(w1), bits(w0), "{what}, {nodes} nodes");
+                }
+                if nodes > 0 {
+                    assert_ne!(bits(&x1), bits(&x), "the update changed x");
+                }
+
+                let (mut p1, mut p0) = (p.clone(), p.clone());
+                cg_direction::<4>(true, &mut p1, &z, beta);
+                cg_direction_any::<4>(&mut p0, &z, beta);
+                assert_eq!(bits(&p1), bits(&p0), "direction, {nodes} nodes");
+            }
+        }
+    }
+
+    #[test]
+    fn simd_cg_equals_scalar_cg_bit_for_bit() {
+        // A crowded swarm whose x, y, z components go to CG together (three twins in four
+        // lanes), and one without twins (one lane); on a CPU without AVX2 both runs are scalar.
+        let mut rng = ChaCha8Rng::seed_from_u64(33);
+        let s = swarm3(&mut rng, 200, 5.0, [1.0; 3], [1.0; 3]);
+        for twin_shifts in [3, 0] {
+            let solve = |simd: bool| {
+                let mut solver = KktSolver::new()
+                    .with_large_method(LargeMethod::Cg)
+                    .with_twin_shifts(twin_shifts);
+                solver.simd = simd;
+                fast(&mut solver, &s)
+            };
+            let (x1, l1, st1) = solve(true);
+            let (x0, l0, st0) = solve(false);
+            assert!(st1.cg_components >= 3, "{st1:?}");
+            assert_eq!(st1.twin_components > 0, twin_shifts > 0, "{st1:?}");
+            assert_eq!(st1.cg_iterations, st0.cg_iterations);
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&x1), bits(&x0), "ẋ, twin_shifts {twin_shifts}");
+            assert_eq!(bits(&l1), bits(&l0), "λ, twin_shifts {twin_shifts}");
+        }
     }
 
     #[test]

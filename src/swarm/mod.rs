@@ -243,7 +243,7 @@ impl SwarmLaw {
         }
         let obstacle_rows = self.rows.len() - tracking_rows - collision_rows;
         self.solve_kkt()?;
-        self.controls_from_lambda(drones, params);
+        self.controls_from_lambda(drones, params)?;
         self.stats = StepStats {
             tracking_rows,
             collision_rows,
@@ -288,27 +288,32 @@ impl SwarmLaw {
         Ok(())
     }
 
-    /// `f_c = −Aᵀλ` from the last solve, then `u = B⁻¹ f_c` per drone (§III-E).
-    fn controls_from_lambda(&mut self, drones: &[Kinematics], params: &[Params]) {
-        let n = drones.len();
-        self.fc.clear();
-        self.fc.resize(4 * n, 0.0);
-        for (r, l) in self.rows.iter().zip(&self.lambda) {
-            for k in 0..r.len as usize {
-                self.fc[r.col[k] as usize] -= r.val[k] * l;
-            }
-        }
-        // Columns solved by CG: −Aᵀλ from the first block row of eq. 12 (well conditioned).
-        for &c in self.solver.iterative_columns() {
-            let c = c as usize;
-            self.fc[c] = self.m_diag[c] * self.xdot[c] - self.f_nc[c];
-        }
+    /// `f_c = −Aᵀλ` from the last solve ([`KktSolver::control_force`]), then `u = B⁻¹ f_c` per
+    /// drone (§III-E).
+    fn controls_from_lambda(
+        &mut self,
+        drones: &[Kinematics],
+        params: &[Params],
+    ) -> Result<(), LawError> {
+        // Called right after `solve_kkt` on these rows.
+        self.fc.resize(self.m_diag.len(), 0.0);
+        self.solver
+            .control_force(
+                &self.m_diag,
+                &self.f_nc,
+                &self.rows,
+                &self.xdot,
+                &self.lambda,
+                &mut self.fc,
+            )
+            .map_err(LawError::Kkt)?;
         self.inputs.clear();
         for (i, (k, par)) in drones.iter().zip(params).enumerate() {
             let f = Vector3::new(self.fc[4 * i], self.fc[4 * i + 1], self.fc[4 * i + 2]);
             self.inputs
                 .push(input_from_control_force(k, par, f, self.fc[4 * i + 3]));
         }
+        Ok(())
     }
 
     pub fn stats(&self) -> StepStats {

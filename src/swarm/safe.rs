@@ -723,7 +723,7 @@ impl SwarmLaw {
 
         let [collision_rows, obstacle_rows, thrust_rows, tilt_rows, rate_rows] =
             class_counts(&st.keys);
-        self.controls_from_lambda(drones, params);
+        self.controls_from_lambda(drones, params)?;
         self.stats = StepStats {
             tracking_rows,
             collision_rows,
