@@ -1938,11 +1938,11 @@ impl KktSolver {
         xdot: &mut [f64],
     ) -> Result<usize, KktError> {
         #[cfg(target_arch = "x86_64")]
-        if self.simd && std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU has AVX2 (checked just above).
-            return unsafe { self.cg_multi_avx2::<K>(chunk, m_diag, f_nc, rows, xdot) };
+        if let Some(avx2) = Avx2::detect().filter(|_| self.simd) {
+            // SAFETY: an `Avx2` exists only on a CPU with AVX2.
+            return unsafe { self.cg_multi_avx2::<K>(avx2, chunk, m_diag, f_nc, rows, xdot) };
         }
-        self.cg_run::<K>(false, chunk, m_diag, f_nc, rows, xdot)
+        self.cg_run::<K>(None, chunk, m_diag, f_nc, rows, xdot)
     }
 
     /// [`KktSolver::cg_multi`] compiled for AVX2.
@@ -1950,23 +1950,23 @@ impl KktSolver {
     #[target_feature(enable = "avx2")]
     fn cg_multi_avx2<const K: usize>(
         &mut self,
+        avx2: Avx2,
         chunk: &[u32],
         m_diag: &[f64],
         f_nc: &[f64],
         rows: &[Row],
         xdot: &mut [f64],
     ) -> Result<usize, KktError> {
-        self.cg_run::<K>(true, chunk, m_diag, f_nc, rows, xdot)
+        self.cg_run::<K>(Some(avx2), chunk, m_diag, f_nc, rows, xdot)
     }
 
-    /// The body of [`KktSolver::cg_multi`]; `avx2`: the caller runs on a CPU with AVX2, and
-    /// the four-lane kernels may use it.
+    /// The body of [`KktSolver::cg_multi`]; with `avx2`, the four-lane kernels use AVX2.
     // `!(x <= y)` is deliberate (true for NaN); the interleaved vectors are indexed `i·K + g`.
     #[inline(always)]
     #[allow(clippy::neg_cmp_op_on_partial_ord, clippy::needless_range_loop)]
     fn cg_run<const K: usize>(
         &mut self,
-        avx2: bool,
+        avx2: Option<Avx2>,
         chunk: &[u32],
         m_diag: &[f64],
         f_nc: &[f64],
@@ -2281,6 +2281,24 @@ impl CompactH<'_> {
     }
 }
 
+/// Proof that this CPU has AVX2: only [`Avx2::detect`] makes one, so code holding one may run
+/// AVX2 instructions.
+#[derive(Clone, Copy, Debug)]
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+struct Avx2(());
+
+impl Avx2 {
+    /// `Some` on an x86-64 CPU with AVX2 (run-time detection, cached by std).
+    #[inline]
+    fn detect() -> Option<Avx2> {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            return Some(Avx2(()));
+        }
+        None
+    }
+}
+
 // The vector kernels of CG on `K` interleaved systems (`v[i·K + g]`, lane `g` of node `i`).
 // Each is written once for any `K`; for `K = 4` on a CPU with AVX2 the same operations in the
 // same order run on whole nodes (one 4-wide multiply or add per node and operation, no FMA), so
@@ -2290,13 +2308,15 @@ impl CompactH<'_> {
 /// `Σ_i p_i q_i` per lane.
 #[inline(always)]
 #[allow(clippy::needless_range_loop)]
-fn lanes_dot<const K: usize>(avx2: bool, p: &[f64], q: &[f64]) -> [f64; K] {
-    #[cfg(target_arch = "x86_64")]
-    if K == 4 && avx2 {
-        let mut out = [0.0; K];
-        // SAFETY: `avx2` is true only on a CPU with AVX2 (`KktSolver::cg_multi`).
-        out.copy_from_slice(&unsafe { avx2::dot(p, q) });
-        return out;
+fn lanes_dot<const K: usize>(avx2: Option<Avx2>, p: &[f64], q: &[f64]) -> [f64; K] {
+    if K == 4 && avx2.is_some() {
+        #[cfg(target_arch = "x86_64")]
+        {
+            let mut out = [0.0; K];
+            // SAFETY: an `Avx2` exists only on a CPU with AVX2.
+            out.copy_from_slice(&unsafe { avx2::dot(p, q) });
+            return out;
+        }
     }
     lanes_dot_any::<K>(p, q)
 }
@@ -2356,15 +2376,21 @@ impl CgStep<'_> {
 
 /// The CG step: `x += a p`, `r −= a q`, `z = D⁻¹ r` per node; returns `(rᵀz, rᵀr)` per lane.
 #[inline(always)]
-fn cg_update<const K: usize>(avx2: bool, step: CgStep, a: [f64; K]) -> ([f64; K], [f64; K]) {
-    #[cfg(target_arch = "x86_64")]
-    if K == 4 && avx2 {
-        let (mut rz, mut rr) = ([0.0; K], [0.0; K]);
-        // SAFETY: `avx2` is true only on a CPU with AVX2 (`KktSolver::cg_multi`).
-        let (rz4, rr4) = unsafe { avx2::update(step, [a[0], a[1], a[2], a[3]]) };
-        rz.copy_from_slice(&rz4);
-        rr.copy_from_slice(&rr4);
-        return (rz, rr);
+fn cg_update<const K: usize>(
+    avx2: Option<Avx2>,
+    step: CgStep,
+    a: [f64; K],
+) -> ([f64; K], [f64; K]) {
+    if K == 4 && avx2.is_some() {
+        #[cfg(target_arch = "x86_64")]
+        {
+            let (mut rz, mut rr) = ([0.0; K], [0.0; K]);
+            // SAFETY: an `Avx2` exists only on a CPU with AVX2.
+            let (rz4, rr4) = unsafe { avx2::update(step, [a[0], a[1], a[2], a[3]]) };
+            rz.copy_from_slice(&rz4);
+            rr.copy_from_slice(&rr4);
+            return (rz, rr);
+        }
     }
     cg_update_any::<K>(step, a)
 }
@@ -2389,12 +2415,14 @@ fn cg_update_any<const K: usize>(mut step: CgStep, a: [f64; K]) -> ([f64; K], [f
 /// The new search direction `p = z + β p`.
 #[inline(always)]
 #[allow(clippy::needless_range_loop)]
-fn cg_direction<const K: usize>(avx2: bool, p: &mut [f64], z: &[f64], beta: [f64; K]) {
-    #[cfg(target_arch = "x86_64")]
-    if K == 4 && avx2 {
-        // SAFETY: `avx2` is true only on a CPU with AVX2 (`KktSolver::cg_multi`).
-        unsafe { avx2::direction(p, z, [beta[0], beta[1], beta[2], beta[3]]) };
-        return;
+fn cg_direction<const K: usize>(avx2: Option<Avx2>, p: &mut [f64], z: &[f64], beta: [f64; K]) {
+    if K == 4 && avx2.is_some() {
+        #[cfg(target_arch = "x86_64")]
+        {
+            // SAFETY: an `Avx2` exists only on a CPU with AVX2.
+            unsafe { avx2::direction(p, z, [beta[0], beta[1], beta[2], beta[3]]) };
+            return;
+        }
     }
     cg_direction_any::<K>(p, z, beta);
 }
@@ -2423,19 +2451,22 @@ mod avx2 {
         _mm256_storeu_pd, _mm256_sub_pd,
     };
 
-    #[inline(always)]
+    #[inline]
+    #[target_feature(enable = "avx2")]
     fn load(v: &[f64; 4]) -> __m256d {
         // SAFETY: `v` is four readable f64 (an unaligned load).
         unsafe { _mm256_loadu_pd(v.as_ptr()) }
     }
 
-    #[inline(always)]
+    #[inline]
+    #[target_feature(enable = "avx2")]
     fn store(v: &mut [f64; 4], x: __m256d) {
         // SAFETY: `v` is four writable f64 (an unaligned store).
         unsafe { _mm256_storeu_pd(v.as_mut_ptr(), x) }
     }
 
-    #[inline(always)]
+    #[inline]
+    #[target_feature(enable = "avx2")]
     fn lanes(x: __m256d) -> [f64; 4] {
         let mut out = [0.0; 4];
         store(&mut out, x);
@@ -3627,10 +3658,10 @@ mod tests {
     fn kernels_agree_bit_for_bit() {
         #[cfg(target_arch = "x86_64")]
         {
-            if !std::arch::is_x86_feature_detected!("avx2") {
+            let Some(avx2) = Avx2::detect() else {
                 eprintln!("no AVX2 on this CPU: only the scalar kernels run");
                 return;
-            }
+            };
             let mut rng = ChaCha8Rng::seed_from_u64(5);
             for nodes in [0, 1, 7, 64, 301] {
                 // Values over many magnitudes, so that any change of order or fusion shows.
@@ -3644,7 +3675,7 @@ mod tests {
                 let (a, beta) = ([0.3, -1.7e-3, 0.0, 12.5], [0.9, 0.0, 1e-6, 3.1]);
                 let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
 
-                let d1 = lanes_dot::<4>(true, &p, &q);
+                let d1 = lanes_dot::<4>(Some(avx2), &p, &q);
                 let d0 = lanes_dot_any::<4>(&p, &q);
                 assert_eq!(bits(&d1), bits(&d0), "dot, {nodes} nodes");
 
@@ -3658,7 +3689,7 @@ mod tests {
                     q: &q,
                     inv_diag: &inv_diag,
                 };
-                let s1 = cg_update::<4>(true, step(&mut x1, &mut r1, &mut z1), a);
+                let s1 = cg_update::<4>(Some(avx2), step(&mut x1, &mut r1, &mut z1), a);
                 let s0 = cg_update_any::<4>(step(&mut x0, &mut r0, &mut z0), a);
                 assert_eq!(bits(&s1.0), bits(&s0.0), "rᵀz, {nodes} nodes");
                 assert_eq!(bits(&s1.1), bits(&s0.1), "rᵀr, {nodes} nodes");
@@ -3670,7 +3701,7 @@ mod tests {
                 }
 
                 let (mut p1, mut p0) = (p.clone(), p.clone());
-                cg_direction::<4>(true, &mut p1, &z, beta);
+                cg_direction::<4>(Some(avx2), &mut p1, &z, beta);
                 cg_direction_any::<4>(&mut p0, &z, beta);
                 assert_eq!(bits(&p1), bits(&p0), "direction, {nodes} nodes");
             }
