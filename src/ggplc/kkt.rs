@@ -436,8 +436,6 @@ pub struct KktSolver {
     mindeg: MinDegree,
     /// Per component of the last solve: solved by CG.
     comp_cg: Vec<bool>,
-    /// Some component of the last solve was solved by CG.
-    any_cg: bool,
     bpanel: Vec<[[f64; 4]; 3]>,
     bpnode: Vec<usize>,
     bl_adj: Vec<Vec<u32>>,
@@ -538,7 +536,6 @@ impl KktSolver {
             brank: Vec::new(),
             mindeg: MinDegree::default(),
             comp_cg: Vec::new(),
-            any_cg: false,
             bpanel: Vec::new(),
             bpnode: Vec::new(),
             block_dense_max: MASK_BITS,
@@ -642,7 +639,7 @@ impl KktSolver {
             }
         }
         out.fill(0.0);
-        if !self.any_cg {
+        if !self.comp_cg.contains(&true) {
             // The same sums in the same order (a column's rows are its component's, in row
             // order), without the indirection.
             for (r, &l) in rows.iter().zip(lambda) {
@@ -775,7 +772,6 @@ impl KktSolver {
         self.done.resize(ncomp, false);
         self.comp_cg.clear();
         self.comp_cg.resize(ncomp, false);
-        self.any_cg = false;
         for comp in 0..ncomp {
             if self.done[comp] {
                 continue;
@@ -862,7 +858,6 @@ impl KktSolver {
                         for &t in &self.group {
                             self.comp_cg[t as usize] = true;
                         }
-                        self.any_cg = true;
                         continue;
                     }
                     // CG stalled: fall back to the exact factorization below.
@@ -902,8 +897,6 @@ impl KktSolver {
             if small {
                 // A small component and its twins: their right-hand sides interleaved (up to four
                 // at a time), one pass over the packed factor for all of them.
-                let (step, entry) = self.sf_comp[comp];
-                let steps = step as usize..step as usize + nc;
                 let mut rhs = std::mem::take(&mut self.dense_rhs);
                 for chunk in self.group.chunks(4) {
                     let kk = chunk.len();
@@ -912,21 +905,7 @@ impl KktSolver {
                     for (g, &t) in chunk.iter().enumerate() {
                         self.assemble_rhs(t as usize, f_nc, rows, &mut rhs, kk, g);
                     }
-                    let solve = match kk {
-                        1 => ldl_solve_packed::<1>,
-                        2 => ldl_solve_packed::<2>,
-                        3 => ldl_solve_packed::<3>,
-                        _ => ldl_solve_packed::<4>,
-                    };
-                    solve(
-                        &self.sf_k[steps.clone()],
-                        &self.sf_piv[steps.clone()],
-                        &self.sf_end[steps.clone()],
-                        entry as usize,
-                        &self.sf_idx,
-                        &self.sf_val,
-                        &mut rhs,
-                    );
+                    self.solve_small_stored(comp, nc, &mut rhs);
                     for (g, &t) in chunk.iter().enumerate() {
                         let t0 = self.col_start[t as usize] as usize;
                         for (i, &c) in self.cols[t0..t0 + nc].iter().enumerate() {
@@ -1209,6 +1188,30 @@ impl KktSolver {
                 rhs[self.local[c as usize] as usize * stride + off] += v * wb;
             }
         }
+    }
+
+    /// Solves small component `comp` (`nc` columns) with its packed factor for the
+    /// `rhs.len() / nc` (1 to 4) right-hand sides interleaved in `rhs`.
+    fn solve_small_stored(&self, comp: usize, nc: usize, rhs: &mut [f64]) {
+        let k = rhs.len() / nc;
+        debug_assert!((1..=4).contains(&k) && k * nc == rhs.len());
+        let (step, entry) = self.sf_comp[comp];
+        let steps = step as usize..step as usize + nc;
+        let solve = match k {
+            1 => ldl_solve_packed::<1>,
+            2 => ldl_solve_packed::<2>,
+            3 => ldl_solve_packed::<3>,
+            _ => ldl_solve_packed::<4>,
+        };
+        solve(
+            &self.sf_k[steps.clone()],
+            &self.sf_piv[steps.clone()],
+            &self.sf_end[steps],
+            entry as usize,
+            &self.sf_idx,
+            &self.sf_val,
+            rhs,
+        );
     }
 
     /// Sparse LDLᵀ of one small component's `H = M + Aᵀ D⁻¹ A` (at most 128 columns): the
@@ -3921,8 +3924,6 @@ mod tests {
             .unwrap();
         let nc = (solver.col_start[comp + 1] - solver.col_start[comp]) as usize;
         assert!(nc > 10, "{nc}");
-        let (step, entry) = solver.sf_comp[comp];
-        let st = step as usize..step as usize + nc;
         let rhs: Vec<Vec<f64>> = (0..4)
             .map(|_| (0..nc).map(|_| rng.gen_range(-9.0..9.0)).collect())
             .collect();
@@ -3930,34 +3931,13 @@ mod tests {
             .iter()
             .map(|b| {
                 let mut b = b.clone();
-                ldl_solve_packed::<1>(
-                    &solver.sf_k[st.clone()],
-                    &solver.sf_piv[st.clone()],
-                    &solver.sf_end[st.clone()],
-                    entry as usize,
-                    &solver.sf_idx,
-                    &solver.sf_val,
-                    &mut b,
-                );
+                solver.solve_small_stored(comp, nc, &mut b);
                 b
             })
             .collect();
         let multi = |k: usize| {
             let mut b: Vec<f64> = (0..nc * k).map(|q| rhs[q % k][q / k]).collect();
-            let f = match k {
-                2 => ldl_solve_packed::<2>,
-                3 => ldl_solve_packed::<3>,
-                _ => ldl_solve_packed::<4>,
-            };
-            f(
-                &solver.sf_k[st.clone()],
-                &solver.sf_piv[st.clone()],
-                &solver.sf_end[st.clone()],
-                entry as usize,
-                &solver.sf_idx,
-                &solver.sf_val,
-                &mut b,
-            );
+            solver.solve_small_stored(comp, nc, &mut b);
             b
         };
         for k in 2..=4 {
