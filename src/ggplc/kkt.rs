@@ -49,10 +49,13 @@
 //!    a scatter map): exact; the rest Jacobi-preconditioned CG ([`LargeMethod::Cg`] sends every
 //!    large component there) to a relative residual of [`KktSolver::cg_tol`], falling back to
 //!    the list LDLᵀ if it stalls.
-//!    CG applies `H` matrix-free from a compact copy of the component: masses plus one-entry
+//!    CG applies `H` matrix-free from a compact copy of the component, built in one pass over
+//!    the rows for all twins together with their right-hand sides: masses plus one-entry
 //!    rows as a diagonal, rows `v ẋ_i − v ẋ_j` as Laplacian edges of weight `v²/α` (the
-//!    paper's pair rows: 8 bytes each when all weights are equal, as in the paper, else 16),
-//!    other rows in CSR; it starts from the `ẋ` handed in
+//!    paper's pair rows) kept as adjacency lists, so that each node gathers its neighbours
+//!    (4 bytes per edge end when all weights are equal, as in the paper, else 12), other rows
+//!    in CSR. Components of [`KktSolver::reorder_min`] columns or more are first renumbered
+//!    breadth first, so that neighbours sit near each other in memory. CG starts from the `ẋ` handed in
 //!    (the previous tick's, [`KktSolver::warm_start`]) when that beats the Jacobi guess.
 //!    (On the dense 3-D clusters of a crowded swarm the fill of the list LDLᵀ explodes, which
 //!    is why CG takes the large single-priority components.)
@@ -232,6 +235,8 @@ pub struct SolveStats {
     pub cg_components: usize,
     /// CG iterations summed over the CG components.
     pub cg_iterations: usize,
+    /// CG components renumbered breadth first ([`KktSolver::reorder_min`]).
+    pub reordered_components: usize,
     /// Components solved by the list sparse LDLᵀ (size > dense_max, [`LargeMethod::Direct`]).
     pub sparse_components: usize,
     /// Off-diagonal entries of `L` summed over the sparse components that were factored.
@@ -291,6 +296,9 @@ type Chol3 = [f64; 6];
 /// block path wins from 4 drones per component (0.12 vs 0.15 ms per 240-drone solve) and
 /// ties the scalar bitmask LDLᵀ within noise at 2.
 pub const BLOCK_MIN_COLS: usize = 6;
+/// Default [`KktSolver::reorder_min`]: CG components from this many columns on are renumbered
+/// breadth first (measured with `swarmctl bench`, see there).
+pub const REORDER_MIN_COLS: usize = 2048;
 
 /// The settings that decide how a structure is split and factored (for
 /// [`KktSolver::reuse_factors`]: a changed setting means a fresh analysis).
@@ -303,6 +311,7 @@ struct SettingsKey {
     twin_shifts: usize,
     block_min: usize,
     block_dense_max: usize,
+    reorder_min: usize,
 }
 
 /// Reusable workspace of the fast diagonal-M solve. See the module doc.
@@ -336,6 +345,12 @@ pub struct KktSolver {
     /// that beats the Jacobi guess. Default `true`; benchmarks that replay one snapshot again and
     /// again switch it off, or every repeat after the first would start at the answer.
     pub warm_start: bool,
+    /// CG components of at least this many columns are renumbered breadth first before CG
+    /// ([`KktSolver::reorder_breadth_first`]), so that `H p` reads neighbours from nearby
+    /// memory; smaller ones keep the analysis order (their vectors stay in cache anyway).
+    /// The order depends only on the rows, so a reused structure gives the same bits.
+    /// Default [`REORDER_MIN_COLS`]; `usize::MAX` disables it.
+    pub reorder_min: usize,
     /// CG runs its four-lane kernels (three twins and an idle lane, or four twins) as AVX2
     /// vectors where the CPU has AVX2 (detected at run time). Default `true`. The results are
     /// bit for bit those of the scalar loops (the same IEEE operations in the same order, no
@@ -412,6 +427,18 @@ pub struct KktSolver {
     lc_ia: Vec<f64>,
     lc_edge: Vec<[u32; 2]>,
     lc_w: Vec<f64>,
+    /// The edges as adjacency lists (CSR) for [`CompactH::apply`]: node `i`'s neighbours are
+    /// `lc_nb[lc_nb_start[i]..lc_nb_start[i + 1]]`, their weights (only when they differ)
+    /// `lc_nb_w[..]` likewise.
+    lc_nb_start: Vec<u32>,
+    lc_nb: Vec<u32>,
+    lc_nb_w: Vec<f64>,
+    lc_cursor: Vec<u32>,
+    /// Breadth-first order of a large CG component ([`KktSolver::reorder_min`]): new label →
+    /// old, old → new, and scratch for the columns being permuted.
+    lc_order: Vec<u32>,
+    lc_label: Vec<u32>,
+    lc_cols: Vec<u32>,
     cg_r: Vec<f64>,
     cg_z: Vec<f64>,
     cg_p: Vec<f64>,
@@ -468,6 +495,7 @@ impl KktSolver {
             direct_max: 256,
             cg_alpha_spread: 10.0,
             twin_shifts: 3,
+            reorder_min: REORDER_MIN_COLS,
             warm_start: true,
             simd: true,
             block_min: BLOCK_MIN_COLS,
@@ -513,6 +541,13 @@ impl KktSolver {
             lc_ia: Vec::new(),
             lc_edge: Vec::new(),
             lc_w: Vec::new(),
+            lc_nb_start: Vec::new(),
+            lc_nb: Vec::new(),
+            lc_nb_w: Vec::new(),
+            lc_cursor: Vec::new(),
+            lc_order: Vec::new(),
+            lc_label: Vec::new(),
+            lc_cols: Vec::new(),
             cg_r: Vec::new(),
             cg_z: Vec::new(),
             cg_p: Vec::new(),
@@ -585,6 +620,12 @@ impl KktSolver {
     /// take the list block LDLᵀ (tests force it with 1).
     pub fn with_block_dense_max(mut self, nodes: usize) -> Self {
         self.block_dense_max = nodes.clamp(1, MASK_BITS);
+        self
+    }
+
+    /// Same solver with another [`KktSolver::reorder_min`] (0: renumber every CG component).
+    pub fn with_reorder_min(mut self, cols: usize) -> Self {
+        self.reorder_min = cols;
         self
     }
 
@@ -855,6 +896,9 @@ impl KktSolver {
                     Ok(iters) => {
                         stats.cg_components += self.group.len();
                         stats.cg_iterations += iters;
+                        if self.reorders(nc) {
+                            stats.reordered_components += self.group.len();
+                        }
                         for &t in &self.group {
                             self.comp_cg[t as usize] = true;
                         }
@@ -1087,6 +1131,7 @@ impl KktSolver {
             twin_shifts: self.twin_shifts,
             block_min: self.block_min,
             block_dense_max: self.block_dense_max,
+            reorder_min: self.reorder_min,
         }
     }
 
@@ -1948,6 +1993,115 @@ impl KktSolver {
         self.cg_run::<K>(None, chunk, m_diag, f_nc, rows, xdot)
     }
 
+    /// Whether a CG component of `nc` columns is renumbered ([`KktSolver::reorder_min`]).
+    fn reorders(&self, nc: usize) -> bool {
+        nc >= self.reorder_min
+    }
+
+    /// The edges `lc_edge` (weights `lc_w`, copied only `with_weights`) of a component of `nc`
+    /// nodes as adjacency lists: each edge appears in the lists of both its ends, in edge
+    /// order (a counting sort, two passes over the edges).
+    fn build_adjacency(&mut self, nc: usize, with_weights: bool) {
+        let start = &mut self.lc_nb_start;
+        start.clear();
+        start.resize(nc + 1, 0);
+        for &[i, j] in &self.lc_edge {
+            start[i as usize + 1] += 1;
+            start[j as usize + 1] += 1;
+        }
+        for i in 0..nc {
+            start[i + 1] += start[i];
+        }
+        let len = 2 * self.lc_edge.len();
+        self.lc_nb.clear();
+        self.lc_nb.resize(len, 0);
+        self.lc_nb_w.clear();
+        if with_weights {
+            self.lc_nb_w.resize(len, 0.0);
+        }
+        // Per node: where its next neighbour goes.
+        let cursor = &mut self.lc_cursor;
+        cursor.clear();
+        cursor.extend_from_slice(&start[..nc]);
+        for (e, &[i, j]) in self.lc_edge.iter().enumerate() {
+            let (ci, cj) = (cursor[i as usize] as usize, cursor[j as usize] as usize);
+            self.lc_nb[ci] = j;
+            self.lc_nb[cj] = i;
+            if with_weights {
+                self.lc_nb_w[ci] = self.lc_w[e];
+                self.lc_nb_w[cj] = self.lc_w[e];
+            }
+            cursor[i as usize] += 1;
+            cursor[j as usize] += 1;
+        }
+    }
+
+    /// Renumbers the nodes of a CG group's components breadth first over the edges of the
+    /// first one (all have the same graph), so that a node's neighbours sit near it in the
+    /// interleaved vectors: `H p` then gathers from cache lines it has just read (N = 10 000
+    /// in one cluster: 0.39 → 0.27 ms per product in a micro-benchmark). Permutes `cols` and
+    /// `local` of every component in `chunk` (keeping `local[cols[c0 + i]] = i`) and relabels
+    /// the compact `H` built so far (`cg_d0`, `lc_edge`, `lc_col`); edge order is unchanged.
+    fn reorder_breadth_first<const K: usize>(&mut self, chunk: &[u32], nc: usize) {
+        self.build_adjacency(nc, false);
+        let (order, label) = (&mut self.lc_order, &mut self.lc_label);
+        order.clear();
+        label.clear();
+        label.resize(nc, NONE);
+        for root in 0..nc {
+            if label[root] != NONE {
+                continue;
+            }
+            label[root] = order.len() as u32;
+            order.push(root as u32);
+            let mut head = order.len() - 1;
+            while head < order.len() {
+                let u = order[head] as usize;
+                head += 1;
+                let (s, e) = (
+                    self.lc_nb_start[u] as usize,
+                    self.lc_nb_start[u + 1] as usize,
+                );
+                for &v in &self.lc_nb[s..e] {
+                    if label[v as usize] == NONE {
+                        label[v as usize] = order.len() as u32;
+                        order.push(v);
+                    }
+                }
+            }
+        }
+        for e in self.lc_edge.iter_mut() {
+            *e = [label[e[0] as usize], label[e[1] as usize]];
+        }
+        for c in self.lc_col.iter_mut() {
+            *c = label[*c as usize];
+        }
+        let tmp = &mut self.cg_inv_diag;
+        tmp.clear();
+        tmp.extend_from_slice(&self.cg_d0);
+        for (d, &old) in self.cg_d0.iter_mut().zip(order.iter()) {
+            *d = tmp[old as usize];
+        }
+        tmp.clear();
+        tmp.extend_from_slice(&self.cg_rhs);
+        let (rhs, _) = self.cg_rhs.as_chunks_mut::<K>();
+        let (prev, _) = tmp.as_chunks::<K>();
+        for (v, &old) in rhs.iter_mut().zip(order.iter()) {
+            *v = prev[old as usize];
+        }
+        for &t in chunk {
+            let t0 = self.col_start[t as usize] as usize;
+            let cols = &mut self.cols[t0..t0 + nc];
+            self.lc_cols.clear();
+            self.lc_cols
+                .extend(order.iter().map(|&old| cols[old as usize]));
+            cols.copy_from_slice(&self.lc_cols);
+            for (i, &c) in cols.iter().enumerate() {
+                self.local[c as usize] = i as u32;
+            }
+        }
+    }
+
     /// [`KktSolver::cg_multi`] compiled for AVX2.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
@@ -1979,50 +2133,79 @@ impl KktSolver {
         let comp = chunk[0] as usize;
         let c0 = self.col_start[comp] as usize;
         let c1 = self.col_start[comp + 1] as usize;
-        let r0 = self.row_start[comp] as usize;
-        let r1 = self.row_start[comp + 1] as usize;
         let nc = c1 - c0;
         // Compact H of the first component (the others have the same H): one-entry rows fold
         // into the diagonal, rows `v ẋ_i − v ẋ_j` become weighted edges `w = v²/α` (a graph
-        // Laplacian: the paper's pair rows), anything else stays a general row.
-        self.lc_start.clear();
-        self.lc_col.clear();
-        self.lc_val.clear();
-        self.lc_ia.clear();
-        self.lc_edge.clear();
-        self.lc_w.clear();
-        self.lc_start.push(0);
-        let d0 = &mut self.cg_d0;
-        d0.clear();
-        d0.extend(self.cols[c0..c1].iter().map(|&c| m_diag[c as usize]));
-        for &k in &self.rows_sorted[r0..r1] {
-            let r = &rows[k as usize];
-            let ia = 1.0 / r.alpha;
-            match r.len {
-                1 => {
-                    let l = self.local[r.col[0] as usize] as usize;
-                    d0[l] += r.val[0] * r.val[0] * ia;
+        // Laplacian: the paper's pair rows), anything else stays a general row. In the same
+        // pass, the right-hand sides f + Aᵀ D⁻¹ b̂, one per twin, each from its own rows
+        // (signs differ).
+        let len = nc * K;
+        for v in [
+            &mut self.cg_rhs,
+            &mut self.cg_x,
+            &mut self.cg_r,
+            &mut self.cg_z,
+            &mut self.cg_p,
+            &mut self.cg_q,
+        ] {
+            v.clear();
+            v.resize(len, 0.0);
+        }
+        let mut build = CompactBuild {
+            local: &self.local,
+            d0: &mut self.cg_d0,
+            start: &mut self.lc_start,
+            col: &mut self.lc_col,
+            val: &mut self.lc_val,
+            ia: &mut self.lc_ia,
+            edge: &mut self.lc_edge,
+            w: &mut self.lc_w,
+            rhs: &mut self.cg_rhs,
+        };
+        build.clear();
+        build
+            .d0
+            .extend(self.cols[c0..c1].iter().map(|&c| m_diag[c as usize]));
+        let mut chunk_rows = 0;
+        for (g, &t) in chunk.iter().enumerate() {
+            let t = t as usize;
+            let t0 = self.col_start[t] as usize;
+            for (i, &c) in self.cols[t0..t0 + nc].iter().enumerate() {
+                build.rhs[i * K + g] = f_nc[c as usize];
+            }
+            chunk_rows += (self.row_start[t + 1] - self.row_start[t]) as usize;
+        }
+        if 2 * chunk_rows >= rows.len() {
+            // The chunk holds most rows (one big cluster): one pass over the rows in storage
+            // order instead of one strided pass per twin (the paper's x, y, z rows of a pair
+            // are neighbours). Each component's rows come in the same order as in
+            // `rows_sorted`, so the sums are bit for bit those of the per-twin passes.
+            for (r, &rc) in rows.iter().zip(&self.row_comp) {
+                if let Some(g) = chunk.iter().position(|&t| t == rc) {
+                    build.row::<K>(r, g);
                 }
-                2 if r.val[1] == -r.val[0] => {
-                    let li = self.local[r.col[0] as usize];
-                    let lj = self.local[r.col[1] as usize];
-                    self.lc_edge.push([li, lj]);
-                    self.lc_w.push(r.val[0] * r.val[0] * ia);
+            }
+        } else {
+            for (g, &t) in chunk.iter().enumerate() {
+                let (a, b) = (self.row_start[t as usize], self.row_start[t as usize + 1]);
+                for &k in &self.rows_sorted[a as usize..b as usize] {
+                    build.row::<K>(&rows[k as usize], g);
                 }
-                _ => {
-                    for e in 0..r.len as usize {
-                        self.lc_col.push(self.local[r.col[e] as usize]);
-                        self.lc_val.push(r.val[e]);
-                    }
-                    self.lc_ia.push(ia);
-                    self.lc_start.push(self.lc_col.len() as u32);
-                }
+            }
+        }
+        if self.reorders(nc) {
+            self.reorder_breadth_first::<K>(chunk, nc);
+        }
+        for (g, &t) in chunk.iter().enumerate() {
+            let t0 = self.col_start[t as usize] as usize;
+            for (i, &c) in self.cols[t0..t0 + nc].iter().enumerate() {
+                self.cg_x[i * K + g] = xdot[c as usize];
             }
         }
         // Jacobi: 1 / diag(H).
         let inv_diag = &mut self.cg_inv_diag;
         inv_diag.clear();
-        inv_diag.extend_from_slice(d0);
+        inv_diag.extend_from_slice(&self.cg_d0);
         for (&[i, j], &w) in self.lc_edge.iter().zip(&self.lc_w) {
             inv_diag[i as usize] += w;
             inv_diag[j as usize] += w;
@@ -2036,38 +2219,19 @@ impl KktSolver {
         for d in inv_diag.iter_mut() {
             *d = 1.0 / *d;
         }
-        // Right-hand sides f + Aᵀ D⁻¹ b̂, one per twin, each from its own rows (signs differ).
-        let len = nc * K;
-        for v in [
-            &mut self.cg_rhs,
-            &mut self.cg_x,
-            &mut self.cg_r,
-            &mut self.cg_z,
-            &mut self.cg_p,
-            &mut self.cg_q,
-        ] {
-            v.clear();
-            v.resize(len, 0.0);
-        }
-        let mut rhs = std::mem::take(&mut self.cg_rhs);
-        for (g, &t) in chunk.iter().enumerate() {
-            let t = t as usize;
-            self.assemble_rhs(t, f_nc, rows, &mut rhs, K, g);
-            let t0 = self.col_start[t] as usize;
-            for (i, &c) in self.cols[t0..t0 + nc].iter().enumerate() {
-                self.cg_x[i * K + g] = xdot[c as usize];
-            }
-        }
-        self.cg_rhs = rhs;
+        // One weight for every edge (the paper's pair rows: ±1, one α) is not stored per edge.
+        let w_one = self
+            .lc_w
+            .first()
+            .copied()
+            .filter(|w0| self.lc_w.iter().all(|w| w.to_bits() == w0.to_bits()));
+        self.build_adjacency(nc, w_one.is_none());
         let op = CompactH {
             d0: &self.cg_d0,
-            edge: &self.lc_edge,
-            w: &self.lc_w,
-            w_one: self
-                .lc_w
-                .first()
-                .copied()
-                .filter(|w0| self.lc_w.iter().all(|w| w.to_bits() == w0.to_bits())),
+            nb_start: &self.lc_nb_start,
+            nb: &self.lc_nb,
+            nb_w: &self.lc_nb_w,
+            w_one,
             start: &self.lc_start,
             col: &self.lc_col,
             val: &self.lc_val,
@@ -2212,14 +2376,80 @@ impl KktSolver {
     }
 }
 
+/// The compact `H` of a CG component ([`CompactH`]) and its twins' right-hand sides, built
+/// one row at a time (local numbering through `local`).
+struct CompactBuild<'a> {
+    local: &'a [u32],
+    d0: &'a mut Vec<f64>,
+    start: &'a mut Vec<u32>,
+    col: &'a mut Vec<u32>,
+    val: &'a mut Vec<f64>,
+    ia: &'a mut Vec<f64>,
+    edge: &'a mut Vec<[u32; 2]>,
+    w: &'a mut Vec<f64>,
+    /// `K` interleaved right-hand sides `f + Aᵀ D⁻¹ b̂`, already holding `f`.
+    rhs: &'a mut [f64],
+}
+
+impl CompactBuild<'_> {
+    fn clear(&mut self) {
+        self.d0.clear();
+        self.start.clear();
+        self.col.clear();
+        self.val.clear();
+        self.ia.clear();
+        self.edge.clear();
+        self.w.clear();
+        self.start.push(0);
+    }
+
+    /// Row `r` of lane `g`: its `a b̂/α` into that lane's right-hand side (eq. 12 with λ
+    /// eliminated); lane 0's rows also make `H`.
+    #[inline(always)]
+    fn row<const K: usize>(&mut self, r: &Row, g: usize) {
+        let len = r.len as usize;
+        let wb = r.b_hat / r.alpha;
+        for (&c, &v) in r.col[..len].iter().zip(&r.val[..len]) {
+            self.rhs[self.local[c as usize] as usize * K + g] += v * wb;
+        }
+        if g != 0 {
+            return;
+        }
+        let ia = 1.0 / r.alpha;
+        match r.len {
+            1 => {
+                let l = self.local[r.col[0] as usize] as usize;
+                self.d0[l] += r.val[0] * r.val[0] * ia;
+            }
+            2 if r.val[1] == -r.val[0] => {
+                let li = self.local[r.col[0] as usize];
+                let lj = self.local[r.col[1] as usize];
+                self.edge.push([li, lj]);
+                self.w.push(r.val[0] * r.val[0] * ia);
+            }
+            _ => {
+                for e in 0..len {
+                    self.col.push(self.local[r.col[e] as usize]);
+                    self.val.push(r.val[e]);
+                }
+                self.ia.push(ia);
+                self.start.push(self.col.len() as u32);
+            }
+        }
+    }
+}
+
 /// `H = M + Aᵀ D⁻¹ A` of one component in local numbering, as CG applies it:
 /// `H = diag(d0) + Σ_edges w (e_i − e_j)(e_i − e_j)ᵀ + Σ_general a aᵀ/α`.
 struct CompactH<'a> {
     /// Masses plus the one-entry rows' `v²/α`.
     d0: &'a [f64],
-    /// Rows `v ẋ_i − v ẋ_j` as edges `(i, j)` with weight `w = v²/α`.
-    edge: &'a [[u32; 2]],
-    w: &'a [f64],
+    /// Rows `v ẋ_i − v ẋ_j` as edges of weight `w = v²/α`, stored as adjacency lists: node
+    /// `i`'s neighbours are `nb[nb_start[i]..nb_start[i + 1]]` (weights `nb_w`, same layout,
+    /// empty when `w_one`).
+    nb_start: &'a [u32],
+    nb: &'a [u32],
+    nb_w: &'a [f64],
     /// `Some(w)` when every edge has the weight `w` (bit for bit).
     w_one: Option<f64>,
     /// General row `k` has entries `start[k]..start[k + 1]` of `col`/`val`.
@@ -2235,29 +2465,55 @@ impl CompactH<'_> {
     #[inline(always)]
     #[allow(clippy::needless_range_loop)]
     fn apply<const K: usize>(&self, x: &[f64], y: &mut [f64]) {
-        for ((yc, xc), &d) in y
-            .chunks_exact_mut(K)
-            .zip(x.chunks_exact(K))
-            .zip(self.d0.iter())
-        {
-            for g in 0..K {
-                yc[g] = d * xc[g];
-            }
-        }
-        // One weight for every edge (the paper's pair rows: ±1, one α) is not read per edge:
-        // half the bytes streamed per product.
-        // Whole nodes (`K` values each), so an edge costs one bounds check per end.
+        // Each node gathers its neighbours (`y_i = d0_i x_i + Σ_j w_ij (x_i − x_j)`): loads
+        // only, one store per node, where scattering each edge to both ends chained every
+        // update of `y_i` through a store (2.2× slower at N = 10 000). Two partial sums halve
+        // the chain of additions. Whole nodes (`K` values each) are read as chunks.
         let (xn, _) = x.as_chunks::<K>();
         let (yn, _) = y.as_chunks_mut::<K>();
-        match self.w_one {
-            Some(w) => {
-                for &[i, j] in self.edge {
-                    edge_product::<K>(xn, yn, i as usize, j as usize, w);
+        for (i, ((yi, xi), &d)) in yn.iter_mut().zip(xn).zip(self.d0).enumerate() {
+            let (s, e) = (self.nb_start[i] as usize, self.nb_start[i + 1] as usize);
+            let (mut a, mut b) = ([0.0; K], [0.0; K]);
+            match self.w_one {
+                Some(w) => {
+                    let mut pairs = self.nb[s..e].chunks_exact(2);
+                    for jj in &mut pairs {
+                        let (u, v) = (&xn[jj[0] as usize], &xn[jj[1] as usize]);
+                        for g in 0..K {
+                            a[g] += xi[g] - u[g];
+                            b[g] += xi[g] - v[g];
+                        }
+                    }
+                    if let [j] = *pairs.remainder() {
+                        let u = &xn[j as usize];
+                        for g in 0..K {
+                            a[g] += xi[g] - u[g];
+                        }
+                    }
+                    for g in 0..K {
+                        yi[g] = d * xi[g] + w * (a[g] + b[g]);
+                    }
                 }
-            }
-            None => {
-                for (&[i, j], &w) in self.edge.iter().zip(self.w) {
-                    edge_product::<K>(xn, yn, i as usize, j as usize, w);
+                None => {
+                    let (nb, nw) = (&self.nb[s..e], &self.nb_w[s..e]);
+                    let mut pairs = nb.chunks_exact(2).zip(nw.chunks_exact(2));
+                    for (jj, ww) in &mut pairs {
+                        let (u, v) = (&xn[jj[0] as usize], &xn[jj[1] as usize]);
+                        for g in 0..K {
+                            a[g] += ww[0] * (xi[g] - u[g]);
+                            b[g] += ww[1] * (xi[g] - v[g]);
+                        }
+                    }
+                    if nb.len() % 2 == 1 {
+                        let (j, w) = (nb[nb.len() - 1], nw[nb.len() - 1]);
+                        let u = &xn[j as usize];
+                        for g in 0..K {
+                            a[g] += w * (xi[g] - u[g]);
+                        }
+                    }
+                    for g in 0..K {
+                        yi[g] = d * xi[g] + (a[g] + b[g]);
+                    }
                 }
             }
         }
@@ -2513,23 +2769,6 @@ mod avx2 {
         {
             store(pc, _mm256_add_pd(load(zc), _mm256_mul_pd(b, load(pc))));
         }
-    }
-}
-
-/// `y_i += w (x_i − x_j)`, `y_j −= w (x_i − x_j)` for `K` interleaved vectors: one Laplacian
-/// edge of [`CompactH`].
-#[inline(always)]
-fn edge_product<const K: usize>(x: &[[f64; K]], y: &mut [[f64; K]], i: usize, j: usize, w: f64) {
-    let (xi, xj) = (&x[i], &x[j]);
-    let mut t = [0.0; K];
-    for g in 0..K {
-        t[g] = w * (xi[g] - xj[g]);
-    }
-    for (yg, tg) in y[i].iter_mut().zip(&t) {
-        *yg += tg;
-    }
-    for (yg, tg) in y[j].iter_mut().zip(&t) {
-        *yg -= tg;
     }
 }
 
@@ -3565,6 +3804,7 @@ mod tests {
                     addr(&v.cols),
                     addr(&v.dense),
                     addr(&v.cg_p),
+                    addr(&v.lc_nb),
                     addr(&v.local),
                     addr(&v.sp_adj),
                     addr(&v.l_idx),
@@ -3734,6 +3974,163 @@ mod tests {
             assert_eq!(bits(&x1), bits(&x0), "ẋ, twin_shifts {twin_shifts}");
             assert_eq!(bits(&l1), bits(&l0), "λ, twin_shifts {twin_shifts}");
         }
+    }
+
+    /// `H x` from the adjacency lists (uniform weight and per-edge weights, odd and even
+    /// degrees, general rows) equals the dense `(M + Aᵀ D⁻¹ A) x` of the same rows.
+    #[test]
+    fn compact_h_product_equals_dense_product() {
+        let mut rng = ChaCha8Rng::seed_from_u64(41);
+        for (nodes, uniform) in [(1, true), (9, true), (40, false), (120, true), (120, false)] {
+            let alpha = 1e-3;
+            let m: Vec<f64> = (0..nodes).map(|_| rng.gen_range(0.5..2.0)).collect();
+            let mut rows = Vec::new();
+            for i in 0..nodes {
+                rows.push(Row::single(i as u32, rng.gen_range(0.5..2.0), 0.0, alpha));
+            }
+            for i in 0..nodes {
+                for j in i + 1..nodes {
+                    if rng.gen_bool(0.15) {
+                        let v = if uniform {
+                            1.0
+                        } else {
+                            rng.gen_range(0.3..3.0)
+                        };
+                        rows.push(Row::pair(i as u32, j as u32, v, 0.0, alpha));
+                    }
+                }
+            }
+            if nodes >= 3 {
+                let e = [(0, 0.7), (nodes / 2, -1.3), (nodes - 1, 0.4)];
+                rows.push(Row::new(&e, 0.0, 2.0 * alpha).unwrap());
+            }
+            // The compact H as `cg_run` builds it (identity local numbering).
+            let mut solver = KktSolver::new();
+            let local: Vec<u32> = (0..nodes as u32).collect();
+            let mut rhs = vec![0.0; nodes];
+            let mut d0 = Vec::new();
+            let (mut start, mut col, mut val, mut ia) =
+                (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+            let (mut edge, mut w) = (Vec::new(), Vec::new());
+            let mut build = CompactBuild {
+                local: &local,
+                d0: &mut d0,
+                start: &mut start,
+                col: &mut col,
+                val: &mut val,
+                ia: &mut ia,
+                edge: &mut edge,
+                w: &mut w,
+                rhs: &mut rhs,
+            };
+            build.clear();
+            build.d0.extend_from_slice(&m);
+            for r in &rows {
+                build.row::<1>(r, 0);
+            }
+            solver.lc_edge = edge;
+            solver.lc_w = w;
+            let w_one = solver.lc_w.first().copied().filter(|_| uniform);
+            solver.build_adjacency(nodes, w_one.is_none());
+            let op = CompactH {
+                d0: &d0,
+                nb_start: &solver.lc_nb_start,
+                nb: &solver.lc_nb,
+                nb_w: &solver.lc_nb_w,
+                w_one,
+                start: &start,
+                col: &col,
+                val: &val,
+                ia: &ia,
+            };
+            let x: Vec<f64> = (0..nodes).map(|_| rng.gen_range(-1.0..1.0)).collect();
+            let mut y = vec![f64::NAN; nodes];
+            op.apply::<1>(&x, &mut y);
+            let (a, _, al) = rows_to_dense(nodes, &rows).unwrap();
+            let d_inv = DMatrix::from_diagonal(&al.map(|v| 1.0 / v));
+            let h =
+                DMatrix::from_diagonal(&DVector::from_vec(m.clone())) + a.transpose() * d_inv * &a;
+            let want = &h * DVector::from_vec(x.clone());
+            let e = rel(&y, want.as_slice());
+            assert!(e < 1e-13, "{nodes} nodes, uniform {uniform}: rel err {e:e}");
+        }
+    }
+
+    /// The breadth-first renumbering of large CG components changes only the rounding: with
+    /// and without it the solve equals the dense one; and a reused structure (whose columns
+    /// were renumbered by the last call) gives the bits of a fresh analysis.
+    #[test]
+    fn breadth_first_renumbering_keeps_the_solution() {
+        let mut rng = ChaCha8Rng::seed_from_u64(43);
+        let cg = || {
+            let mut solver = KktSolver::new()
+                .with_dense_max(1)
+                .with_large_method(LargeMethod::Cg);
+            solver.warm_start = false;
+            solver.reuse_max_rows = usize::MAX;
+            solver
+        };
+        for case in 0..6 {
+            let sizes = [rng.gen_range(2..30), rng.gen_range(2..120), 1];
+            let extra = rng.gen_range(0.0..3.0);
+            let s = block_system(&mut rng, &sizes, 2, extra);
+            let st = assert_equal(&s, &mut cg().with_reorder_min(0), &format!("case {case}"));
+            assert_eq!(st.reordered_components, st.cg_components, "{st:?}");
+            assert!(st.cg_components >= 2, "{st:?}");
+            let st = assert_equal(&s, &mut cg(), &format!("case {case}, default"));
+            assert_eq!(st.reordered_components, 0, "{st:?}");
+        }
+        // A crowded swarm: x, y, z twins renumbered together; the reused structure (columns
+        // renumbered by the last call) gives the bits of a fresh analysis.
+        let s = swarm3(&mut rng, 150, 4.0, [1.0; 3], [1.0; 3]);
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        let mut on = cg().with_reorder_min(0);
+        let (x0, l0, st0) = fast(&mut on, &s);
+        assert!(st0.reordered_components >= 3, "{st0:?}");
+        let (x1, l1, st1) = fast(&mut on, &s);
+        assert!(st1.reused_structure, "{st1:?}");
+        assert_eq!(bits(&x1), bits(&x0), "ẋ after reuse");
+        assert_eq!(bits(&l1), bits(&l0), "λ after reuse");
+        let (x2, _, _) = fast(&mut cg().with_reorder_min(usize::MAX), &s);
+        assert!(rel(&x2, &x0) < 1e-10, "{:e}", rel(&x2, &x0));
+        assert_ne!(
+            bits(&x2),
+            bits(&x0),
+            "renumbering ran (the rounding differs)"
+        );
+    }
+
+    /// A CG group holding most rows is built in one pass over the rows in storage order; with
+    /// many other rows it is built per twin from `rows_sorted`. Same bits.
+    #[test]
+    fn one_pass_build_equals_per_twin_build() {
+        let mut rng = ChaCha8Rng::seed_from_u64(47);
+        let s = swarm3(&mut rng, 300, 7.0, [1.0; 3], [1.0; 3]);
+        // Padding: drones far away, each with many duplicate one-entry rows of its own.
+        let mut padded = s.clone();
+        let n0 = s.m.len();
+        for d in 0..100 {
+            padded.m.extend_from_slice(&[1.0; 4]);
+            padded.f.extend_from_slice(&[0.5; 4]);
+            for _ in 0..s.rows.len() / 50 + 1 {
+                let c = (n0 + 4 * d) as u32;
+                padded
+                    .rows
+                    .push(Row::single(c, 1.0, rng.gen_range(-1.0..1.0), 1e-4));
+            }
+        }
+        assert!(2 * s.rows.len() < padded.rows.len());
+        let solve = |sys: &System| {
+            let mut solver = KktSolver::new().with_large_method(LargeMethod::Cg);
+            fast(&mut solver, sys)
+        };
+        let (x0, l0, st0) = solve(&s);
+        let (x1, l1, st1) = solve(&padded);
+        assert!(st0.cg_components >= 3, "{st0:?}");
+        assert_eq!(st0.cg_iterations, st1.cg_iterations);
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&x0), bits(&x1[..n0]), "ẋ");
+        assert_eq!(bits(&l0), bits(&l1[..s.rows.len()]), "λ");
     }
 
     #[test]
