@@ -297,7 +297,10 @@ type Chol3 = [f64; 6];
 /// ties the scalar bitmask LDLᵀ within noise at 2.
 pub const BLOCK_MIN_COLS: usize = 6;
 /// Default [`KktSolver::reorder_min`]: CG components from this many columns on are renumbered
-/// breadth first (measured with `swarmctl bench`, see there).
+/// breadth first. There a four-lane vector (32 bytes per node) outgrows the 64 KB L1 cache.
+/// Measured on the snapshots' graphs (four lanes, one product): no change at 1000 nodes,
+/// 0.39 → 0.27 ms at 10 000; the Table I flights at N = 1000 and 3000 did not tell 500 from
+/// 2048 from never within the machine's noise.
 pub const REORDER_MIN_COLS: usize = 2048;
 
 /// The settings that decide how a structure is split and factored (for
@@ -2467,8 +2470,9 @@ impl CompactH<'_> {
     fn apply<const K: usize>(&self, x: &[f64], y: &mut [f64]) {
         // Each node gathers its neighbours (`y_i = d0_i x_i + Σ_j w_ij (x_i − x_j)`): loads
         // only, one store per node, where scattering each edge to both ends chained every
-        // update of `y_i` through a store (2.2× slower at N = 10 000). Two partial sums halve
-        // the chain of additions. Whole nodes (`K` values each) are read as chunks.
+        // update of `y_i` through a store (micro-benchmark on the N = 10 000 snapshot's
+        // graph, four lanes: 0.60 → 0.39 ms per product). Two partial sums halve the chain of
+        // additions. Whole nodes (`K` values each) are read as chunks.
         let (xn, _) = x.as_chunks::<K>();
         let (yn, _) = y.as_chunks_mut::<K>();
         for (i, ((yi, xi), &d)) in yn.iter_mut().zip(xn).zip(self.d0).enumerate() {
