@@ -233,7 +233,7 @@ pub struct SolveStats {
     pub dense_components: usize,
     /// Components solved by CG.
     pub cg_components: usize,
-    /// CG iterations summed over the CG components.
+    /// CG iterations summed over the CG groups (twins solved side by side count once).
     pub cg_iterations: usize,
     /// CG components renumbered breadth first ([`KktSolver::reorder_min`]).
     pub reordered_components: usize,
@@ -442,6 +442,10 @@ pub struct KktSolver {
     lc_order: Vec<u32>,
     lc_label: Vec<u32>,
     lc_cols: Vec<u32>,
+    /// Twin candidates of the component being solved (component, column shift) and whether
+    /// each passed ([`KktSolver::find_twins`]).
+    tw_cand: Vec<(u32, u32)>,
+    tw_ok: Vec<bool>,
     cg_r: Vec<f64>,
     cg_z: Vec<f64>,
     cg_p: Vec<f64>,
@@ -551,6 +555,8 @@ impl KktSolver {
             lc_order: Vec::new(),
             lc_label: Vec::new(),
             lc_cols: Vec::new(),
+            tw_cand: Vec::new(),
+            tw_ok: Vec::new(),
             cg_r: Vec::new(),
             cg_z: Vec::new(),
             cg_p: Vec::new(),
@@ -876,15 +882,24 @@ impl KktSolver {
                 }
             } else {
                 let first = self.cols[c0] as usize;
+                self.tw_cand.clear();
                 for s in 1..=self.twin_shifts {
                     let Some(&t) = self.comp_of_col.get(first + s) else {
                         break;
                     };
                     if t != NONE
                         && !self.done[t as usize]
-                        && !self.group.contains(&t)
-                        && self.is_twin(comp, t as usize, s as u32, m_diag, rows)
+                        && t as usize != comp
+                        && self.twin_columns(comp, t as usize, s as u32, m_diag)
                     {
+                        self.tw_cand.push((t, s as u32));
+                    }
+                }
+                if !self.tw_cand.is_empty() {
+                    self.find_twins(comp, rows);
+                }
+                for (&(t, _), &ok) in self.tw_cand.iter().zip(&self.tw_ok) {
+                    if ok && !self.group.contains(&t) {
                         self.done[t as usize] = true;
                         self.group.push(t);
                     }
@@ -1171,43 +1186,61 @@ impl KktSolver {
         self.prev_settings = Some(settings);
     }
 
-    /// Whether component `t` has exactly the matrix `H` of component `b`: its columns are `b`'s
-    /// shifted by `s` (`cols_t[i] = cols_b[i] + s`, same masses), and its rows, in order, are
-    /// `b`'s rows with every column shifted by `s`, the same α and the same values up to one
-    /// sign per row (`b̂` may differ).
-    /// Then the assembled `H` are equal entry for entry (same local numbering, same summation
-    /// order) and one factorization serves both. O(nnz); any mismatch answers `false`.
-    fn is_twin(&self, b: usize, t: usize, s: u32, m_diag: &[f64], rows: &[Row]) -> bool {
+    /// Whether component `t` may be a twin of component `b` (see [`KktSolver::find_twins`]):
+    /// as many columns and rows, its columns `b`'s shifted by `s` (`cols_t[i] = cols_b[i] + s`)
+    /// with the same masses. The rows are compared by `find_twins`.
+    fn twin_columns(&self, b: usize, t: usize, s: u32, m_diag: &[f64]) -> bool {
         let (b0, b1) = (self.col_start[b] as usize, self.col_start[b + 1] as usize);
         let (t0, t1) = (self.col_start[t] as usize, self.col_start[t + 1] as usize);
         let (rb0, rb1) = (self.row_start[b] as usize, self.row_start[b + 1] as usize);
         let (rt0, rt1) = (self.row_start[t] as usize, self.row_start[t + 1] as usize);
-        if b1 - b0 != t1 - t0 || rb1 - rb0 != rt1 - rt0 {
-            return false;
-        }
-        let cols_ok = self.cols[b0..b1]
-            .iter()
-            .zip(&self.cols[t0..t1])
-            .all(|(&cb, &ct)| cb + s == ct && m_diag[cb as usize] == m_diag[ct as usize]);
-        if !cols_ok {
-            return false;
-        }
-        self.rows_sorted[rb0..rb1]
-            .iter()
-            .zip(&self.rows_sorted[rt0..rt1])
-            .all(|(&kb, &kt)| {
-                let (rb, rt) = (&rows[kb as usize], &rows[kt as usize]);
-                let len = rb.len as usize;
+        b1 - b0 == t1 - t0
+            && rb1 - rb0 == rt1 - rt0
+            && self.cols[b0..b1]
+                .iter()
+                .zip(&self.cols[t0..t1])
+                .all(|(&cb, &ct)| cb + s == ct && m_diag[cb as usize] == m_diag[ct as usize])
+    }
+
+    /// The twins of component `b` among the candidates `tw_cand` (component, shift `s`), each
+    /// passing [`KktSolver::twin_columns`]: those whose rows, in order, are `b`'s rows with
+    /// every column shifted by `s`, the same α and the same values up to one sign per row
+    /// (`b̂` may differ). Then the assembled `H` are equal entry for entry (same local
+    /// numbering, same summation order) and one factorization serves both. One pass over
+    /// `b`'s rows for all candidates (the paper's x, y, z rows of a pair are neighbours in
+    /// memory); O(nnz); sets `tw_ok` per candidate.
+    fn find_twins(&mut self, b: usize, rows: &[Row]) {
+        let (rb0, rb1) = (self.row_start[b] as usize, self.row_start[b + 1] as usize);
+        self.tw_ok.clear();
+        self.tw_ok.resize(self.tw_cand.len(), true);
+        let mut alive = self.tw_cand.len();
+        for (k, &kb) in self.rows_sorted[rb0..rb1].iter().enumerate() {
+            if alive == 0 {
+                break;
+            }
+            let rb = &rows[kb as usize];
+            let len = rb.len as usize;
+            for (&(t, s), ok) in self.tw_cand.iter().zip(self.tw_ok.iter_mut()) {
+                if !*ok {
+                    continue;
+                }
+                let kt = self.rows_sorted[self.row_start[t as usize] as usize + k];
+                let rt = &rows[kt as usize];
                 // A row may also be negated (σ = −1: the collision branch differs per axis):
                 // its contribution a aᵀ/α to H is the same, bit for bit (negation is exact).
                 let neg = len > 0 && rt.val[0] == -rb.val[0] && rb.val[0] != 0.0;
-                rb.len == rt.len
+                let same = rb.len == rt.len
                     && rb.alpha == rt.alpha
                     && (0..len).all(|e| {
                         let v = if neg { -rb.val[e] } else { rb.val[e] };
                         rb.col[e] + s == rt.col[e] && v == rt.val[e]
-                    })
-            })
+                    });
+                if !same {
+                    *ok = false;
+                    alive -= 1;
+                }
+            }
+        }
     }
 
     /// Right-hand side `f + Aᵀ D⁻¹ b̂` of one component in its local numbering, written to
