@@ -1262,12 +1262,7 @@ impl KktSolver {
         let r0 = self.row_start[comp] as usize;
         let r1 = self.row_start[comp + 1] as usize;
         for &k in &self.rows_sorted[r0..r1] {
-            let r = &rows[k as usize];
-            let wb = r.b_hat / r.alpha;
-            let len = r.len as usize;
-            for (&c, &v) in r.col[..len].iter().zip(&r.val[..len]) {
-                rhs[self.local[c as usize] as usize * stride + off] += v * wb;
-            }
+            add_row_rhs(&self.local, &rows[k as usize], rhs, stride, off);
         }
     }
 
@@ -2112,6 +2107,7 @@ impl KktSolver {
         for c in self.lc_col.iter_mut() {
             *c = label[*c as usize];
         }
+        // `cg_inv_diag` is free here (computed from `cg_d0` after the renumbering): scratch.
         let tmp = &mut self.cg_inv_diag;
         tmp.clear();
         tmp.extend_from_slice(&self.cg_d0);
@@ -2412,6 +2408,17 @@ impl KktSolver {
     }
 }
 
+/// Row `r`'s share `a b̂/α` of a right-hand side `f + Aᵀ D⁻¹ b̂` (λ eliminated from eq. 12),
+/// added at `rhs[local[c] * stride + off]` for each of its columns `c`.
+#[inline(always)]
+fn add_row_rhs(local: &[u32], r: &Row, rhs: &mut [f64], stride: usize, off: usize) {
+    let len = r.len as usize;
+    let wb = r.b_hat / r.alpha;
+    for (&c, &v) in r.col[..len].iter().zip(&r.val[..len]) {
+        rhs[local[c as usize] as usize * stride + off] += v * wb;
+    }
+}
+
 /// The compact `H` of a CG component ([`CompactH`]) and its twins' right-hand sides, built
 /// one row at a time (local numbering through `local`).
 struct CompactBuild<'a> {
@@ -2439,15 +2446,11 @@ impl CompactBuild<'_> {
         self.start.push(0);
     }
 
-    /// Row `r` of lane `g`: its `a b̂/α` into that lane's right-hand side (eq. 12 with λ
-    /// eliminated); lane 0's rows also make `H`.
+    /// Row `r` of lane `g`: its share of that lane's right-hand side ([`add_row_rhs`]);
+    /// lane 0's rows also make `H`.
     #[inline(always)]
     fn row<const K: usize>(&mut self, r: &Row, g: usize) {
-        let len = r.len as usize;
-        let wb = r.b_hat / r.alpha;
-        for (&c, &v) in r.col[..len].iter().zip(&r.val[..len]) {
-            self.rhs[self.local[c as usize] as usize * K + g] += v * wb;
-        }
+        add_row_rhs(self.local, r, self.rhs, K, g);
         if g != 0 {
             return;
         }
@@ -2464,7 +2467,7 @@ impl CompactBuild<'_> {
                 self.w.push(r.val[0] * r.val[0] * ia);
             }
             _ => {
-                for e in 0..len {
+                for e in 0..r.len as usize {
                     self.col.push(self.local[r.col[e] as usize]);
                     self.val.push(r.val[e]);
                 }
