@@ -46,9 +46,12 @@
 //!    components up to [`KktSolver::direct_max`] (default 256), and any component whose rows
 //!    mix priorities (α spread > [`KktSolver::cg_alpha_spread`]: CG stalls on them), a sparse
 //!    LDLᵀ on adjacency lists (minimum degree by a lazy heap, fill added as it appears through
-//!    a scatter map): exact; the rest Jacobi-preconditioned CG ([`LargeMethod::Cg`] sends every
+//!    a scatter map): exact; the rest preconditioned CG ([`LargeMethod::Cg`] sends every
 //!    large component there) to a relative residual of [`KktSolver::cg_tol`], falling back to
-//!    the list LDLᵀ if it stalls.
+//!    the list LDLᵀ if it stalls. The preconditioner ([`KktSolver::cg_precond`]) is symmetric
+//!    Gauss–Seidel applied by Eisenstat's trick where the component's `H` is a diagonal plus
+//!    Laplacian edges (the paper's rows: half the iterations of Jacobi for the cost of one
+//!    product per iteration), Jacobi where it holds other rows.
 //!    CG applies `H` matrix-free from a compact copy of the component, built in one pass over
 //!    the rows for all twins together with their right-hand sides: masses plus one-entry
 //!    rows as a diagonal, rows `v ẋ_i − v ẋ_j` as Laplacian edges of weight `v²/α` (the
@@ -237,6 +240,9 @@ pub struct SolveStats {
     pub cg_iterations: usize,
     /// CG components renumbered breadth first ([`KktSolver::reorder_min`]).
     pub reordered_components: usize,
+    /// CG components preconditioned by symmetric Gauss–Seidel ([`KktSolver::cg_precond`]);
+    /// the other CG components ran Jacobi.
+    pub sgs_components: usize,
     /// Components solved by the list sparse LDLᵀ (size > dense_max, [`LargeMethod::Direct`]).
     pub sparse_components: usize,
     /// Off-diagonal entries of `L` summed over the sparse components that were factored.
@@ -269,8 +275,22 @@ pub enum LargeMethod {
     /// Sparse LDLᵀ in minimum-degree order (exact; the default).
     #[default]
     Direct,
-    /// Jacobi-preconditioned CG to [`KktSolver::cg_tol`].
+    /// Preconditioned CG ([`KktSolver::cg_precond`]) to [`KktSolver::cg_tol`].
     Cg,
+}
+
+/// Preconditioner of CG ([`KktSolver::cg_precond`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum CgPrecond {
+    /// `diag(H)⁻¹`.
+    Jacobi,
+    /// Symmetric Gauss–Seidel `M = (D + E) D⁻¹ (D + Eᵀ)` (`H = E + D + Eᵀ`, `E` strictly
+    /// lower), applied by Eisenstat's trick: CG runs on `(D + E)⁻¹ H (D + Eᵀ)⁻¹`, whose product
+    /// is one backward and one forward sweep over half the edges each, the cost of one `H p`.
+    /// Components whose compact `H` holds only a diagonal and Laplacian edges (the paper's
+    /// rows); the others run Jacobi. The default.
+    #[default]
+    SymmetricGaussSeidel,
 }
 
 /// Solution of eq. 12.
@@ -359,6 +379,10 @@ pub struct KktSolver {
     /// bit for bit those of the scalar loops (the same IEEE operations in the same order, no
     /// FMA); `false` runs the scalar loops.
     pub simd: bool,
+    /// Preconditioner of CG. Default [`CgPrecond::SymmetricGaussSeidel`]: on the
+    /// benchmark snapshots' graphs it halves the iterations of Jacobi (N = 1000: 45 → 22,
+    /// N = 10 000: 68 → 33, prototype) at the same cost per iteration.
+    pub cg_precond: CgPrecond,
     /// Components of complete drone triples (see [`KktSolver::factor_block`]) with more than
     /// this many columns take a block LDLᵀ over nodes (bitmask up to
     /// [`KktSolver::block_dense_max`] nodes, lists above) before any scalar path; `usize::MAX`
@@ -434,6 +458,9 @@ pub struct KktSolver {
     /// `lc_nb[lc_nb_start[i]..lc_nb_start[i + 1]]`, their weights (only when they differ)
     /// `lc_nb_w[..]` likewise.
     lc_nb_start: Vec<u32>,
+    /// With the lists split ([`KktSolver::build_adjacency`]): node `i`'s lower neighbours
+    /// (`j < i`) are `lc_nb[lc_nb_start[i]..lc_nb_mid[i]]`, its upper ones the rest.
+    lc_nb_mid: Vec<u32>,
     lc_nb: Vec<u32>,
     lc_nb_w: Vec<f64>,
     lc_cursor: Vec<u32>,
@@ -451,6 +478,12 @@ pub struct KktSolver {
     cg_p: Vec<f64>,
     cg_q: Vec<f64>,
     cg_inv_diag: Vec<f64>,
+    /// `diag(H)` and two sweep vectors of the symmetric Gauss–Seidel CG.
+    cg_diag: Vec<f64>,
+    /// The last CG group ran symmetric Gauss–Seidel.
+    cg_ran_sgs: bool,
+    cg_t: Vec<f64>,
+    cg_u: Vec<f64>,
     cg_rhs: Vec<f64>,
     done: Vec<bool>,
     group: Vec<u32>,
@@ -505,6 +538,7 @@ impl KktSolver {
             reorder_min: REORDER_MIN_COLS,
             warm_start: true,
             simd: true,
+            cg_precond: CgPrecond::default(),
             block_min: BLOCK_MIN_COLS,
             reuse_factors: true,
             reuse_max_rows: 16_384,
@@ -549,6 +583,7 @@ impl KktSolver {
             lc_edge: Vec::new(),
             lc_w: Vec::new(),
             lc_nb_start: Vec::new(),
+            lc_nb_mid: Vec::new(),
             lc_nb: Vec::new(),
             lc_nb_w: Vec::new(),
             lc_cursor: Vec::new(),
@@ -562,6 +597,10 @@ impl KktSolver {
             cg_p: Vec::new(),
             cg_q: Vec::new(),
             cg_inv_diag: Vec::new(),
+            cg_diag: Vec::new(),
+            cg_ran_sgs: false,
+            cg_t: Vec::new(),
+            cg_u: Vec::new(),
             cg_rhs: Vec::new(),
             done: Vec::new(),
             group: Vec::new(),
@@ -633,6 +672,11 @@ impl KktSolver {
     }
 
     /// Same solver with another [`KktSolver::reorder_min`] (0: renumber every CG component).
+    pub fn with_cg_precond(mut self, p: CgPrecond) -> Self {
+        self.cg_precond = p;
+        self
+    }
+
     pub fn with_reorder_min(mut self, cols: usize) -> Self {
         self.reorder_min = cols;
         self
@@ -916,6 +960,9 @@ impl KktSolver {
                         stats.cg_iterations += iters;
                         if self.reorders(nc) {
                             stats.reordered_components += self.group.len();
+                        }
+                        if self.cg_ran_sgs {
+                            stats.sgs_components += self.group.len();
                         }
                         for &t in &self.group {
                             self.comp_cg[t as usize] = true;
@@ -1993,7 +2040,7 @@ impl KktSolver {
         out.map(|()| iters)
     }
 
-    /// Jacobi-preconditioned CG on the (at most `K`) components of `chunk`, which share one `H`
+    /// Preconditioned CG on the (at most `K`) components of `chunk`, which share one `H`
     /// (twins), run side by side:
     /// one pass over the rows serves all `K` right-hand sides (the vectors are interleaved,
     /// `v[i·K + g]`). `H` is applied matrix-free from a compact copy of the component's rows in
@@ -2001,6 +2048,13 @@ impl KktSolver {
     /// tick's solution, [`KktSolver::warm_start`]) when that is a better start than the Jacobi
     /// guess `D_H⁻¹ rhs`. Stops at `‖rhs − H ẋ‖ ≤ cg_tol ‖rhs‖` per right-hand side, checked
     /// against the true residual; returns the iterations.
+    ///
+    /// With symmetric Gauss–Seidel ([`CgPrecond`]; `H = E + D + Eᵀ`, only a diagonal and
+    /// edges) CG runs on the swept system `(D + E)⁻¹ H (D + Eᵀ)⁻¹ y = (D + E)⁻¹ rhs`,
+    /// `ẋ = (D + Eᵀ)⁻¹ y`, preconditioned by `D` ([`Sweeps`]); that is PCG with
+    /// `M = (D + E) D⁻¹ (D + Eᵀ)` on `H`, one pair of sweeps per iteration instead of `H p`.
+    /// Its residual is `(D + E)⁻¹` times `H`'s, so it stops at `H`'s tolerance over a bound of
+    /// `‖D + E‖₂²`, and `ẋ` is then accepted on `H`'s true residual as with Jacobi.
     ///
     /// `chunk` may hold fewer than `K` components: the lanes past it are idle (zero right-hand
     /// side, zero start, never active, never failing), so the others run exactly as in a run
@@ -2031,14 +2085,23 @@ impl KktSolver {
 
     /// The edges `lc_edge` (weights `lc_w`, copied only `with_weights`) of a component of `nc`
     /// nodes as adjacency lists: each edge appears in the lists of both its ends, in edge
-    /// order (a counting sort, two passes over the edges).
-    fn build_adjacency(&mut self, nc: usize, with_weights: bool) {
+    /// order (a counting sort, two passes over the edges). With `split`, each list holds its
+    /// lower neighbours first (up to `lc_nb_mid[i]`), each part in edge order.
+    fn build_adjacency(&mut self, nc: usize, with_weights: bool, split: bool) {
         let start = &mut self.lc_nb_start;
         start.clear();
         start.resize(nc + 1, 0);
+        let mid = &mut self.lc_nb_mid;
+        mid.clear();
+        if split {
+            mid.resize(nc, 0);
+        }
         for &[i, j] in &self.lc_edge {
             start[i as usize + 1] += 1;
             start[j as usize + 1] += 1;
+            if split {
+                mid[i.max(j) as usize] += 1;
+            }
         }
         for i in 0..nc {
             start[i + 1] += start[i];
@@ -2050,20 +2113,34 @@ impl KktSolver {
         if with_weights {
             self.lc_nb_w.resize(len, 0.0);
         }
-        // Per node: where its next neighbour goes.
+        // Per node: where its next neighbour goes; when split, `cursor[i]` for the lower
+        // ones (from `start`) and `cursor[nc + i]` for the upper ones (from `mid`).
+        if split {
+            for i in 0..nc {
+                mid[i] += start[i];
+            }
+        }
         let cursor = &mut self.lc_cursor;
         cursor.clear();
         cursor.extend_from_slice(&start[..nc]);
+        cursor.extend_from_slice(mid);
         for (e, &[i, j]) in self.lc_edge.iter().enumerate() {
-            let (ci, cj) = (cursor[i as usize] as usize, cursor[j as usize] as usize);
-            self.lc_nb[ci] = j;
-            self.lc_nb[cj] = i;
+            let (i, j) = (i as usize, j as usize);
+            // Slots of `j` in `i`'s list and of `i` in `j`'s.
+            let (ci, cj) = match (split, i < j) {
+                (false, _) => (i, j),
+                (true, true) => (nc + i, j),
+                (true, false) => (i, nc + j),
+            };
+            let (si, sj) = (cursor[ci] as usize, cursor[cj] as usize);
+            cursor[ci] += 1;
+            cursor[cj] += 1;
+            self.lc_nb[si] = j as u32;
+            self.lc_nb[sj] = i as u32;
             if with_weights {
-                self.lc_nb_w[ci] = self.lc_w[e];
-                self.lc_nb_w[cj] = self.lc_w[e];
+                self.lc_nb_w[si] = self.lc_w[e];
+                self.lc_nb_w[sj] = self.lc_w[e];
             }
-            cursor[i as usize] += 1;
-            cursor[j as usize] += 1;
         }
     }
 
@@ -2074,7 +2151,7 @@ impl KktSolver {
     /// `local` of every component in `chunk` (keeping `local[cols[c0 + i]] = i`) and relabels
     /// the compact `H` built so far (`cg_d0`, `lc_edge`, `lc_col`); edge order is unchanged.
     fn reorder_breadth_first<const K: usize>(&mut self, chunk: &[u32], nc: usize) {
-        self.build_adjacency(nc, false);
+        self.build_adjacency(nc, false, false);
         let (order, label) = (&mut self.lc_order, &mut self.lc_label);
         order.clear();
         label.clear();
@@ -2234,30 +2311,32 @@ impl KktSolver {
                 self.cg_x[i * K + g] = xdot[c as usize];
             }
         }
-        // Jacobi: 1 / diag(H).
-        let inv_diag = &mut self.cg_inv_diag;
-        inv_diag.clear();
-        inv_diag.extend_from_slice(&self.cg_d0);
+        // diag(H), and its inverse for Jacobi and the sweeps.
+        let diag = &mut self.cg_diag;
+        diag.clear();
+        diag.extend_from_slice(&self.cg_d0);
         for (&[i, j], &w) in self.lc_edge.iter().zip(&self.lc_w) {
-            inv_diag[i as usize] += w;
-            inv_diag[j as usize] += w;
+            diag[i as usize] += w;
+            diag[j as usize] += w;
         }
         for (k, &ia) in self.lc_ia.iter().enumerate() {
             let (s, e) = (self.lc_start[k] as usize, self.lc_start[k + 1] as usize);
             for q in s..e {
-                inv_diag[self.lc_col[q] as usize] += self.lc_val[q] * self.lc_val[q] * ia;
+                diag[self.lc_col[q] as usize] += self.lc_val[q] * self.lc_val[q] * ia;
             }
         }
-        for d in inv_diag.iter_mut() {
-            *d = 1.0 / *d;
-        }
+        self.cg_inv_diag.clear();
+        self.cg_inv_diag.extend(diag.iter().map(|d| 1.0 / d));
         // One weight for every edge (the paper's pair rows: ±1, one α) is not stored per edge.
         let w_one = self
             .lc_w
             .first()
             .copied()
             .filter(|w0| self.lc_w.iter().all(|w| w.to_bits() == w0.to_bits()));
-        self.build_adjacency(nc, w_one.is_none());
+        // Symmetric Gauss–Seidel needs `H = E + D + Eᵀ` entry by entry: a diagonal and edges.
+        let sgs = self.cg_precond == CgPrecond::SymmetricGaussSeidel && self.lc_ia.is_empty();
+        self.cg_ran_sgs = sgs;
+        self.build_adjacency(nc, w_one.is_none(), sgs);
         let op = CompactH {
             d0: &self.cg_d0,
             nb_start: &self.lc_nb_start,
@@ -2269,13 +2348,33 @@ impl KktSolver {
             val: &self.lc_val,
             ia: &self.lc_ia,
         };
+        let sweeps = sgs.then_some(Sweeps {
+            inv_d: &self.cg_inv_diag,
+            d: &self.cg_diag,
+            start: &self.lc_nb_start,
+            mid: &self.lc_nb_mid,
+            nb: &self.lc_nb,
+            nb_w: &self.lc_nb_w,
+            w_one,
+        });
+        for v in [&mut self.cg_t, &mut self.cg_u] {
+            v.clear();
+            if sgs {
+                v.resize(len, 0.0);
+            }
+        }
+        // CG's preconditioner: `D⁻¹` on `H` (Jacobi), or `D` on the swept operator
+        // `(D + E)⁻¹ H (D + Eᵀ)⁻¹` (which makes it `(D + E) D⁻¹ (D + Eᵀ)` on `H`).
         let (inv_diag, rhs) = (&self.cg_inv_diag, &self.cg_rhs);
-        let (x, r, z, p, q) = (
+        let pre = if sgs { &self.cg_diag } else { inv_diag };
+        let (x, r, z, p, q, t, u) = (
             &mut self.cg_x,
             &mut self.cg_r,
             &mut self.cg_z,
             &mut self.cg_p,
             &mut self.cg_q,
+            &mut self.cg_t,
+            &mut self.cg_u,
         );
         let mut bnorm2 = [0.0; K];
         for i in 0..nc {
@@ -2286,6 +2385,13 @@ impl KktSolver {
         let mut tol2 = [0.0; K];
         for g in 0..K {
             tol2[g] = self.cg_tol * self.cg_tol * bnorm2[g];
+        }
+        // The swept system's residual is `(D + E)⁻¹` times `H`'s: CG stops on `H`'s tolerance
+        // over `‖D + E‖₂² ≤ ‖D + E‖₁ ‖D + E‖∞`, so that the true residual meets it too.
+        let nu = sweeps.as_ref().map_or(1.0, |sw| sw.norm_bound());
+        let mut tol_it2 = [0.0; K];
+        for g in 0..K {
+            tol_it2[g] = tol2[g] / nu;
         }
         // Start: the warm start where it beats a quarter of ‖rhs‖², else the Jacobi guess.
         let jacobi = |x: &mut [f64], g: usize| {
@@ -2323,16 +2429,12 @@ impl KktSolver {
                 op.apply::<K>(x, q);
             }
             q_current = false;
-            let mut rz = [0.0; K];
             rr = [0.0; K];
             for i in 0..nc {
                 for g in 0..K {
                     let j = i * K + g;
                     r[j] = rhs[j] - q[j];
-                    z[j] = r[j] * inv_diag[i];
-                    p[j] = z[j];
                     rr[g] += r[j] * r[j];
-                    rz[g] += r[j] * z[j];
                 }
             }
             let mut active = [false; K];
@@ -2342,9 +2444,29 @@ impl KktSolver {
             if !active.contains(&true) {
                 break;
             }
+            if let Some(sw) = &sweeps {
+                // Into the swept system: `y = (D + Eᵀ) x`, residual `(D + E)⁻¹ r`.
+                sw.lower_solve::<K>(r);
+                sw.upper_mul::<K>(x);
+            }
+            let mut rz = [0.0; K];
+            let mut rr_it = [0.0; K];
+            for i in 0..nc {
+                for g in 0..K {
+                    let j = i * K + g;
+                    z[j] = r[j] * pre[i];
+                    p[j] = z[j];
+                    rr_it[g] += r[j] * r[j];
+                    rz[g] += r[j] * z[j];
+                }
+            }
+            rr = rr_it;
             while iters < max_iter && active.contains(&true) {
                 iters += 1;
-                op.apply::<K>(p, q);
+                match &sweeps {
+                    Some(sw) => sw.apply::<K>(p, t, u, q),
+                    None => op.apply::<K>(p, q),
+                }
                 let pq = lanes_dot::<K>(avx2, p, q);
                 let mut a = [0.0; K];
                 for g in 0..K {
@@ -2360,14 +2482,14 @@ impl KktSolver {
                     z,
                     p,
                     q,
-                    inv_diag,
+                    inv_diag: pre,
                 };
                 let (rz_new, rr_new) = cg_update::<K>(avx2, step, a);
                 let mut beta = [0.0; K];
                 for g in 0..K {
                     if active[g] {
                         rr[g] = rr_new[g];
-                        if rr[g] <= tol2[g] {
+                        if rr[g] <= tol_it2[g] {
                             active[g] = false;
                         } else {
                             beta[g] = rz_new[g] / rz[g];
@@ -2376,6 +2498,10 @@ impl KktSolver {
                     }
                 }
                 cg_direction::<K>(avx2, p, z, beta);
+            }
+            if let Some(sw) = &sweeps {
+                // Back from the swept system: `x = (D + Eᵀ)⁻¹ y`.
+                sw.upper_solve::<K>(x);
             }
             // Accept on the true residual (the recurrence drifts).
             op.apply::<K>(x, q);
@@ -2577,6 +2703,184 @@ impl CompactH<'_> {
                 }
             }
         }
+    }
+}
+
+/// The symmetric Gauss–Seidel sweeps of a compact `H` made of a diagonal and Laplacian edges
+/// only: `H = E + D + Eᵀ` with `D = diag(H)` and `E_ij = −Σ w` over the edges `ij`, `j < i`
+/// (the lists split by [`KktSolver::build_adjacency`]). Eisenstat's trick (Eisenstat 1981):
+/// with `U = D + Eᵀ` and `H = (D + E) + U − D`,
+/// `(D + E)⁻¹ H U⁻¹ v = t + (D + E)⁻¹ (v − D t)` for `t = U⁻¹ v`, so the swept operator costs
+/// one backward and one forward sweep over half the edges each: one `H p`'s loads.
+struct Sweeps<'a> {
+    d: &'a [f64],
+    inv_d: &'a [f64],
+    /// Node `i`'s lower neighbours are `nb[start[i]..mid[i]]`, its upper ones
+    /// `nb[mid[i]..start[i + 1]]` (weights `nb_w`, empty when `w_one`).
+    start: &'a [u32],
+    mid: &'a [u32],
+    nb: &'a [u32],
+    nb_w: &'a [f64],
+    w_one: Option<f64>,
+}
+
+impl Sweeps<'_> {
+    /// `Σ_j w_ij v_j` over the neighbours `nb[s..e]`, per lane (two partial sums).
+    #[inline(always)]
+    #[allow(clippy::needless_range_loop)]
+    fn gather<const K: usize>(&self, s: usize, e: usize, v: &[[f64; K]]) -> [f64; K] {
+        let (mut a, mut b) = ([0.0; K], [0.0; K]);
+        let mut out = [0.0; K];
+        match self.w_one {
+            Some(w) => {
+                let mut pairs = self.nb[s..e].chunks_exact(2);
+                for jj in &mut pairs {
+                    let (x, y) = (&v[jj[0] as usize], &v[jj[1] as usize]);
+                    for g in 0..K {
+                        a[g] += x[g];
+                        b[g] += y[g];
+                    }
+                }
+                if let [j] = *pairs.remainder() {
+                    let x = &v[j as usize];
+                    for g in 0..K {
+                        a[g] += x[g];
+                    }
+                }
+                for g in 0..K {
+                    out[g] = w * (a[g] + b[g]);
+                }
+            }
+            None => {
+                let (nb, nw) = (&self.nb[s..e], &self.nb_w[s..e]);
+                let mut pairs = nb.chunks_exact(2).zip(nw.chunks_exact(2));
+                for (jj, ww) in &mut pairs {
+                    let (x, y) = (&v[jj[0] as usize], &v[jj[1] as usize]);
+                    for g in 0..K {
+                        a[g] += ww[0] * x[g];
+                        b[g] += ww[1] * y[g];
+                    }
+                }
+                if nb.len() % 2 == 1 {
+                    let (j, w) = (nb[nb.len() - 1], nw[nb.len() - 1]);
+                    let x = &v[j as usize];
+                    for g in 0..K {
+                        a[g] += w * x[g];
+                    }
+                }
+                for g in 0..K {
+                    out[g] = a[g] + b[g];
+                }
+            }
+        }
+        out
+    }
+
+    /// `(v + sum) / D_i` per lane, as one value (stored whole: a node written lane by lane and
+    /// read back as a vector by the next node's gather stalls the store forwarding).
+    #[inline(always)]
+    #[allow(clippy::needless_range_loop)]
+    fn solved<const K: usize>(&self, v: [f64; K], sum: [f64; K], i: usize) -> [f64; K] {
+        let mut out = [0.0; K];
+        for g in 0..K {
+            out[g] = (v[g] + sum[g]) * self.inv_d[i];
+        }
+        out
+    }
+
+    /// Node `i`'s lower (`upper == false`) or upper neighbour range.
+    #[inline(always)]
+    fn range(&self, i: usize, upper: bool) -> (usize, usize) {
+        let m = self.mid[i] as usize;
+        if upper {
+            (m, self.start[i + 1] as usize)
+        } else {
+            (self.start[i] as usize, m)
+        }
+    }
+
+    /// `v ← (D + E)⁻¹ v` (forward: `s_i = (v_i + Σ_{j<i} w_ij s_j) / D_i`), in place.
+    #[inline(always)]
+    #[allow(clippy::needless_range_loop)]
+    fn lower_solve<const K: usize>(&self, v: &mut [f64]) {
+        let (vn, _) = v.as_chunks_mut::<K>();
+        for i in 0..vn.len() {
+            let (s, e) = self.range(i, false);
+            vn[i] = self.solved::<K>(vn[i], self.gather::<K>(s, e, vn), i);
+        }
+    }
+
+    /// `v ← (D + Eᵀ)⁻¹ v` (backward: `t_i = (v_i + Σ_{j>i} w_ij t_j) / D_i`), in place.
+    #[inline(always)]
+    #[allow(clippy::needless_range_loop)]
+    fn upper_solve<const K: usize>(&self, v: &mut [f64]) {
+        let (vn, _) = v.as_chunks_mut::<K>();
+        for i in (0..vn.len()).rev() {
+            let (s, e) = self.range(i, true);
+            vn[i] = self.solved::<K>(vn[i], self.gather::<K>(s, e, vn), i);
+        }
+    }
+
+    /// `x ← (D + Eᵀ) x` (`y_i = D_i x_i − Σ_{j>i} w_ij x_j`), in place (ascending: the upper
+    /// neighbours are still unchanged).
+    #[inline(always)]
+    #[allow(clippy::needless_range_loop)]
+    fn upper_mul<const K: usize>(&self, x: &mut [f64]) {
+        let (xn, _) = x.as_chunks_mut::<K>();
+        for i in 0..xn.len() {
+            let (s, e) = self.range(i, true);
+            let (sum, xi) = (self.gather::<K>(s, e, xn), xn[i]);
+            let mut y = [0.0; K];
+            for g in 0..K {
+                y[g] = self.d[i] * xi[g] - sum[g];
+            }
+            xn[i] = y;
+        }
+    }
+
+    /// `q = (D + E)⁻¹ H (D + Eᵀ)⁻¹ p`, with `t` and `u` as scratch: backward `t = U⁻¹ p`
+    /// (keeping `u = p − D t = −Σ_{j>i} w_ij t_j`), then forward `s = (D + E)⁻¹ u` in `u`,
+    /// `q = t + s`.
+    #[inline(always)]
+    #[allow(clippy::needless_range_loop)]
+    fn apply<const K: usize>(&self, p: &[f64], t: &mut [f64], u: &mut [f64], q: &mut [f64]) {
+        let (pn, _) = p.as_chunks::<K>();
+        let (tn, _) = t.as_chunks_mut::<K>();
+        let (un, _) = u.as_chunks_mut::<K>();
+        let (qn, _) = q.as_chunks_mut::<K>();
+        for i in (0..pn.len()).rev() {
+            let (s, e) = self.range(i, true);
+            let sum = self.gather::<K>(s, e, tn);
+            tn[i] = self.solved::<K>(pn[i], sum, i);
+            un[i] = sum.map(|v| -v);
+        }
+        for i in 0..pn.len() {
+            let (s, e) = self.range(i, false);
+            let si = self.solved::<K>(un[i], self.gather::<K>(s, e, un), i);
+            un[i] = si;
+            let (ti, mut qi) = (tn[i], [0.0; K]);
+            for g in 0..K {
+                qi[g] = ti[g] + si[g];
+            }
+            qn[i] = qi;
+        }
+    }
+
+    /// `‖D + E‖₁ ‖D + E‖∞`, a bound on `‖D + E‖₂²` (entries `D_i` and `−w_ij`, `j < i`).
+    fn norm_bound(&self) -> f64 {
+        let abs_sum = |s: usize, e: usize| match self.w_one {
+            Some(w) => w.abs() * (e - s) as f64,
+            None => self.nb_w[s..e].iter().map(|w| w.abs()).sum(),
+        };
+        let (mut row, mut col) = (0.0f64, 0.0f64);
+        for i in 0..self.d.len() {
+            let (ls, le) = self.range(i, false);
+            let (us, ue) = self.range(i, true);
+            // Row i of D + E holds its lower neighbours; column i its upper ones.
+            row = row.max(self.d[i] + abs_sum(ls, le));
+            col = col.max(self.d[i] + abs_sum(us, ue));
+        }
+        row * col
     }
 }
 
@@ -4071,7 +4375,7 @@ mod tests {
             solver.lc_edge = edge;
             solver.lc_w = w;
             let w_one = solver.lc_w.first().copied().filter(|_| uniform);
-            solver.build_adjacency(nodes, w_one.is_none());
+            solver.build_adjacency(nodes, w_one.is_none(), false);
             let op = CompactH {
                 d0: &d0,
                 nb_start: &solver.lc_nb_start,
@@ -4094,6 +4398,197 @@ mod tests {
             let e = rel(&y, want.as_slice());
             assert!(e < 1e-13, "{nodes} nodes, uniform {uniform}: rel err {e:e}");
         }
+    }
+
+    /// The sweeps of symmetric Gauss–Seidel against dense algebra on `H = E + D + Eᵀ`: the
+    /// split lists, both triangular solves, `(D + Eᵀ) x`, Eisenstat's product
+    /// `(D + E)⁻¹ H (D + Eᵀ)⁻¹ p` (four interleaved lanes) and the norm bound.
+    #[test]
+    fn sweeps_equal_dense_triangular_algebra() {
+        let mut rng = ChaCha8Rng::seed_from_u64(47);
+        for (nodes, uniform) in [(1, true), (2, false), (30, true), (30, false), (120, false)] {
+            let alpha = 1e-3;
+            let m: Vec<f64> = (0..nodes).map(|_| rng.gen_range(0.5..2.0)).collect();
+            let mut rows = Vec::new();
+            for i in 0..nodes {
+                rows.push(Row::single(i as u32, rng.gen_range(0.5..2.0), 0.0, alpha));
+            }
+            for i in 0..nodes {
+                for j in 0..i {
+                    if nodes == 2 || rng.gen_bool(0.2) {
+                        let v = if uniform {
+                            1.0
+                        } else {
+                            rng.gen_range(0.3..3.0)
+                        };
+                        // Both orientations of the pairs: the lists split by label, not by row.
+                        let (a, b) = if rng.gen_bool(0.5) { (i, j) } else { (j, i) };
+                        rows.push(Row::pair(a as u32, b as u32, v, 0.0, alpha));
+                    }
+                }
+            }
+            let mut solver = KktSolver::new();
+            let local: Vec<u32> = (0..nodes as u32).collect();
+            let mut rhs = vec![0.0; nodes];
+            let mut d0 = Vec::new();
+            let (mut start, mut col, mut val, mut ia) =
+                (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+            let (mut edge, mut w) = (Vec::new(), Vec::new());
+            let mut build = CompactBuild {
+                local: &local,
+                d0: &mut d0,
+                start: &mut start,
+                col: &mut col,
+                val: &mut val,
+                ia: &mut ia,
+                edge: &mut edge,
+                w: &mut w,
+                rhs: &mut rhs,
+            };
+            build.clear();
+            build.d0.extend_from_slice(&m);
+            for r in &rows {
+                build.row::<1>(r, 0);
+            }
+            assert!(ia.is_empty());
+            let mut diag = d0.clone();
+            for (&[i, j], &wt) in edge.iter().zip(&w) {
+                diag[i as usize] += wt;
+                diag[j as usize] += wt;
+            }
+            let inv_d: Vec<f64> = diag.iter().map(|d| 1.0 / d).collect();
+            solver.lc_edge = edge;
+            solver.lc_w = w;
+            let w_one = solver.lc_w.first().copied().filter(|_| uniform);
+            solver.build_adjacency(nodes, w_one.is_none(), true);
+            for i in 0..nodes {
+                let (s0, m0, e0) = (
+                    solver.lc_nb_start[i] as usize,
+                    solver.lc_nb_mid[i] as usize,
+                    solver.lc_nb_start[i + 1] as usize,
+                );
+                assert!(solver.lc_nb[s0..m0].iter().all(|&j| (j as usize) < i));
+                assert!(solver.lc_nb[m0..e0].iter().all(|&j| (j as usize) > i));
+            }
+            let sw = Sweeps {
+                d: &diag,
+                inv_d: &inv_d,
+                start: &solver.lc_nb_start,
+                mid: &solver.lc_nb_mid,
+                nb: &solver.lc_nb,
+                nb_w: &solver.lc_nb_w,
+                w_one,
+            };
+            let (a, _, al) = rows_to_dense(nodes, &rows).unwrap();
+            let d_inv = DMatrix::from_diagonal(&al.map(|v| 1.0 / v));
+            let h =
+                DMatrix::from_diagonal(&DVector::from_vec(m.clone())) + a.transpose() * d_inv * &a;
+            let lower = DMatrix::from_fn(nodes, nodes, |i, j| if j <= i { h[(i, j)] } else { 0.0 });
+            let upper = lower.transpose();
+            let dense_d: Vec<f64> = (0..nodes).map(|i| h[(i, i)]).collect();
+            assert!(rel(&diag, &dense_d) < 1e-14);
+            let lower_inv = lower.clone().try_inverse().unwrap();
+            let upper_inv = upper.clone().try_inverse().unwrap();
+            let swept = &lower_inv * &h * &upper_inv;
+            // Four different vectors in four lanes.
+            let lanes: Vec<DVector<f64>> = (0..4)
+                .map(|_| DVector::from_fn(nodes, |_, _| rng.gen_range(-1.0..1.0)))
+                .collect();
+            let interleave = |v: &[DVector<f64>]| -> Vec<f64> {
+                (0..nodes * 4).map(|k| v[k % 4][k / 4]).collect()
+            };
+            let lane =
+                |x: &[f64], g: usize| -> Vec<f64> { (0..nodes).map(|i| x[i * 4 + g]).collect() };
+            let x0 = interleave(&lanes);
+            let check = |got: &[f64], want: &dyn Fn(&DVector<f64>) -> DVector<f64>, what: &str| {
+                for (g, v) in lanes.iter().enumerate() {
+                    let e = rel(&lane(got, g), want(v).as_slice());
+                    assert!(
+                        e < 1e-12,
+                        "{nodes} nodes, uniform {uniform}, {what}, lane {g}: {e:e}"
+                    );
+                }
+            };
+            let mut x = x0.clone();
+            sw.lower_solve::<4>(&mut x);
+            check(&x, &|v| &lower_inv * v, "lower solve");
+            let mut x = x0.clone();
+            sw.upper_solve::<4>(&mut x);
+            check(&x, &|v| &upper_inv * v, "upper solve");
+            let mut x = x0.clone();
+            sw.upper_mul::<4>(&mut x);
+            check(&x, &|v| &upper * v, "upper product");
+            let (mut t, mut u, mut q) = (
+                vec![0.0; 4 * nodes],
+                vec![0.0; 4 * nodes],
+                vec![0.0; 4 * nodes],
+            );
+            sw.apply::<4>(&x0, &mut t, &mut u, &mut q);
+            check(&q, &|v| &swept * v, "swept product");
+            let norm2 = lower.singular_values().max().powi(2);
+            assert!(
+                sw.norm_bound() >= norm2 * (1.0 - 1e-12),
+                "{nodes} nodes: bound"
+            );
+        }
+    }
+
+    /// CG preconditioned by symmetric Gauss–Seidel equals the dense solve, as Jacobi does, on
+    /// crowded swarms (three twins in four lanes; renumbered; per-pair weights, which leave
+    /// one component per axis), in fewer iterations; a component with a general row runs
+    /// Jacobi.
+    #[test]
+    fn sgs_cg_equals_dense_in_fewer_iterations() {
+        let mut rng = ChaCha8Rng::seed_from_u64(53);
+        let cg = || {
+            KktSolver::new()
+                .with_dense_max(1)
+                .with_large_method(LargeMethod::Cg)
+        };
+        let crowd = swarm3(&mut rng, 100, 3.2, [1.0; 3], [1.0; 3]);
+        let mut weighted = swarm3(&mut rng, 80, 3.0, [1.0; 3], [1.0; 3]);
+        for r in weighted.rows.iter_mut().filter(|r| r.len == 2) {
+            let k = rng.gen_range(0.5..2.0);
+            r.val[0] *= k;
+            r.val[1] *= k;
+        }
+        for (tag, s, reorders) in [
+            ("twins", &crowd, [usize::MAX, 1]),
+            ("per-pair weights", &weighted, [usize::MAX, usize::MAX]),
+        ] {
+            let want = dense_ref(s);
+            for reorder in reorders {
+                let run = |p: CgPrecond| {
+                    let (x, l, st) =
+                        fast(&mut cg().with_reorder_min(reorder).with_cg_precond(p), s);
+                    let (ex, el) = (
+                        rel(&x, want.xdot.as_slice()),
+                        rel(&l, want.lambda.as_slice()),
+                    );
+                    assert!(ex < 1e-9 && el < 1e-9, "{tag} {p:?}: {ex:e} {el:e} {st:?}");
+                    st
+                };
+                let sgs = run(CgPrecond::SymmetricGaussSeidel);
+                let jac = run(CgPrecond::Jacobi);
+                assert!(sgs.cg_components > 0, "{tag}: {sgs:?}");
+                assert_eq!(sgs.sgs_components, sgs.cg_components, "{tag}: {sgs:?}");
+                assert_eq!(jac.sgs_components, 0, "{tag}: {jac:?}");
+                assert_eq!(sgs.reordered_components > 0, reorder == 1, "{tag}: {sgs:?}");
+                assert!(
+                    sgs.cg_iterations < jac.cg_iterations,
+                    "{tag}: sgs {sgs:?} jacobi {jac:?}"
+                );
+            }
+        }
+        // One row over three columns in the crowd: its component keeps Jacobi.
+        let mut general = crowd.clone();
+        let e = [(0, 0.7), (4 * 50, -1.3), (4 * 99, 0.4)];
+        general.rows.push(Row::new(&e, 3.0, 1e-4).unwrap());
+        let st = assert_equal(&general, &mut cg(), "general row");
+        assert!(
+            st.cg_components > 0 && st.sgs_components < st.cg_components,
+            "{st:?}"
+        );
     }
 
     /// The breadth-first renumbering of large CG components changes only the rounding: with
