@@ -48,6 +48,17 @@ fn config_with(base: &str, dir: &Path, edit: impl Fn(String) -> String) -> Confi
     config::load(&path).expect("edited config is valid")
 }
 
+/// The bundled SITL started on `cfg`'s vehicles (truth to `truth_csv`, log in `out`), and `cfg`
+/// pointed at its endpoints.
+async fn sitl_wired(cfg: &mut Config, truth_csv: &Path, out: &Path) -> SitlProcess {
+    let log = out.join("sitl.log");
+    let sitl = SitlProcess::start(&sitl_bin(), &cfg.file, Some(truth_csv), &[], &log)
+        .await
+        .unwrap();
+    sitl.wire(cfg).unwrap();
+    sitl
+}
+
 fn rt() -> tokio::runtime::Runtime {
     tokio::runtime::Builder::new_multi_thread()
         .enable_all()
@@ -265,16 +276,7 @@ fn a_cut_link_mid_flight_is_flown_around_and_its_vehicle_fails_safe() {
     let truth_csv = out.join("truth.csv");
     let rt = rt();
     let (report, cut_vehicle) = rt.block_on(async {
-        let sitl = SitlProcess::start(
-            &sitl_bin(),
-            &cfg.file,
-            Some(&truth_csv),
-            &[],
-            &out.join("sitl.log"),
-        )
-        .await
-        .unwrap();
-        sitl.wire(&mut cfg).unwrap();
+        let sitl = sitl_wired(&mut cfg, &truth_csv, &out).await;
         // Vehicle 3 talks through a relay that is cut 12 s into the run (mid-swap).
         let victim = 2usize;
         let Some(Endpoint::UdpOut(real)) = cfg.vehicles[victim].endpoint else {
@@ -361,16 +363,7 @@ fn a_vehicle_that_never_answers_stops_the_start_with_a_clear_error() {
     let truth_csv = out.join("truth.csv");
     let rt = rt();
     let (err, elapsed) = rt.block_on(async {
-        let sitl = SitlProcess::start(
-            &sitl_bin(),
-            &cfg.file,
-            Some(&truth_csv),
-            &[],
-            &out.join("sitl.log"),
-        )
-        .await
-        .unwrap();
-        sitl.wire(&mut cfg).unwrap();
+        let sitl = sitl_wired(&mut cfg, &truth_csv, &out).await;
         // drone5 points at a socket that never answers.
         let silent = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
         cfg.vehicles[4].endpoint = Some(Endpoint::UdpOut(silent.local_addr().unwrap()));

@@ -91,7 +91,8 @@
 //!
 //! All buffers live in the solver and only grow, so a steady-state call does not allocate. Every
 //! input is validated (finite, `m > 0`, `α > 0`, columns in range) and failures are values
-//! ([`KktError`]).
+//! ([`KktError`]); the rows of a system too large to store for reuse are validated in the
+//! union–find pass that reads them anyway, each before its columns are used.
 
 use nalgebra::{DMatrix, DVector};
 
@@ -789,9 +790,13 @@ impl KktSolver {
         let reuse = differs.is_none();
         // The quick branch-free check; when it fails, `validate` finds the first offender for
         // the error value. Rows equal to the stored (validated) structure need only their `b̂`
-        // checked.
+        // checked. Systems too large to store are analysed afresh, and their rows are checked
+        // in the analysis' own pass over them (one pass fewer over the rows, which are read at
+        // memory speed there), before any of their columns is used.
         let from = differs.map_or(rows.len(), |(k, _)| k);
-        if !quick_valid(m_diag, f_nc, rows, from, masses_known, xdot, lambda) {
+        let rows_in_analysis = !reuse_on;
+        let to = if rows_in_analysis { from } else { rows.len() };
+        if !quick_valid(m_diag, f_nc, rows, from..to, masses_known, xdot, lambda) {
             validate(m_diag, f_nc, rows, xdot, lambda)?;
         }
         if let Some((k, word)) = differs {
@@ -812,7 +817,7 @@ impl KktSolver {
             stats.free_columns = n - self.cols.len();
             self.col_start.len() - 1
         } else {
-            let ncomp = self.analyse(m_diag, f_nc, rows, xdot, &mut stats);
+            let ncomp = self.analyse(m_diag, f_nc, rows, rows_in_analysis, xdot, &mut stats)?;
             self.sf_comp.clear();
             self.sf_comp.resize(ncomp, (NONE, NONE));
             self.tw_span.clear();
@@ -1079,9 +1084,10 @@ impl KktSolver {
         m_diag: &[f64],
         f_nc: &[f64],
         rows: &[Row],
+        check_rows: bool,
         xdot: &mut [f64],
         stats: &mut SolveStats,
-    ) -> usize {
+    ) -> Result<usize, KktError> {
         let n = m_diag.len();
         // 1. Union–find over the columns of every row; `comp_of_col` marks touched columns.
         self.parent.clear();
@@ -1092,7 +1098,13 @@ impl KktSolver {
         // are read once here, not again below).
         self.row_comp.clear();
         self.row_comp.resize(rows.len(), NONE);
-        for (r, first) in rows.iter().zip(self.row_comp.iter_mut()) {
+        for (ri, (r, first)) in rows.iter().zip(self.row_comp.iter_mut()).enumerate() {
+            // With `check_rows`, each row is validated before its columns are used.
+            if check_rows {
+                if let Some(e) = row_error(ri, r, n) {
+                    return Err(e);
+                }
+            }
             let len = r.len as usize;
             if len == 0 {
                 continue; // 0 · ẋ = b̂: touches nothing, λ = −b̂/α
@@ -1184,7 +1196,7 @@ impl KktSolver {
             }
         }
 
-        ncomp
+        Ok(ncomp)
     }
 
     fn settings_key(&self) -> SettingsKey {
@@ -3440,15 +3452,16 @@ fn ldl_solve_lists(
 }
 
 /// Branch-free acceptance test with exactly the accept set of [`validate`] (which runs only when
-/// this one fails, to name the offender).
+/// this one fails, to name the offender; its row rules are [`row_error`]'s).
 ///
-/// `rows[..from]` are known valid but for `b̂` (equal to a validated structure): only their
-/// `b̂` is checked; so are the masses when `masses_known`.
+/// `rows[..full.start]` are known valid but for `b̂` (equal to a validated structure): only
+/// their `b̂` is checked; so are the masses when `masses_known`. `rows[full.end..]` are not
+/// checked here (the caller's analysis checks them, [`row_error`]).
 fn quick_valid(
     m_diag: &[f64],
     f_nc: &[f64],
     rows: &[Row],
-    from: usize,
+    full: std::ops::Range<usize>,
     masses_known: bool,
     xdot: &[f64],
     lambda: &[f64],
@@ -3459,10 +3472,10 @@ fn quick_valid(
     }
     let ok_m = masses_known || m_diag.iter().all(|&m| m > 0.0 && m <= f64::MAX);
     let ok_f = f_nc.iter().fold(true, |ok, &f| ok & f.is_finite());
-    let ok_b = rows[..from]
+    let ok_b = rows[..full.start]
         .iter()
         .fold(true, |ok, r| ok & r.b_hat.is_finite());
-    let ok_r = rows[from..].iter().fold(true, |ok, r| {
+    let ok_r = rows[full].iter().fold(true, |ok, r| {
         let len = r.len as usize;
         let mut o = ok & (len <= MAX_ROW_NNZ) & r.alpha.is_finite() & (r.alpha > 0.0);
         o &= r.b_hat.is_finite();
@@ -3551,39 +3564,48 @@ fn validate(
         });
     }
     for (k, r) in rows.iter().enumerate() {
-        let len = r.len as usize;
-        if len > MAX_ROW_NNZ {
-            return Err(KktError::BadRowLen { row: k, len });
-        }
-        if !(r.alpha.is_finite() && r.alpha > 0.0) {
-            return Err(KktError::BadAlpha {
-                row: k,
-                value: r.alpha,
-            });
-        }
-        if !r.b_hat.is_finite() {
-            return Err(KktError::NonFinite {
-                what: "b_hat",
-                index: k,
-            });
-        }
-        for e in 0..len {
-            if r.col[e] as usize >= n {
-                return Err(KktError::ColumnOutOfRange {
-                    row: k,
-                    col: r.col[e] as usize,
-                    n,
-                });
-            }
-            if !r.val[e].is_finite() {
-                return Err(KktError::NonFinite {
-                    what: "row value",
-                    index: k,
-                });
-            }
+        if let Some(e) = row_error(k, r, n) {
+            return Err(e);
         }
     }
     Ok(())
+}
+
+/// The first rule row `k` breaks (in the order [`validate`] reports them), `None` if it is
+/// valid. [`quick_valid`] checks the same rules without branches.
+fn row_error(k: usize, r: &Row, n: usize) -> Option<KktError> {
+    let len = r.len as usize;
+    if len > MAX_ROW_NNZ {
+        return Some(KktError::BadRowLen { row: k, len });
+    }
+    if !(r.alpha.is_finite() && r.alpha > 0.0) {
+        return Some(KktError::BadAlpha {
+            row: k,
+            value: r.alpha,
+        });
+    }
+    if !r.b_hat.is_finite() {
+        return Some(KktError::NonFinite {
+            what: "b_hat",
+            index: k,
+        });
+    }
+    for e in 0..len {
+        if r.col[e] as usize >= n {
+            return Some(KktError::ColumnOutOfRange {
+                row: k,
+                col: r.col[e] as usize,
+                n,
+            });
+        }
+        if !r.val[e].is_finite() {
+            return Some(KktError::NonFinite {
+                what: "row value",
+                index: k,
+            });
+        }
+    }
+    None
 }
 
 /// The generalized control force `f_c = −Aᵀ λ` (eq. 6) accumulated into `out` (length n).
@@ -4322,58 +4344,93 @@ mod tests {
 
     /// `H x` from the adjacency lists (uniform weight and per-edge weights, odd and even
     /// degrees, general rows) equals the dense `(M + Aᵀ D⁻¹ A) x` of the same rows.
+    /// The compact `H` of `rows` over `nodes` columns of masses `m`, as `cg_run` builds it
+    /// (identity local numbering), with the edges and weights handed to `solver` for
+    /// [`KktSolver::build_adjacency`]. Returns `(d0, start, col, val, ia)`.
+    #[allow(clippy::type_complexity)]
+    fn compact_of(
+        solver: &mut KktSolver,
+        nodes: usize,
+        m: &[f64],
+        rows: &[Row],
+    ) -> (Vec<f64>, Vec<u32>, Vec<u32>, Vec<f64>, Vec<f64>) {
+        let local: Vec<u32> = (0..nodes as u32).collect();
+        let mut rhs = vec![0.0; nodes];
+        let mut d0 = Vec::new();
+        let (mut start, mut col, mut val, mut ia) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let (mut edge, mut w) = (Vec::new(), Vec::new());
+        let mut build = CompactBuild {
+            local: &local,
+            d0: &mut d0,
+            start: &mut start,
+            col: &mut col,
+            val: &mut val,
+            ia: &mut ia,
+            edge: &mut edge,
+            w: &mut w,
+            rhs: &mut rhs,
+        };
+        build.clear();
+        build.d0.extend_from_slice(m);
+        for r in rows {
+            build.row::<1>(r, 0);
+        }
+        solver.lc_edge = edge;
+        solver.lc_w = w;
+        (d0, start, col, val, ia)
+    }
+
+    /// A random graph's system over `nodes` columns: masses, a one-entry row per column, pair
+    /// rows `v ẋ_i − v ẋ_j` on each pair with probability `p` (all on two nodes; both
+    /// orientations; `v = 1` when `uniform`), one α. Returns `(m, rows)`.
+    fn graph_system(
+        rng: &mut ChaCha8Rng,
+        nodes: usize,
+        uniform: bool,
+        p: f64,
+    ) -> (Vec<f64>, Vec<Row>) {
+        let alpha = 1e-3;
+        let m: Vec<f64> = (0..nodes).map(|_| rng.gen_range(0.5..2.0)).collect();
+        let mut rows = Vec::new();
+        for i in 0..nodes {
+            rows.push(Row::single(i as u32, rng.gen_range(0.5..2.0), 0.0, alpha));
+        }
+        for i in 0..nodes {
+            for j in 0..i {
+                if nodes == 2 || rng.gen_bool(p) {
+                    let v = if uniform {
+                        1.0
+                    } else {
+                        rng.gen_range(0.3..3.0)
+                    };
+                    let (a, b) = if rng.gen_bool(0.5) { (i, j) } else { (j, i) };
+                    rows.push(Row::pair(a as u32, b as u32, v, 0.0, alpha));
+                }
+            }
+        }
+        (m, rows)
+    }
+
+    /// `H = M + Aᵀ D⁻¹ A`, dense.
+    fn dense_h(nodes: usize, m: &[f64], rows: &[Row]) -> DMatrix<f64> {
+        let (a, _, al) = rows_to_dense(nodes, rows).unwrap();
+        let d_inv = DMatrix::from_diagonal(&al.map(|v| 1.0 / v));
+        DMatrix::from_diagonal(&DVector::from_vec(m.to_vec())) + a.transpose() * d_inv * &a
+    }
+
     #[test]
     fn compact_h_product_equals_dense_product() {
         let mut rng = ChaCha8Rng::seed_from_u64(41);
         for (nodes, uniform) in [(1, true), (9, true), (40, false), (120, true), (120, false)] {
             let alpha = 1e-3;
-            let m: Vec<f64> = (0..nodes).map(|_| rng.gen_range(0.5..2.0)).collect();
-            let mut rows = Vec::new();
-            for i in 0..nodes {
-                rows.push(Row::single(i as u32, rng.gen_range(0.5..2.0), 0.0, alpha));
-            }
-            for i in 0..nodes {
-                for j in i + 1..nodes {
-                    if rng.gen_bool(0.15) {
-                        let v = if uniform {
-                            1.0
-                        } else {
-                            rng.gen_range(0.3..3.0)
-                        };
-                        rows.push(Row::pair(i as u32, j as u32, v, 0.0, alpha));
-                    }
-                }
-            }
+            let (m, mut rows) = graph_system(&mut rng, nodes, uniform, 0.15);
             if nodes >= 3 {
                 let e = [(0, 0.7), (nodes / 2, -1.3), (nodes - 1, 0.4)];
                 rows.push(Row::new(&e, 0.0, 2.0 * alpha).unwrap());
             }
-            // The compact H as `cg_run` builds it (identity local numbering).
             let mut solver = KktSolver::new();
-            let local: Vec<u32> = (0..nodes as u32).collect();
-            let mut rhs = vec![0.0; nodes];
-            let mut d0 = Vec::new();
-            let (mut start, mut col, mut val, mut ia) =
-                (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-            let (mut edge, mut w) = (Vec::new(), Vec::new());
-            let mut build = CompactBuild {
-                local: &local,
-                d0: &mut d0,
-                start: &mut start,
-                col: &mut col,
-                val: &mut val,
-                ia: &mut ia,
-                edge: &mut edge,
-                w: &mut w,
-                rhs: &mut rhs,
-            };
-            build.clear();
-            build.d0.extend_from_slice(&m);
-            for r in &rows {
-                build.row::<1>(r, 0);
-            }
-            solver.lc_edge = edge;
-            solver.lc_w = w;
+            let (d0, start, col, val, ia) = compact_of(&mut solver, nodes, &m, &rows);
             let w_one = solver.lc_w.first().copied().filter(|_| uniform);
             solver.build_adjacency(nodes, w_one.is_none(), false);
             let op = CompactH {
@@ -4390,10 +4447,7 @@ mod tests {
             let x: Vec<f64> = (0..nodes).map(|_| rng.gen_range(-1.0..1.0)).collect();
             let mut y = vec![f64::NAN; nodes];
             op.apply::<1>(&x, &mut y);
-            let (a, _, al) = rows_to_dense(nodes, &rows).unwrap();
-            let d_inv = DMatrix::from_diagonal(&al.map(|v| 1.0 / v));
-            let h =
-                DMatrix::from_diagonal(&DVector::from_vec(m.clone())) + a.transpose() * d_inv * &a;
+            let h = dense_h(nodes, &m, &rows);
             let want = &h * DVector::from_vec(x.clone());
             let e = rel(&y, want.as_slice());
             assert!(e < 1e-13, "{nodes} nodes, uniform {uniform}: rel err {e:e}");
@@ -4407,58 +4461,17 @@ mod tests {
     fn sweeps_equal_dense_triangular_algebra() {
         let mut rng = ChaCha8Rng::seed_from_u64(47);
         for (nodes, uniform) in [(1, true), (2, false), (30, true), (30, false), (120, false)] {
-            let alpha = 1e-3;
-            let m: Vec<f64> = (0..nodes).map(|_| rng.gen_range(0.5..2.0)).collect();
-            let mut rows = Vec::new();
-            for i in 0..nodes {
-                rows.push(Row::single(i as u32, rng.gen_range(0.5..2.0), 0.0, alpha));
-            }
-            for i in 0..nodes {
-                for j in 0..i {
-                    if nodes == 2 || rng.gen_bool(0.2) {
-                        let v = if uniform {
-                            1.0
-                        } else {
-                            rng.gen_range(0.3..3.0)
-                        };
-                        // Both orientations of the pairs: the lists split by label, not by row.
-                        let (a, b) = if rng.gen_bool(0.5) { (i, j) } else { (j, i) };
-                        rows.push(Row::pair(a as u32, b as u32, v, 0.0, alpha));
-                    }
-                }
-            }
+            // Both orientations of the pairs: the lists split by label, not by row.
+            let (m, rows) = graph_system(&mut rng, nodes, uniform, 0.2);
             let mut solver = KktSolver::new();
-            let local: Vec<u32> = (0..nodes as u32).collect();
-            let mut rhs = vec![0.0; nodes];
-            let mut d0 = Vec::new();
-            let (mut start, mut col, mut val, mut ia) =
-                (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-            let (mut edge, mut w) = (Vec::new(), Vec::new());
-            let mut build = CompactBuild {
-                local: &local,
-                d0: &mut d0,
-                start: &mut start,
-                col: &mut col,
-                val: &mut val,
-                ia: &mut ia,
-                edge: &mut edge,
-                w: &mut w,
-                rhs: &mut rhs,
-            };
-            build.clear();
-            build.d0.extend_from_slice(&m);
-            for r in &rows {
-                build.row::<1>(r, 0);
-            }
+            let (d0, _, _, _, ia) = compact_of(&mut solver, nodes, &m, &rows);
             assert!(ia.is_empty());
             let mut diag = d0.clone();
-            for (&[i, j], &wt) in edge.iter().zip(&w) {
+            for (&[i, j], &wt) in solver.lc_edge.iter().zip(&solver.lc_w) {
                 diag[i as usize] += wt;
                 diag[j as usize] += wt;
             }
             let inv_d: Vec<f64> = diag.iter().map(|d| 1.0 / d).collect();
-            solver.lc_edge = edge;
-            solver.lc_w = w;
             let w_one = solver.lc_w.first().copied().filter(|_| uniform);
             solver.build_adjacency(nodes, w_one.is_none(), true);
             for i in 0..nodes {
@@ -4479,10 +4492,7 @@ mod tests {
                 nb_w: &solver.lc_nb_w,
                 w_one,
             };
-            let (a, _, al) = rows_to_dense(nodes, &rows).unwrap();
-            let d_inv = DMatrix::from_diagonal(&al.map(|v| 1.0 / v));
-            let h =
-                DMatrix::from_diagonal(&DVector::from_vec(m.clone())) + a.transpose() * d_inv * &a;
+            let h = dense_h(nodes, &m, &rows);
             let lower = DMatrix::from_fn(nodes, nodes, |i, j| if j <= i { h[(i, j)] } else { 0.0 });
             let upper = lower.transpose();
             let dense_d: Vec<f64> = (0..nodes).map(|i| h[(i, i)]).collect();
@@ -5258,6 +5268,55 @@ mod tests {
                 bucketed.push(k);
             }
             assert_eq!(plain, bucketed, "trial {trial}, n = {n}");
+        }
+    }
+
+    /// Large systems (not stored for reuse) have their rows checked inside the analysis: the
+    /// same error values, in the same order of precedence, as the checks before it; and a
+    /// failed call leaves a solver that solves the next system right.
+    #[test]
+    fn bad_rows_give_the_same_error_when_checked_in_the_analysis() {
+        let m = [1.0, 2.0, 3.0];
+        let f = [0.0, 1.0, -1.0];
+        let good = [
+            Row::pair(0, 1, 1.0, 0.5, 1e-3),
+            Row::single(2, 1.0, 0.25, 1e-3),
+        ];
+        let mut too_long = Row::pair(0, 2, 1.0, 0.0, 1e-3);
+        too_long.len = 7;
+        let bad_rows = [
+            Row::pair(0, 3, 1.0, 0.0, 1e-3),
+            Row::single(1, 1.0, 0.0, 0.0),
+            Row::single(1, 1.0, f64::NAN, 1e-3),
+            Row::pair(1, 2, f64::INFINITY, 0.0, 1e-3),
+            too_long,
+        ];
+        for bad in bad_rows {
+            for masses in [&m[..], &[1.0, -2.0, 3.0][..]] {
+                let rows = [good[0], good[1], bad];
+                let mut err = Vec::new();
+                for max_rows in [usize::MAX, 0] {
+                    let mut solver = KktSolver::new();
+                    solver.reuse_max_rows = max_rows;
+                    let (mut x, mut l) = ([0.0; 3], [0.0; 3]);
+                    err.push(solver.solve(masses, &f, &rows, &mut x, &mut l).unwrap_err());
+                    // The next, valid call.
+                    let (mut x2, mut l2) = ([0.0; 3], [0.0; 2]);
+                    solver.solve(&m, &f, &good, &mut x2, &mut l2).unwrap();
+                    let want = dense_ref(&System {
+                        m: m.to_vec(),
+                        f: f.to_vec(),
+                        rows: good.to_vec(),
+                    });
+                    assert!(rel(&x2, want.xdot.as_slice()) < 1e-12);
+                }
+                assert_eq!(err[0], err[1], "{bad:?}");
+                if masses[1] < 0.0 {
+                    assert!(matches!(err[0], KktError::BadMass { col: 1, .. }));
+                } else {
+                    assert!(!matches!(err[0], KktError::BadMass { .. }), "{:?}", err[0]);
+                }
+            }
         }
     }
 

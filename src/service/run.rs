@@ -202,6 +202,21 @@ fn ack(g: &Option<GcsLink>, cmd: MavCmd, result: MavResult) {
     }
 }
 
+/// Per leader of `cfg`, the lowest spawn height of its vehicles (the ground its take-off and
+/// landing heights count from); 0 for a leader without vehicles.
+fn ground_z(cfg: &Config) -> Vec<f64> {
+    (0..cfg.leaders.len())
+        .map(|k| {
+            cfg.vehicles
+                .iter()
+                .filter(|v| v.leader == k)
+                .map(|v| v.spawn[2])
+                .fold(f64::INFINITY, f64::min)
+        })
+        .map(|z| if z.is_finite() { z } else { 0.0 })
+        .collect()
+}
+
 fn percentile(v: &mut [f64], q: f64) -> f64 {
     if v.is_empty() {
         return f64::NAN;
@@ -310,16 +325,7 @@ pub async fn run(
 
     // The GCS face: up before the vehicles answer, so a GCS sees swarmctl during start-up.
     let mut gcs_link: Option<GcsLink> = if settings.gcs.enabled {
-        let ground_z: Vec<f64> = (0..cfg.leaders.len())
-            .map(|k| {
-                cfg.vehicles
-                    .iter()
-                    .filter(|v| v.leader == k)
-                    .map(|v| v.spawn[2])
-                    .fold(f64::INFINITY, f64::min)
-            })
-            .map(|z| if z.is_finite() { z } else { 0.0 })
-            .collect();
+        let ground_z = ground_z(cfg);
         let geofence = match (settings.safety.geofence_min, settings.safety.geofence_max) {
             (Some(lo), Some(hi)) => Some((lo, hi)),
             _ => None,
@@ -428,16 +434,7 @@ pub async fn run(
     let mut takeoff_height: Option<f64> = None;
     let mut last_phase = "";
     let mut next_view = 0.0;
-    let ground_z: Vec<f64> = (0..leaders.len())
-        .map(|k| {
-            cfg.vehicles
-                .iter()
-                .filter(|v| v.leader == k)
-                .map(|v| v.spawn[2])
-                .fold(f64::INFINITY, f64::min)
-        })
-        .map(|z| if z.is_finite() { z } else { 0.0 })
-        .collect();
+    let ground_z = ground_z(cfg);
     let mut interrupted = false;
     let start = Instant::now();
     let mut ticker = tokio::time::interval(Duration::from_secs_f64(dt));
