@@ -204,11 +204,13 @@ impl SwarmLaw {
             .pairs_within(&self.positions, s.r, &mut self.candidates);
         self.pairs.clear();
         for &(i, j) in &self.candidates {
-            let (di, dj) = (&drones[i as usize], &drones[j as usize]);
-            let dp = di.p - dj.p;
+            // The test reads the packed positions (24 bytes a drone, not the 208 of its
+            // kinematics): most candidates are not active.
+            let dp = self.positions[i as usize] - self.positions[j as usize];
             if !active_set::cuboid_active(&dp, &s.r) {
                 continue;
             }
+            let (di, dj) = (&drones[i as usize], &drones[j as usize]);
             self.pairs.push((i, j));
             let (dv, da, dj3) = (di.v - dj.v, di.a - dj.a, di.j - dj.j);
             for a in 0..3 {

@@ -510,11 +510,12 @@ impl SwarmLaw {
         } else {
             // The paper's cuboid rows (eq. 23-26) at the collision priority.
             for &(i, j) in &self.candidates {
-                let (di, dj) = (&drones[i as usize], &drones[j as usize]);
-                let dp = di.p - dj.p;
+                // As in paper mode: the test on the packed positions.
+                let dp = self.positions[i as usize] - self.positions[j as usize];
                 if !active_set::cuboid_active(&dp, &s.r) {
                     continue;
                 }
+                let (di, dj) = (&drones[i as usize], &drones[j as usize]);
                 self.pairs.push((i, j));
                 let (dv, da, dj3) = (di.v - dj.v, di.a - dj.a, di.j - dj.j);
                 for a in 0..3 {
