@@ -50,8 +50,8 @@
 //!    large component there) to a relative residual of [`KktSolver::cg_tol`], falling back to
 //!    the list LDLᵀ if it stalls. The preconditioner ([`KktSolver::cg_precond`]) is symmetric
 //!    Gauss–Seidel applied by Eisenstat's trick where the component's `H` is a diagonal plus
-//!    Laplacian edges (the paper's rows: half the iterations of Jacobi for the cost of one
-//!    product per iteration), Jacobi where it holds other rows.
+//!    Laplacian edges (the paper's rows: half the iterations of Jacobi, each costing about
+//!    1.4 products), Jacobi where it holds other rows.
 //!    CG applies `H` matrix-free from a compact copy of the component, built in one pass over
 //!    the rows for all twins together with their right-hand sides: masses plus one-entry
 //!    rows as a diagonal, rows `v ẋ_i − v ẋ_j` as Laplacian edges of weight `v²/α` (the
@@ -287,7 +287,7 @@ pub enum CgPrecond {
     Jacobi,
     /// Symmetric Gauss–Seidel `M = (D + E) D⁻¹ (D + Eᵀ)` (`H = E + D + Eᵀ`, `E` strictly
     /// lower), applied by Eisenstat's trick: CG runs on `(D + E)⁻¹ H (D + Eᵀ)⁻¹`, whose product
-    /// is one backward and one forward sweep over half the edges each, the cost of one `H p`.
+    /// is one backward and one forward sweep over half the edges each: the loads of one `H p`.
     /// Components whose compact `H` holds only a diagonal and Laplacian edges (the paper's
     /// rows); the others run Jacobi. The default.
     #[default]
@@ -381,8 +381,9 @@ pub struct KktSolver {
     /// FMA); `false` runs the scalar loops.
     pub simd: bool,
     /// Preconditioner of CG. Default [`CgPrecond::SymmetricGaussSeidel`]: on the
-    /// benchmark snapshots' graphs it halves the iterations of Jacobi (N = 1000: 45 → 22,
-    /// N = 10 000: 68 → 33, prototype) at the same cost per iteration.
+    /// benchmark snapshots it halves the iterations of Jacobi (N = 1000: 44 → 22,
+    /// N = 10 000: 66 → 30) for about 1.4 times the cost per iteration (the sweeps read what
+    /// one product reads, but each node waits on values just computed).
     pub cg_precond: CgPrecond,
     /// Components of complete drone triples (see [`KktSolver::factor_block`]) with more than
     /// this many columns take a block LDLᵀ over nodes (bitmask up to
@@ -481,8 +482,6 @@ pub struct KktSolver {
     cg_inv_diag: Vec<f64>,
     /// `diag(H)` and two sweep vectors of the symmetric Gauss–Seidel CG.
     cg_diag: Vec<f64>,
-    /// The last CG group ran symmetric Gauss–Seidel.
-    cg_ran_sgs: bool,
     cg_t: Vec<f64>,
     cg_u: Vec<f64>,
     cg_rhs: Vec<f64>,
@@ -599,7 +598,6 @@ impl KktSolver {
             cg_q: Vec::new(),
             cg_inv_diag: Vec::new(),
             cg_diag: Vec::new(),
-            cg_ran_sgs: false,
             cg_t: Vec::new(),
             cg_u: Vec::new(),
             cg_rhs: Vec::new(),
@@ -672,12 +670,13 @@ impl KktSolver {
         self
     }
 
-    /// Same solver with another [`KktSolver::reorder_min`] (0: renumber every CG component).
+    /// Same solver with another [`KktSolver::cg_precond`].
     pub fn with_cg_precond(mut self, p: CgPrecond) -> Self {
         self.cg_precond = p;
         self
     }
 
+    /// Same solver with another [`KktSolver::reorder_min`] (0: renumber every CG component).
     pub fn with_reorder_min(mut self, cols: usize) -> Self {
         self.reorder_min = cols;
         self
@@ -960,14 +959,12 @@ impl KktSolver {
             stats.twin_components += self.group.len() - 1;
             if cg {
                 match self.solve_cg_group(m_diag, f_nc, rows, xdot) {
-                    Ok(iters) => {
+                    Ok(run) => {
                         stats.cg_components += self.group.len();
-                        stats.cg_iterations += iters;
+                        stats.cg_iterations += run.iterations;
+                        stats.sgs_components += run.sgs_components;
                         if self.reorders(nc) {
                             stats.reordered_components += self.group.len();
-                        }
-                        if self.cg_ran_sgs {
-                            stats.sgs_components += self.group.len();
                         }
                         for &t in &self.group {
                             self.comp_cg[t as usize] = true;
@@ -2021,16 +2018,17 @@ impl KktSolver {
     }
 
     /// Solves the components of `self.group` (one `H`, one right-hand side each: the twins of
-    /// step 4) by CG, at most four at a time; returns the iterations summed over the chunks.
+    /// step 4) by CG, at most four at a time; returns the iterations summed over the chunks
+    /// and the components that ran symmetric Gauss–Seidel.
     fn solve_cg_group(
         &mut self,
         m_diag: &[f64],
         f_nc: &[f64],
         rows: &[Row],
         xdot: &mut [f64],
-    ) -> Result<usize, KktError> {
+    ) -> Result<CgRun, KktError> {
         let group = std::mem::take(&mut self.group);
-        let mut iters = 0;
+        let mut total = CgRun::default();
         let mut out = Ok(());
         for chunk in group.chunks(4) {
             let r = match chunk.len() {
@@ -2041,7 +2039,12 @@ impl KktSolver {
                 _ => self.cg_multi::<4>(chunk, m_diag, f_nc, rows, xdot),
             };
             match r {
-                Ok(k) => iters += k,
+                Ok((iterations, sgs)) => {
+                    total.iterations += iterations;
+                    if sgs {
+                        total.sgs_components += chunk.len();
+                    }
+                }
                 Err(e) => {
                     out = Err(e);
                     break;
@@ -2049,7 +2052,7 @@ impl KktSolver {
             }
         }
         self.group = group;
-        out.map(|()| iters)
+        out.map(|()| total)
     }
 
     /// Preconditioned CG on the (at most `K`) components of `chunk`, which share one `H`
@@ -2059,7 +2062,8 @@ impl KktSolver {
     /// local numbering (`H p = M p + Aᵀ D⁻¹ (A p)`). The start is the caller's `ẋ` (the previous
     /// tick's solution, [`KktSolver::warm_start`]) when that is a better start than the Jacobi
     /// guess `D_H⁻¹ rhs`. Stops at `‖rhs − H ẋ‖ ≤ cg_tol ‖rhs‖` per right-hand side, checked
-    /// against the true residual; returns the iterations.
+    /// against the true residual; returns the iterations and whether symmetric Gauss–Seidel
+    /// preconditioned them.
     ///
     /// With symmetric Gauss–Seidel ([`CgPrecond`]; `H = E + D + Eᵀ`, only a diagonal and
     /// edges) CG runs on the swept system `(D + E)⁻¹ H (D + Eᵀ)⁻¹ y = (D + E)⁻¹ rhs`,
@@ -2081,7 +2085,7 @@ impl KktSolver {
         f_nc: &[f64],
         rows: &[Row],
         xdot: &mut [f64],
-    ) -> Result<usize, KktError> {
+    ) -> Result<(usize, bool), KktError> {
         #[cfg(target_arch = "x86_64")]
         if let Some(avx2) = Avx2::detect().filter(|_| self.simd) {
             // SAFETY: an `Avx2` exists only on a CPU with AVX2.
@@ -2234,7 +2238,7 @@ impl KktSolver {
         f_nc: &[f64],
         rows: &[Row],
         xdot: &mut [f64],
-    ) -> Result<usize, KktError> {
+    ) -> Result<(usize, bool), KktError> {
         self.cg_run::<K>(Some(avx2), chunk, m_diag, f_nc, rows, xdot)
     }
 
@@ -2250,7 +2254,7 @@ impl KktSolver {
         f_nc: &[f64],
         rows: &[Row],
         xdot: &mut [f64],
-    ) -> Result<usize, KktError> {
+    ) -> Result<(usize, bool), KktError> {
         let comp = chunk[0] as usize;
         let c0 = self.col_start[comp] as usize;
         let c1 = self.col_start[comp + 1] as usize;
@@ -2347,7 +2351,6 @@ impl KktSolver {
             .filter(|w0| self.lc_w.iter().all(|w| w.to_bits() == w0.to_bits()));
         // Symmetric Gauss–Seidel needs `H = E + D + Eᵀ` entry by entry: a diagonal and edges.
         let sgs = self.cg_precond == CgPrecond::SymmetricGaussSeidel && self.lc_ia.is_empty();
-        self.cg_ran_sgs = sgs;
         self.build_adjacency(nc, w_one.is_none(), sgs);
         let op = CompactH {
             d0: &self.cg_d0,
@@ -2542,8 +2545,16 @@ impl KktSolver {
                 xdot[c as usize] = x[i * K + g];
             }
         }
-        Ok(iters)
+        Ok((iters, sgs))
     }
+}
+
+/// Iterations of a CG group ([`KktSolver::solve_cg_group`]) and how many of its components ran
+/// symmetric Gauss–Seidel.
+#[derive(Clone, Copy, Debug, Default)]
+struct CgRun {
+    iterations: usize,
+    sgs_components: usize,
 }
 
 /// Row `r`'s share `a b̂/α` of a right-hand side `f + Aᵀ D⁻¹ b̂` (λ eliminated from eq. 12),
