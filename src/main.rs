@@ -143,10 +143,28 @@ fn main() -> ExitCode {
             ExitCode::SUCCESS
         }
         Err(e) => {
-            eprintln!("swarmctl: error: {e:#}");
+            eprintln!("swarmctl: error: {}", report(&e));
             ExitCode::from(2)
         }
     }
+}
+
+/// The error and its causes joined by `: `, each said once: the library's errors already print
+/// their source in their own message (`configs/x.toml: cannot read: No such file …`), which
+/// `{:#}` would repeat.
+fn report(e: &anyhow::Error) -> String {
+    let mut out = String::new();
+    for cause in e.chain() {
+        let text = cause.to_string();
+        if out.contains(&text) {
+            continue;
+        }
+        if !out.is_empty() {
+            out.push_str(": ");
+        }
+        out.push_str(&text);
+    }
+    out
 }
 
 fn run(cli: Cli) -> anyhow::Result<ExitCode> {
@@ -329,4 +347,25 @@ fn print_outcomes(r: &service::run::RunReport) -> anyhow::Result<()> {
         );
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_cause_the_message_already_holds_is_said_once() {
+        let missing = std::path::Path::new("/nonexistent/swarmctl-test.toml");
+        let e = anyhow::Error::new(swarmctl::config::load(missing).unwrap_err());
+        let io = std::fs::read_to_string(missing).unwrap_err().to_string();
+        let text = report(&e);
+        assert!(
+            text.starts_with("/nonexistent/swarmctl-test.toml: cannot read: "),
+            "{text}"
+        );
+        assert_eq!(text.matches(&io).count(), 1, "{text}");
+        // A context that does not repeat its cause keeps it.
+        let e = anyhow::Error::msg("no such vehicle").context("vehicle 3");
+        assert_eq!(report(&e), "vehicle 3: no such vehicle");
+    }
 }

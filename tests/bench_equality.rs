@@ -65,7 +65,7 @@ fn check_with(label: &str, snap: &Snapshot, solver: Option<kkt::KktSolver>) -> u
     assert_eq!(m_diag.len(), 4 * n, "{label}: M size");
     let m = DMatrix::from_diagonal(&DVector::from_column_slice(m_diag));
     let f = DVector::from_column_slice(f_nc);
-    let (a, b_hat, alpha) = kkt::rows_to_dense(4 * n, law.rows())
+    let (a, b_hat, alpha) = kkt::rows_to_dense(4 * n, &law.rows())
         .unwrap_or_else(|e| panic!("{label}: rows_to_dense: {e:?}"));
     let dense = kkt::solve_dense(&m, &f, &a, &b_hat, &alpha)
         .unwrap_or_else(|| panic!("{label}: dense KKT is singular"));
@@ -205,7 +205,7 @@ fn dense_reference_catches_a_wrong_solution() {
     inp.step().expect("step");
     let (m_diag, f_nc) = inp.law.system();
     let m = DMatrix::from_diagonal(&DVector::from_column_slice(m_diag));
-    let (a, b_hat, alpha) = kkt::rows_to_dense(m_diag.len(), inp.law.rows()).expect("dense");
+    let (a, b_hat, alpha) = kkt::rows_to_dense(m_diag.len(), &inp.law.rows()).expect("dense");
     let dense =
         kkt::solve_dense(&m, &DVector::from_column_slice(f_nc), &a, &b_hat, &alpha).expect("solve");
     let mut x = inp.law.xdot().to_vec();

@@ -93,6 +93,10 @@
 //! input is validated (finite, `m > 0`, `α > 0`, columns in range) and failures are values
 //! ([`KktError`]); the rows of a system too large to store for reuse are validated in the
 //! union–find pass that reads them anyway, each before its columns are used.
+//!
+//! Rows come as [`Row`]s (up to [`MAX_ROW_NNZ`] entries) or as the half-size [`PairRow`]s that
+//! hold the paper's one- and two-entry rows; every pass is generic over the row's capacity and
+//! does the same arithmetic on both, so the smaller rows change the memory read, not the bits.
 
 use nalgebra::{DMatrix, DVector};
 
@@ -101,26 +105,34 @@ pub const MAX_ROW_NNZ: usize = 6;
 
 /// One active row `a · ẋ = b̂` of eq. 12 with its own regularization `α` (the `α_k` on the
 /// diagonal of the lower-right block; the paper uses one α for every row).
+///
+/// `C` is the row's capacity: a [`Row`] holds up to [`MAX_ROW_NNZ`] entries (96 bytes), a
+/// [`PairRow`] up to two (48 bytes). The solver reads slices of either kind, with the same
+/// arithmetic; the smaller one halves the memory its passes stream through when every row is a
+/// tracking, collision or obstacle row, as in the paper's swarm.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Row {
-    /// Number of used entries in `col`/`val`.
+pub struct Row<const C: usize = MAX_ROW_NNZ> {
+    /// Number of used entries in `col`/`val` (at most `C`).
     pub len: u8,
-    pub col: [u32; MAX_ROW_NNZ],
-    pub val: [f64; MAX_ROW_NNZ],
+    pub col: [u32; C],
+    pub val: [f64; C],
     /// Right-hand side `b̂` (eq. 9: `b` plus the Baumgarte correction).
     pub b_hat: f64,
     /// Regularization α_k > 0 of this row (eq. 12).
     pub alpha: f64,
 }
 
-impl Row {
-    /// A row from `(column, value)` entries; repeated columns are summed. At most
-    /// [`MAX_ROW_NNZ`] distinct columns.
+/// A row of at most two entries: `v ẋ_col = b̂` or `v ẋ_i − v ẋ_j = b̂` (the paper's rows).
+pub type PairRow = Row<2>;
+
+impl<const C: usize> Row<C> {
+    /// A row from `(column, value)` entries; repeated columns are summed. At most `C`
+    /// distinct columns.
     pub fn new(entries: &[(usize, f64)], b_hat: f64, alpha: f64) -> Result<Self, KktError> {
         let mut row = Row {
             len: 0,
-            col: [0; MAX_ROW_NNZ],
-            val: [0.0; MAX_ROW_NNZ],
+            col: [0; C],
+            val: [0.0; C],
             b_hat,
             alpha,
         };
@@ -130,9 +142,9 @@ impl Row {
             if let Some(k) = row.col[..n].iter().position(|&x| x == c32) {
                 row.val[k] += v;
             } else {
-                if n == MAX_ROW_NNZ {
+                if n == C {
                     return Err(KktError::TooManyEntries {
-                        max: MAX_ROW_NNZ,
+                        max: C,
                         got: entries.len(),
                     });
                 }
@@ -149,8 +161,8 @@ impl Row {
     pub fn single(col: u32, v: f64, b_hat: f64, alpha: f64) -> Self {
         let mut r = Row {
             len: 1,
-            col: [0; MAX_ROW_NNZ],
-            val: [0.0; MAX_ROW_NNZ],
+            col: [0; C],
+            val: [0.0; C],
             b_hat,
             alpha,
         };
@@ -163,6 +175,7 @@ impl Row {
     /// promise (use [`Row::new`] to merge).
     #[inline]
     pub fn pair(i: u32, j: u32, v: f64, b_hat: f64, alpha: f64) -> Self {
+        const { assert!(C >= 2, "a pair row needs room for two entries") };
         let mut r = Self::single(i, v, b_hat, alpha);
         r.len = 2;
         r.col[1] = j;
@@ -172,7 +185,7 @@ impl Row {
 
     /// The used entries as `(column, value)`.
     pub fn entries(&self) -> impl Iterator<Item = (usize, f64)> + '_ {
-        let n = (self.len as usize).min(MAX_ROW_NNZ);
+        let n = (self.len as usize).min(C);
         self.col[..n]
             .iter()
             .zip(&self.val[..n])
@@ -191,6 +204,16 @@ impl Row {
     }
 }
 
+impl From<PairRow> for Row {
+    fn from(r: PairRow) -> Row {
+        let mut w = Row::single(r.col[0], r.val[0], r.b_hat, r.alpha);
+        w.len = r.len;
+        w.col[1] = r.col[1];
+        w.val[1] = r.val[1];
+        w
+    }
+}
+
 /// What can go wrong in a KKT solve.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum KktError {
@@ -206,8 +229,8 @@ pub enum KktError {
     },
     #[error("row {row}: column {col} out of range (n = {n})")]
     ColumnOutOfRange { row: usize, col: usize, n: usize },
-    #[error("row {row}: len {len} > {MAX_ROW_NNZ}")]
-    BadRowLen { row: usize, len: usize },
+    #[error("row {row}: len {len} > {max}, the row's capacity")]
+    BadRowLen { row: usize, len: usize, max: usize },
     #[error("column {col}: mass {value} must be finite and > 0")]
     BadMass { col: usize, value: f64 },
     #[error("row {row}: alpha {value} must be finite and > 0")]
@@ -706,11 +729,11 @@ impl KktSolver {
     /// - a directly solved component sums `−a_k λ_k` over its rows in row order, bit for bit
     ///   [`constraint_force`];
     /// - a column no row touches gets 0.
-    pub fn control_force(
+    pub fn control_force<const C: usize>(
         &self,
         m_diag: &[f64],
         f_nc: &[f64],
-        rows: &[Row],
+        rows: &[Row<C>],
         xdot: &[f64],
         lambda: &[f64],
         out: &mut [f64],
@@ -764,15 +787,23 @@ impl KktSolver {
     }
 
     /// Solves eq. 12 for diagonal `M = diag(m_diag)`: writes `ẋ` (length n = `m_diag.len()`) and
-    /// `λ` (one per row).
-    pub fn solve(
+    /// `λ` (one per row). The rows are [`Row`]s or [`PairRow`]s (any capacity from 1 to
+    /// [`MAX_ROW_NNZ`]); both give the same bits.
+    pub fn solve<const C: usize>(
         &mut self,
         m_diag: &[f64],
         f_nc: &[f64],
-        rows: &[Row],
+        rows: &[Row<C>],
         xdot: &mut [f64],
         lambda: &mut [f64],
     ) -> Result<SolveStats, KktError> {
+        // The block paths keep a row's entries in arrays of `MAX_ROW_NNZ`.
+        const {
+            assert!(
+                C >= 1 && C <= MAX_ROW_NNZ,
+                "a row holds 1 to MAX_ROW_NNZ entries"
+            )
+        };
         let n = m_diag.len();
         let settings = self.settings_key();
         let reuse_on = self.reuse_factors && rows.len() <= self.reuse_max_rows;
@@ -856,13 +887,13 @@ impl KktSolver {
     /// Step 3–4 of [`solve`](Self::solve): every component of the current analysis, by its
     /// path; with `reuse`, twins and small factors come from the stored ones.
     #[allow(clippy::too_many_arguments)]
-    fn solve_components(
+    fn solve_components<const C: usize>(
         &mut self,
         reuse: bool,
         ncomp: usize,
         m_diag: &[f64],
         f_nc: &[f64],
-        rows: &[Row],
+        rows: &[Row<C>],
         xdot: &mut [f64],
         stats: &mut SolveStats,
     ) -> Result<(), KktError> {
@@ -1076,11 +1107,11 @@ impl KktSolver {
 
     /// Steps 1–2 of [`solve`](Self::solve): components of the column graph, columns and rows
     /// counting-sorted into them; free columns get `ẋ = f/m`. Returns the number of components.
-    fn analyse(
+    fn analyse<const C: usize>(
         &mut self,
         m_diag: &[f64],
         f_nc: &[f64],
-        rows: &[Row],
+        rows: &[Row<C>],
         check_rows: bool,
         xdot: &mut [f64],
         stats: &mut SolveStats,
@@ -1222,10 +1253,10 @@ impl KktSolver {
     /// Stores a validated structure for the next call ([`KktSolver::reuse_factors`]): the rows
     /// from `k` on (the stored words up to `word` are those of `rows[..k]`); with the reuse off
     /// (or too many rows), forgets it.
-    fn store_structure(
+    fn store_structure<const C: usize>(
         &mut self,
         m_diag: &[f64],
-        rows: &[Row],
+        rows: &[Row<C>],
         settings: SettingsKey,
         on: bool,
         k: usize,
@@ -1265,7 +1296,7 @@ impl KktSolver {
     /// numbering, same summation order) and one factorization serves both. One pass over
     /// `b`'s rows for all candidates (the paper's x, y, z rows of a pair are neighbours in
     /// memory); O(nnz); sets `tw_ok` per candidate.
-    fn find_twins(&mut self, b: usize, rows: &[Row]) {
+    fn find_twins<const C: usize>(&mut self, b: usize, rows: &[Row<C>]) {
         let (rb0, rb1) = (self.row_start[b] as usize, self.row_start[b + 1] as usize);
         self.tw_ok.clear();
         self.tw_ok.resize(self.tw_cand.len(), true);
@@ -1301,11 +1332,11 @@ impl KktSolver {
 
     /// Right-hand side `f + Aᵀ D⁻¹ b̂` of one component in its local numbering, written to
     /// `rhs[i * stride + off]` for local column `i` (`stride` right-hand sides interleaved).
-    fn assemble_rhs(
+    fn assemble_rhs<const C: usize>(
         &self,
         comp: usize,
         f_nc: &[f64],
-        rows: &[Row],
+        rows: &[Row<C>],
         rhs: &mut [f64],
         stride: usize,
         off: usize,
@@ -1351,7 +1382,12 @@ impl KktSolver {
     /// on the fly, fill included), values sit in a dense `nc × nc` buffer of which only the
     /// pattern is touched. On the tree-like graphs of a swarm the cost is Σ deg², not nc³.
     /// Leaves the factor in `dense`, `order`, `lmask`, `piv` for [`KktSolver::pack_small`].
-    fn factor_small(&mut self, comp: usize, m_diag: &[f64], rows: &[Row]) -> Result<(), KktError> {
+    fn factor_small<const C: usize>(
+        &mut self,
+        comp: usize,
+        m_diag: &[f64],
+        rows: &[Row<C>],
+    ) -> Result<(), KktError> {
         let c0 = self.col_start[comp] as usize;
         let c1 = self.col_start[comp + 1] as usize;
         let nc = c1 - c0;
@@ -1518,7 +1554,12 @@ impl KktSolver {
     /// [`block_solve`].
     // Out of line: large, once per component, and visible in profiles.
     #[inline(never)]
-    fn factor_block(&mut self, comp: usize, m_diag: &[f64], rows: &[Row]) -> Result<(), KktError> {
+    fn factor_block<const C: usize>(
+        &mut self,
+        comp: usize,
+        m_diag: &[f64],
+        rows: &[Row<C>],
+    ) -> Result<(), KktError> {
         let c0 = self.col_start[comp] as usize;
         let c1 = self.col_start[comp + 1] as usize;
         let nn = (c1 - c0) / 3;
@@ -1690,11 +1731,11 @@ impl KktSolver {
     /// `bl_start`/`bl_idx`/`bl_val` (the `W_i` of each step, by step) for [`block_list_solve`];
     /// returns the number of off-diagonal blocks of `L`.
     #[inline(never)]
-    fn factor_block_list(
+    fn factor_block_list<const C: usize>(
         &mut self,
         comp: usize,
         m_diag: &[f64],
-        rows: &[Row],
+        rows: &[Row<C>],
     ) -> Result<usize, KktError> {
         let c0 = self.col_start[comp] as usize;
         let c1 = self.col_start[comp + 1] as usize;
@@ -1892,11 +1933,11 @@ impl KktSolver {
     /// needs no pivoting for stability on an SPD matrix, whatever the order. Leaves the factor
     /// in `sp_order`, `l_start`/`l_idx`/`l_val` (L by elimination step) and `piv` for
     /// [`ldl_solve_lists`]; returns the number of off-diagonal entries of `L`.
-    fn factor_sparse(
+    fn factor_sparse<const C: usize>(
         &mut self,
         comp: usize,
         m_diag: &[f64],
-        rows: &[Row],
+        rows: &[Row<C>],
     ) -> Result<usize, KktError> {
         let c0 = self.col_start[comp] as usize;
         let c1 = self.col_start[comp + 1] as usize;
@@ -2020,11 +2061,11 @@ impl KktSolver {
     /// Solves the components of `self.group` (one `H`, one right-hand side each: the twins of
     /// step 4) by CG, at most four at a time; returns the iterations summed over the chunks
     /// and the components that ran symmetric Gauss–Seidel.
-    fn solve_cg_group(
+    fn solve_cg_group<const C: usize>(
         &mut self,
         m_diag: &[f64],
         f_nc: &[f64],
-        rows: &[Row],
+        rows: &[Row<C>],
         xdot: &mut [f64],
     ) -> Result<CgRun, KktError> {
         let group = std::mem::take(&mut self.group);
@@ -2032,11 +2073,11 @@ impl KktSolver {
         let mut out = Ok(());
         for chunk in group.chunks(4) {
             let r = match chunk.len() {
-                1 => self.cg_multi::<1>(chunk, m_diag, f_nc, rows, xdot),
-                2 => self.cg_multi::<2>(chunk, m_diag, f_nc, rows, xdot),
+                1 => self.cg_multi::<1, C>(chunk, m_diag, f_nc, rows, xdot),
+                2 => self.cg_multi::<2, C>(chunk, m_diag, f_nc, rows, xdot),
                 // Three twins (the paper's x, y, z) run in four lanes, the fourth idle: whole
                 // 4-wide vector operations instead of a 2-wide one and a scalar one.
-                _ => self.cg_multi::<4>(chunk, m_diag, f_nc, rows, xdot),
+                _ => self.cg_multi::<4, C>(chunk, m_diag, f_nc, rows, xdot),
             };
             match r {
                 Ok((iterations, sgs)) => {
@@ -2078,20 +2119,20 @@ impl KktSolver {
     ///
     /// On x86-64 CPUs with AVX2 the same code runs compiled for AVX2 (detected at run time): the
     /// same IEEE operations in the same order (no FMA contraction), so the same bits.
-    fn cg_multi<const K: usize>(
+    fn cg_multi<const K: usize, const C: usize>(
         &mut self,
         chunk: &[u32],
         m_diag: &[f64],
         f_nc: &[f64],
-        rows: &[Row],
+        rows: &[Row<C>],
         xdot: &mut [f64],
     ) -> Result<(usize, bool), KktError> {
         #[cfg(target_arch = "x86_64")]
         if let Some(avx2) = Avx2::detect().filter(|_| self.simd) {
             // SAFETY: an `Avx2` exists only on a CPU with AVX2.
-            return unsafe { self.cg_multi_avx2::<K>(avx2, chunk, m_diag, f_nc, rows, xdot) };
+            return unsafe { self.cg_multi_avx2::<K, C>(avx2, chunk, m_diag, f_nc, rows, xdot) };
         }
-        self.cg_run::<K>(None, chunk, m_diag, f_nc, rows, xdot)
+        self.cg_run::<K, C>(None, chunk, m_diag, f_nc, rows, xdot)
     }
 
     /// Whether a CG component of `nc` columns is renumbered ([`KktSolver::reorder_min`]).
@@ -2230,29 +2271,29 @@ impl KktSolver {
     /// [`KktSolver::cg_multi`] compiled for AVX2.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    fn cg_multi_avx2<const K: usize>(
+    fn cg_multi_avx2<const K: usize, const C: usize>(
         &mut self,
         avx2: Avx2,
         chunk: &[u32],
         m_diag: &[f64],
         f_nc: &[f64],
-        rows: &[Row],
+        rows: &[Row<C>],
         xdot: &mut [f64],
     ) -> Result<(usize, bool), KktError> {
-        self.cg_run::<K>(Some(avx2), chunk, m_diag, f_nc, rows, xdot)
+        self.cg_run::<K, C>(Some(avx2), chunk, m_diag, f_nc, rows, xdot)
     }
 
     /// The body of [`KktSolver::cg_multi`]; with `avx2`, the four-lane kernels use AVX2.
     // `!(x <= y)` is deliberate (true for NaN); the interleaved vectors are indexed `i·K + g`.
     #[inline(always)]
     #[allow(clippy::neg_cmp_op_on_partial_ord, clippy::needless_range_loop)]
-    fn cg_run<const K: usize>(
+    fn cg_run<const K: usize, const C: usize>(
         &mut self,
         avx2: Option<Avx2>,
         chunk: &[u32],
         m_diag: &[f64],
         f_nc: &[f64],
-        rows: &[Row],
+        rows: &[Row<C>],
         xdot: &mut [f64],
     ) -> Result<(usize, bool), KktError> {
         let comp = chunk[0] as usize;
@@ -2307,14 +2348,14 @@ impl KktSolver {
             // `rows_sorted`, so the sums are bit for bit those of the per-twin passes.
             for (r, &rc) in rows.iter().zip(&self.row_comp) {
                 if let Some(g) = chunk.iter().position(|&t| t == rc) {
-                    build.row::<K>(r, g);
+                    build.row::<K, C>(r, g);
                 }
             }
         } else {
             for (g, &t) in chunk.iter().enumerate() {
                 let (a, b) = (self.row_start[t as usize], self.row_start[t as usize + 1]);
                 for &k in &self.rows_sorted[a as usize..b as usize] {
-                    build.row::<K>(&rows[k as usize], g);
+                    build.row::<K, C>(&rows[k as usize], g);
                 }
             }
         }
@@ -2560,7 +2601,13 @@ struct CgRun {
 /// Row `r`'s share `a b̂/α` of a right-hand side `f + Aᵀ D⁻¹ b̂` (λ eliminated from eq. 12),
 /// added at `rhs[local[c] * stride + off]` for each of its columns `c`.
 #[inline(always)]
-fn add_row_rhs(local: &[u32], r: &Row, rhs: &mut [f64], stride: usize, off: usize) {
+fn add_row_rhs<const C: usize>(
+    local: &[u32],
+    r: &Row<C>,
+    rhs: &mut [f64],
+    stride: usize,
+    off: usize,
+) {
     let len = r.len as usize;
     let wb = r.b_hat / r.alpha;
     for (&c, &v) in r.col[..len].iter().zip(&r.val[..len]) {
@@ -2598,7 +2645,7 @@ impl CompactBuild<'_> {
     /// Row `r` of lane `g`: its share of that lane's right-hand side ([`add_row_rhs`]);
     /// lane 0's rows also make `H`.
     #[inline(always)]
-    fn row<const K: usize>(&mut self, r: &Row, g: usize) {
+    fn row<const K: usize, const C: usize>(&mut self, r: &Row<C>, g: usize) {
         add_row_rhs(self.local, r, self.rhs, K, g);
         if g != 0 {
             return;
@@ -3468,10 +3515,10 @@ fn ldl_solve_lists(
 /// `rows[..full.start]` are known valid but for `b̂` (equal to a validated structure): only
 /// their `b̂` is checked; so are the masses when `masses_known`. `rows[full.end..]` are not
 /// checked here (the caller's analysis checks them, [`row_error`]).
-fn quick_valid(
+fn quick_valid<const C: usize>(
     m_diag: &[f64],
     f_nc: &[f64],
-    rows: &[Row],
+    rows: &[Row<C>],
     full: std::ops::Range<usize>,
     masses_known: bool,
     xdot: &[f64],
@@ -3488,9 +3535,9 @@ fn quick_valid(
         .fold(true, |ok, r| ok & r.b_hat.is_finite());
     let ok_r = rows[full].iter().fold(true, |ok, r| {
         let len = r.len as usize;
-        let mut o = ok & (len <= MAX_ROW_NNZ) & r.alpha.is_finite() & (r.alpha > 0.0);
+        let mut o = ok & (len <= C) & r.alpha.is_finite() & (r.alpha > 0.0);
         o &= r.b_hat.is_finite();
-        for e in 0..len.min(MAX_ROW_NNZ) {
+        for e in 0..len.min(C) {
             o &= ((r.col[e] as usize) < n) & r.val[e].is_finite();
         }
         o
@@ -3500,7 +3547,7 @@ fn quick_valid(
 
 /// Appends the structure of validated `rows` (all but `b̂`) to `out`, row after row: `len`,
 /// α's bits, then per entry its column and its value's bits.
-fn push_structure(out: &mut Vec<u64>, rows: &[Row]) {
+fn push_structure<const C: usize>(out: &mut Vec<u64>, rows: &[Row<C>]) {
     for r in rows {
         out.push(u64::from(r.len));
         out.push(r.alpha.to_bits());
@@ -3514,14 +3561,14 @@ fn push_structure(out: &mut Vec<u64>, rows: &[Row]) {
 /// The first row of `rows` whose structure is not the one stored in `words` by
 /// [`push_structure`], with its word offset; `None` if every row (and their number) is equal,
 /// bit for bit. Rows past the stored ones, or fewer of them, differ.
-fn first_difference(words: &[u64], rows: &[Row]) -> Option<(usize, usize)> {
+fn first_difference<const C: usize>(words: &[u64], rows: &[Row<C>]) -> Option<(usize, usize)> {
     let mut o = 0;
     for (k, r) in rows.iter().enumerate() {
         let len = r.len as usize;
         let Some(w) = words.get(o..o + 2 + 2 * len) else {
             return Some((k, o));
         };
-        // A stored row has len ≤ MAX_ROW_NNZ, so a longer one differs here, before its
+        // A stored row has len ≤ its capacity, so a longer one differs here, before its
         // entries are read.
         if (w[0] ^ u64::from(r.len)) | (w[1] ^ r.alpha.to_bits()) != 0 {
             return Some((k, o));
@@ -3538,10 +3585,10 @@ fn first_difference(words: &[u64], rows: &[Row]) -> Option<(usize, usize)> {
     (o != words.len()).then_some((rows.len(), o))
 }
 
-fn validate(
+fn validate<const C: usize>(
     m_diag: &[f64],
     f_nc: &[f64],
-    rows: &[Row],
+    rows: &[Row<C>],
     xdot: &[f64],
     lambda: &[f64],
 ) -> Result<(), KktError> {
@@ -3584,10 +3631,14 @@ fn validate(
 
 /// The first rule row `k` breaks (in the order [`validate`] reports them), `None` if it is
 /// valid. [`quick_valid`] checks the same rules without branches.
-fn row_error(k: usize, r: &Row, n: usize) -> Option<KktError> {
+fn row_error<const C: usize>(k: usize, r: &Row<C>, n: usize) -> Option<KktError> {
     let len = r.len as usize;
-    if len > MAX_ROW_NNZ {
-        return Some(KktError::BadRowLen { row: k, len });
+    if len > C {
+        return Some(KktError::BadRowLen {
+            row: k,
+            len,
+            max: C,
+        });
     }
     if !(r.alpha.is_finite() && r.alpha > 0.0) {
         return Some(KktError::BadAlpha {
@@ -3620,7 +3671,11 @@ fn row_error(k: usize, r: &Row, n: usize) -> Option<KktError> {
 }
 
 /// The generalized control force `f_c = −Aᵀ λ` (eq. 6) accumulated into `out` (length n).
-pub fn constraint_force(rows: &[Row], lambda: &[f64], out: &mut [f64]) -> Result<(), KktError> {
+pub fn constraint_force<const C: usize>(
+    rows: &[Row<C>],
+    lambda: &[f64],
+    out: &mut [f64],
+) -> Result<(), KktError> {
     if lambda.len() != rows.len() {
         return Err(KktError::Dimension {
             what: "lambda",
@@ -3650,7 +3705,10 @@ pub fn constraint_force(rows: &[Row], lambda: &[f64], out: &mut [f64]) -> Result
 pub type DenseRows = (DMatrix<f64>, DVector<f64>, DVector<f64>);
 
 /// The rows as dense `A` (C × n_cols), `b̂` and `α`.
-pub fn rows_to_dense(n_cols: usize, rows: &[Row]) -> Result<DenseRows, KktError> {
+pub fn rows_to_dense<const C: usize>(
+    n_cols: usize,
+    rows: &[Row<C>],
+) -> Result<DenseRows, KktError> {
     let mut a = DMatrix::zeros(rows.len(), n_cols);
     let mut b = DVector::zeros(rows.len());
     let mut al = DVector::zeros(rows.len());
@@ -4385,7 +4443,7 @@ mod tests {
         build.clear();
         build.d0.extend_from_slice(m);
         for r in rows {
-            build.row::<1>(r, 0);
+            build.row::<1, MAX_ROW_NNZ>(r, 0);
         }
         solver.lc_edge = edge;
         solver.lc_w = w;
@@ -5331,6 +5389,92 @@ mod tests {
         }
     }
 
+    /// The paper's rows as 48-byte `PairRow`s solve bit for bit as the 96-byte `Row`s on every
+    /// path (small dense, block, list LDLᵀ, sparse, CG with either preconditioner, the fused
+    /// validation of systems too large to store, structure reuse on the second call), with the
+    /// same statistics and control force; a row longer than its capacity is refused.
+    #[test]
+    fn pair_rows_solve_bit_for_bit_as_rows() {
+        let narrow = |rows: &[Row]| -> Vec<PairRow> {
+            rows.iter()
+                .map(|r| {
+                    let e: Vec<(usize, f64)> = r.entries().collect();
+                    PairRow::new(&e, r.b_hat, r.alpha).expect("at most two entries")
+                })
+                .collect()
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(31);
+        let systems = [
+            swarm3(&mut rng, 150, 4.0, [1.0; 3], [1.0; 3]),
+            swarm3(&mut rng, 200, 5.0, [1.0, 2.0, 1.0], [1.0, 1.0, 3.0]),
+            swarm_axis(&mut rng, 300, 0.9),
+            swarm_axis(&mut rng, 80, 0.2),
+        ];
+        let solvers = || {
+            let mut fused = KktSolver::new();
+            fused.reuse_max_rows = 0;
+            [
+                KktSolver::new(),
+                KktSolver::new().with_dense_max(1),
+                KktSolver::new().with_dense_max(64),
+                KktSolver::new()
+                    .with_dense_max(1)
+                    .with_large_method(LargeMethod::Cg),
+                KktSolver::new()
+                    .with_dense_max(1)
+                    .with_large_method(LargeMethod::Cg)
+                    .with_cg_precond(CgPrecond::Jacobi),
+                fused,
+            ]
+        };
+        let mut cg_runs = 0;
+        for (k, s) in systems.iter().enumerate() {
+            let pairs = narrow(&s.rows);
+            for (wide, mut slim) in solvers().into_iter().zip(solvers()) {
+                let mut wide = wide;
+                let n = s.m.len();
+                for call in 0..2 {
+                    let (mut xw, mut lw) = (vec![0.0; n], vec![0.0; s.rows.len()]);
+                    let (mut xs, mut ls) = (xw.clone(), lw.clone());
+                    let sw = wide.solve(&s.m, &s.f, &s.rows, &mut xw, &mut lw).unwrap();
+                    let ss = slim.solve(&s.m, &s.f, &pairs, &mut xs, &mut ls).unwrap();
+                    let tag = format!("system {k} call {call}: {sw:?}");
+                    assert_eq!(sw, ss, "{tag}");
+                    let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                    assert_eq!(bits(&xw), bits(&xs), "{tag}");
+                    assert_eq!(bits(&lw), bits(&ls), "{tag}");
+                    let (mut fw, mut fs) = (vec![0.0; n], vec![0.0; n]);
+                    wide.control_force(&s.m, &s.f, &s.rows, &xw, &lw, &mut fw)
+                        .unwrap();
+                    slim.control_force(&s.m, &s.f, &pairs, &xs, &ls, &mut fs)
+                        .unwrap();
+                    assert_eq!(bits(&fw), bits(&fs), "{tag}");
+                    cg_runs += usize::from(sw.cg_components > 0);
+                }
+            }
+        }
+        assert!(cg_runs > 0, "no system reached CG");
+        // Capacity: three entries do not fit a pair row, and a longer `len` is refused.
+        assert_eq!(
+            PairRow::new(&[(0, 1.0), (1, 1.0), (2, 1.0)], 0.0, 1.0),
+            Err(KktError::TooManyEntries { max: 2, got: 3 })
+        );
+        let mut bad = PairRow::pair(0, 1, 1.0, 0.0, 1.0);
+        bad.len = 3;
+        let (mut x, mut l) = ([0.0; 2], [0.0; 1]);
+        assert_eq!(
+            KktSolver::new().solve(&[1.0; 2], &[0.0; 2], &[bad], &mut x, &mut l),
+            Err(KktError::BadRowLen {
+                row: 0,
+                len: 3,
+                max: 2
+            })
+        );
+        // Widening keeps the row.
+        let wide: Row = PairRow::pair(4, 9, -2.0, 0.5, 1e-3).into();
+        assert_eq!(wide, Row::pair(4, 9, -2.0, 0.5, 1e-3));
+    }
+
     #[test]
     fn bad_input_is_an_error() {
         let mut solver = KktSolver::new();
@@ -5338,9 +5482,9 @@ mod tests {
         let f = [0.0, 1.0];
         let mut x = [0.0; 2];
         let mut l = [0.0; 1];
-        let ok = Row::pair(0, 1, 1.0, 0.5, 1e-3);
+        let ok: Row = Row::pair(0, 1, 1.0, 0.5, 1e-3);
         assert!(solver.solve(&m, &f, &[ok], &mut x, &mut l).is_ok());
-        let bad = Row::single(2, 1.0, 0.0, 1e-3);
+        let bad: Row = Row::single(2, 1.0, 0.0, 1e-3);
         assert!(matches!(
             solver.solve(&m, &f, &[bad], &mut x, &mut l),
             Err(KktError::ColumnOutOfRange {
@@ -5349,7 +5493,7 @@ mod tests {
                 n: 2
             })
         ));
-        let bad = Row::single(0, 1.0, 0.0, 0.0);
+        let bad: Row = Row::single(0, 1.0, 0.0, 0.0);
         assert!(matches!(
             solver.solve(&m, &f, &[bad], &mut x, &mut l),
             Err(KktError::BadAlpha { row: 0, .. })
@@ -5367,11 +5511,11 @@ mod tests {
             Err(KktError::NonFinite { what: "f_nc", .. })
         ));
         let seven: Vec<(usize, f64)> = (0..7).map(|c| (c, 1.0)).collect();
-        assert!(Row::new(&seven, 0.0, 1.0).is_err());
+        assert!(Row::<6>::new(&seven, 0.0, 1.0).is_err());
         // Repeated columns merge; an empty row is allowed (λ = −b̂/α).
-        let r = Row::new(&[(3, 1.0), (3, 2.0), (1, 1.0)], 0.0, 1.0).unwrap();
+        let r: Row = Row::new(&[(3, 1.0), (3, 2.0), (1, 1.0)], 0.0, 1.0).unwrap();
         assert_eq!((r.len, r.col[0], r.val[0]), (2, 3, 3.0));
-        let empty = Row::new(&[], 2.0, 0.5).unwrap();
+        let empty: Row = Row::new(&[], 2.0, 0.5).unwrap();
         solver.solve(&m, &f, &[empty], &mut x, &mut l).unwrap();
         assert_eq!(l[0], -4.0);
         assert_eq!(x, [0.0, 0.5]);

@@ -35,5 +35,5 @@ pub mod kkt;
 pub mod tuning;
 
 pub use baumgarte::Baumgarte;
-pub use kkt::{CgPrecond, KktError, KktSolution, KktSolver, LargeMethod, Row, SolveStats};
+pub use kkt::{CgPrecond, KktError, KktSolution, KktSolver, LargeMethod, PairRow, Row, SolveStats};
 pub use tuning::{peak, tune, TuningBounds, TuningError, TuningResult};

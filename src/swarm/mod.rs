@@ -31,7 +31,7 @@ pub mod sidestep;
 use nalgebra::Vector3;
 
 use crate::config::ControlConfig;
-use crate::ggplc::{Baumgarte, KktSolver, Row, SolveStats};
+use crate::ggplc::{Baumgarte, KktSolver, PairRow, Row, SolveStats};
 use crate::leader::LeaderState;
 use crate::model::quadrotor::{f_nc, input_from_control_force};
 use crate::model::{Input, Kinematics, Params};
@@ -114,6 +114,10 @@ pub struct SwarmLaw {
     pair_list: neighbors::PairList,
     candidates: Vec<(u32, u32)>,
     pairs: Vec<(u32, u32)>,
+    /// Paper mode's rows: tracking, collision and obstacle rows have one or two entries, and
+    /// the 48-byte [`PairRow`] halves what the solver's passes over them read.
+    pair_rows: Vec<PairRow>,
+    /// Safe mode's rows (up to [`crate::ggplc::MAX_ROW_NNZ`] entries: snap and attitude rows).
     rows: Vec<Row>,
     m_diag: Vec<f64>,
     f_nc: Vec<f64>,
@@ -171,7 +175,9 @@ impl SwarmLaw {
             self.step_safe(drones, params, targets, obstacles, &s, &safe)?;
             return Ok(&self.inputs);
         }
+        // One store holds the tick's rows; the other is emptied, so `rows()` reads this tick's.
         self.rows.clear();
+        self.pair_rows.clear();
         self.m_diag.clear();
         self.f_nc.clear();
         // M and f_nc of eq. 20/21.
@@ -188,15 +194,15 @@ impl SwarmLaw {
                 let b_hat = l.p[4][a]
                     + s.tracking
                         .stabilized([e[0][a], e[1][a], e[2][a], e[3][a]], 0.0);
-                self.rows
+                self.pair_rows
                     .push(Row::single((4 * i + a) as u32, 1.0, b_hat, s.alpha));
             }
             if let Some(kr) = s.yaw_damping {
-                self.rows
+                self.pair_rows
                     .push(Row::single((4 * i + 3) as u32, 1.0, -kr * k.w.z, s.alpha));
             }
         }
-        let tracking_rows = self.rows.len();
+        let tracking_rows = self.pair_rows.len();
         // Collision active set (eq. 23-26).
         self.positions.clear();
         self.positions.extend(drones.iter().map(|d| d.p));
@@ -216,7 +222,7 @@ impl SwarmLaw {
             for a in 0..3 {
                 let c = active_set::branch_target(dp[a], s.r[a]);
                 let b_hat = s.collision.stabilized([dp[a], dv[a], da[a], dj3[a]], c);
-                self.rows.push(Row::pair(
+                self.pair_rows.push(Row::pair(
                     4 * i + a as u32,
                     4 * j + a as u32,
                     1.0,
@@ -225,7 +231,7 @@ impl SwarmLaw {
                 ));
             }
         }
-        let collision_rows = self.rows.len() - tracking_rows;
+        let collision_rows = self.pair_rows.len() - tracking_rows;
         // Obstacles: the same rows with only the live drone's column (obstacle snap and jerk
         // taken as zero, acceleration as zero: it is propagated at constant velocity).
         for o in obstacles {
@@ -238,12 +244,12 @@ impl SwarmLaw {
                 for a in 0..3 {
                     let c = active_set::branch_target(dp[a], s.r[a]);
                     let b_hat = s.collision.stabilized([dp[a], dv[a], k.a[a], k.j[a]], c);
-                    self.rows
+                    self.pair_rows
                         .push(Row::single((4 * i + a) as u32, 1.0, b_hat, s.alpha));
                 }
             }
         }
-        let obstacle_rows = self.rows.len() - tracking_rows - collision_rows;
+        let obstacle_rows = self.pair_rows.len() - tracking_rows - collision_rows;
         self.solve_kkt()?;
         self.controls_from_lambda(drones, params)?;
         self.stats = StepStats {
@@ -275,18 +281,17 @@ impl SwarmLaw {
     /// Eq. 12 on the assembled `M`, `f_nc` and rows: sizes `ẋ` and `λ`, solves, keeps the
     /// solver's counters.
     fn solve_kkt(&mut self) -> Result<(), LawError> {
-        self.xdot.resize(self.m_diag.len(), 0.0);
-        self.lambda.resize(self.rows.len(), 0.0);
-        self.last_solve = self
-            .solver
-            .solve(
-                &self.m_diag,
-                &self.f_nc,
-                &self.rows,
-                &mut self.xdot,
-                &mut self.lambda,
-            )
-            .map_err(LawError::Kkt)?;
+        let (m, f) = (&self.m_diag, &self.f_nc);
+        self.xdot.resize(m.len(), 0.0);
+        let (x, l) = (&mut self.xdot, &mut self.lambda);
+        let solved = if self.safe_settings.is_some() {
+            l.resize(self.rows.len(), 0.0);
+            self.solver.solve(m, f, &self.rows, x, l)
+        } else {
+            l.resize(self.pair_rows.len(), 0.0);
+            self.solver.solve(m, f, &self.pair_rows, x, l)
+        };
+        self.last_solve = solved.map_err(LawError::Kkt)?;
         Ok(())
     }
 
@@ -299,16 +304,15 @@ impl SwarmLaw {
     ) -> Result<(), LawError> {
         // Called right after `solve_kkt` on these rows.
         self.fc.resize(self.m_diag.len(), 0.0);
-        self.solver
-            .control_force(
-                &self.m_diag,
-                &self.f_nc,
-                &self.rows,
-                &self.xdot,
-                &self.lambda,
-                &mut self.fc,
-            )
-            .map_err(LawError::Kkt)?;
+        let (m, f, x, l) = (&self.m_diag, &self.f_nc, &self.xdot, &self.lambda);
+        if self.safe_settings.is_some() {
+            self.solver
+                .control_force(m, f, &self.rows, x, l, &mut self.fc)
+        } else {
+            self.solver
+                .control_force(m, f, &self.pair_rows, x, l, &mut self.fc)
+        }
+        .map_err(LawError::Kkt)?;
         self.inputs.clear();
         for (i, (k, par)) in drones.iter().zip(params).enumerate() {
             let f = Vector3::new(self.fc[4 * i], self.fc[4 * i + 1], self.fc[4 * i + 2]);
@@ -352,9 +356,11 @@ impl SwarmLaw {
     pub fn set_solver(&mut self, solver: KktSolver) {
         self.solver = solver;
     }
-    /// The active rows of the last tick.
-    pub fn rows(&self) -> &[Row] {
-        &self.rows
+    /// A copy of the active rows of the last tick, for inspection (paper mode keeps them as
+    /// [`PairRow`]s, safe mode as [`Row`]s).
+    pub fn rows(&self) -> Vec<Row> {
+        let paper = self.pair_rows.iter().map(|&r| Row::from(r));
+        self.rows.iter().copied().chain(paper).collect()
     }
     /// `ẋ` of the last tick (4 per drone).
     pub fn xdot(&self) -> &[f64] {

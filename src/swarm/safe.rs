@@ -352,6 +352,7 @@ impl SwarmLaw {
         let n = drones.len();
         let st = &mut self.safe;
         self.rows.clear();
+        self.pair_rows.clear();
         self.m_diag.clear();
         self.f_nc.clear();
         st.f_ut.clear();
