@@ -13,16 +13,16 @@
 //! | `telemetry_hz` | 50 | default rate of the state messages |
 //! | `truth_hz` | 50 | rows per second per vehicle in the `--truth` CSV |
 //! | `motor_tau_s` | 0.02 | thrust first-order lag |
-//! | `rate_kp`, `rate_ki`, `rate_kd`, `rate_ff` | [20,20,10], [5,5,2], 0, 0 | rate PID + feed-forward (per axis, ×J) |
-//! | `rate_i_limit` | [3,3,3] | integrator clamp, rad/s² |
-//! | `max_rate_radps` | [25,25,10] | body-rate setpoints are clamped to this |
-//! | `max_torque_nm` | [0.125,0.125,0.05]·max_thrust_n | torque saturation |
+//! | `rate_kp`, `rate_ki`, `rate_kd`, `rate_ff` | \[20,20,10\], \[5,5,2\], 0, 0 | rate PID + feed-forward (per axis, ×J) |
+//! | `rate_i_limit` | \[3,3,3\] | integrator clamp, rad/s² |
+//! | `max_rate_radps` | \[25,25,10\] | body-rate setpoints are clamped to this |
+//! | `max_torque_nm` | \[0.125,0.125,0.05\]·max_thrust_n | torque saturation |
 //! | `offboard_loss_timeout_s` | 1.0 | PX4 COM_OF_LOSS_T |
 //! | `failsafe_hold_s` | 5.0 | position hold after offboard loss, then land |
 //! | `auto_disarm_s` | 2.0 | disarm this long after touchdown (PX4 COM_DISARM_LAND) |
 //! | `takeoff_alt_m` | 2.5 | MAV_CMD_NAV_TAKEOFF default altitude above home |
 //! | `land_speed_mps` | 0.7 | descent speed in LAND (PX4 MPC_LAND_SPEED) |
-//! | `wind` | [0,0,0] | constant force, NED, N |
+//! | `wind` | \[0,0,0\] | constant force, NED, N |
 //! | `gust` | none | `{ std_n = .., tau_s = .. }` Gauss–Markov force per axis |
 //! | `mass_scale`, `inertia_scale` | 1.0 | true / nominal mass and inertia |
 //! | `noise` | none | `{ pos_m, vel_mps, att_rad, rate_radps }` telemetry noise std devs |

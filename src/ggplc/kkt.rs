@@ -36,7 +36,7 @@
 //!    N = 80 in safe mode, one 240-column component: 1.55 ms → 0.13 ms per control step);
 //!    a triple component of more than [`KktSolver::block_dense_max`] (128) drones, wherever the
 //!    dispatch below would factor it (mixed priorities, or a CG fallback), a **block list**
-//!    LDLᵀ ([`KktSolver::factor_block_list`]): the list LDLᵀ below over drone nodes with 3×3
+//!    LDLᵀ (`KktSolver::factor_block_list`): the list LDLᵀ below over drone nodes with 3×3
 //!    blocks (node adjacency lists, each off-diagonal block stored once, lazy-heap minimum
 //!    degree over nodes, `chol3` pivots, Schur update `H_ij −= W_i W_jᵀ` through a scatter
 //!    map; measured on `configs/table1-safe.toml`, control step mean, min of 3 runs, at
@@ -281,7 +281,7 @@ pub struct SolveStats {
     /// includes `block_list_components`.
     pub block_components: usize,
     /// Of `block_components`, those above [`KktSolver::block_dense_max`] drones, solved by the
-    /// block LDLᵀ on node adjacency lists ([`KktSolver::factor_block_list`]).
+    /// block LDLᵀ on node adjacency lists (`KktSolver::factor_block_list`).
     pub block_list_components: usize,
     /// Off-diagonal 3×3 blocks of `L` summed over the block-list components that were factored.
     pub block_list_nnz: usize,
@@ -393,7 +393,7 @@ pub struct KktSolver {
     /// again switch it off, or every repeat after the first would start at the answer.
     pub warm_start: bool,
     /// CG components of at least this many columns are renumbered breadth first before CG
-    /// ([`KktSolver::reorder_breadth_first`]), so that `H p` reads neighbours from nearby
+    /// (`KktSolver::reorder_breadth_first`), so that `H p` reads neighbours from nearby
     /// memory; smaller ones keep the analysis order (their vectors stay in cache anyway).
     /// The order depends only on the rows, so a reused structure gives the same bits.
     /// Default [`REORDER_MIN_COLS`]; `usize::MAX` disables it.
@@ -408,14 +408,14 @@ pub struct KktSolver {
     /// N = 10 000: 66 → 30) for about 1.4 times the cost per iteration (the sweeps read what
     /// one product reads, but each node waits on values just computed).
     pub cg_precond: CgPrecond,
-    /// Components of complete drone triples (see [`KktSolver::factor_block`]) with more than
+    /// Components of complete drone triples (see `KktSolver::factor_block`) with more than
     /// this many columns take a block LDLᵀ over nodes (bitmask up to
     /// [`KktSolver::block_dense_max`] nodes, lists above) before any scalar path; `usize::MAX`
     /// disables both. Default [`BLOCK_MIN_COLS`].
     pub block_min: usize,
     /// Triple components of at most this many drones (at most 128, the mask width; default 128)
-    /// take the bitmask block LDLᵀ ([`KktSolver::factor_block`]); larger ones the block LDLᵀ on
-    /// node adjacency lists ([`KktSolver::factor_block_list`]) wherever the scalar dispatch
+    /// take the bitmask block LDLᵀ (`KktSolver::factor_block`); larger ones the block LDLᵀ on
+    /// node adjacency lists (`KktSolver::factor_block_list`) wherever the scalar dispatch
     /// would factor them (CG keeps the large single-priority ones). Tests force the list path
     /// with 1.
     pub block_dense_max: usize,

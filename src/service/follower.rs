@@ -16,7 +16,7 @@ use nalgebra::{UnitQuaternion, Vector3};
 use crate::model::quadrotor::angular_accel;
 use crate::model::{Input, Kinematics, Params, State};
 
-/// Settings of the model-following layer; defaults in [`FollowerSettings::default`].
+/// Settings of the model-following layer; defaults in `FollowerSettings::default()`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FollowerSettings {
     /// Bandwidth of the vehicle's rate loop (rad/s); `None` = the vehicle has rate feed-forward.

@@ -7,7 +7,7 @@
 //!   drawn with seed `s + k` (so run 0 is the config as written).
 //!
 //! The runs are independent and go in parallel on all cores (rayon). Each yields the figures of
-//! [`SweepRun`]; [`SweepReport::summary`] gives their distributions, and [`write`] writes
+//! [`SweepRun`]; [`SweepReport::summary`] gives their distributions, and [`write`](fn@write) writes
 //! `sweep.json` (`{"runs": […], "summary": {…}}`) plus histograms of closest approach and tilt.
 //!
 //! **Settled / deadlock.** A drone with a leader of its own is settled when it stays within 5 cm of

@@ -64,15 +64,15 @@ pub struct RawCollision {
     /// `|Δp| < d_safe + braking_time_s · v` (fast pairs must start braking earlier than `d_act`).
     /// 0 switches it off.
     pub braking_time_s: Option<f64>,
-    /// Weight of the collision rows over tracking: `α_c = control.alpha / priority` [1000].
+    /// Weight of the collision rows over tracking: `α_c = control.alpha / priority` \[1000\].
     pub priority: Option<f64>,
-    /// Baumgarte gains of the separation rows [`control.collision`].
+    /// Baumgarte gains of the separation rows \[`control.collision`\].
     pub gains: Option<RawGains>,
-    /// Largest relative snap along `n` a separation row may demand, m/s⁴ [500]: `b` is
+    /// Largest relative snap along `n` a separation row may demand, m/s⁴ \[500\]: `b` is
     /// capped there (a pair that starts deep inside `d_safe`, or nearly coincident, otherwise
     /// asks for ~10⁴ m/s⁴ and flips both drones over).
     pub max_snap: Option<f64>,
-    /// Contact hysteresis, m/s⁴ [5]: a row between two drones of one formation (same leader)
+    /// Contact hysteresis, m/s⁴ \[5\]: a row between two drones of one formation (same leader)
     /// within 2 % of `d_safe` stays on while it pulls by less than this (`α_c λ`); 0 disables.
     pub contact_hysteresis: Option<f64>,
     /// Release pulling rows [true]: a row (separation, obstacle or envelope) that only a

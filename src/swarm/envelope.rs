@@ -45,22 +45,22 @@ pub struct RawEnvelope {
     /// Thrust limits in units of m g [[0.3, 2.0]]; `thrust = false` disables them.
     pub thrust_mg: Option<[f64; 2]>,
     pub thrust: Option<bool>,
-    /// Tilt limit, degrees [45]; `tilt = false` disables it.
+    /// Tilt limit, degrees \[45\]; `tilt = false` disables it.
     pub tilt_max_deg: Option<f64>,
     pub tilt: Option<bool>,
-    /// The tilt row is a candidate above `tilt_max_deg − tilt_gate_deg` [15].
+    /// The tilt row is a candidate above `tilt_max_deg − tilt_gate_deg` \[15\].
     pub tilt_gate_deg: Option<f64>,
-    /// Roll/pitch rate limit, rad/s [none: no rate rows]. One solve does not hold it (see the
+    /// Roll/pitch rate limit, rad/s \[none: no rate rows\]. One solve does not hold it (see the
     /// module docs); `rates = false` switches the rows off even when a limit is given.
     pub rate_max_rad_s: Option<f64>,
     pub rates: Option<bool>,
-    /// (k0, k1) of the thrust rows [[100, 20]].
+    /// (k0, k1) of the thrust rows \[\[100, 20\]\].
     pub thrust_gains: Option<[f64; 2]>,
-    /// (k0, k1) of the tilt row [[100, 20]].
+    /// (k0, k1) of the tilt row \[\[100, 20\]\].
     pub tilt_gains: Option<[f64; 2]>,
-    /// k_ω of the rate rows [20].
+    /// k_ω of the rate rows \[20\].
     pub rate_gain: Option<f64>,
-    /// Weight over tracking: `α_e = control.alpha / priority` [1e6].
+    /// Weight over tracking: `α_e = control.alpha / priority` \[1e6\].
     pub priority: Option<f64>,
 }
 

@@ -73,7 +73,7 @@ pub const ORDERED_BELOW: usize = 48;
 const Z_SPLIT: usize = 1;
 
 /// The dense grid may have up to this many cells (padding included) per drone, plus
-/// [`CELLS_MIN`], before the cells are enlarged.
+/// `CELLS_MIN`, before the cells are enlarged.
 pub const CELLS_PER_DRONE: usize = 8;
 const CELLS_MIN: usize = 512;
 

@@ -4,11 +4,11 @@
 //!
 //! One tick of [`SwarmLaw`] in safe mode: **one linear solve, and at most one more** (step 7):
 //! 1. `M`, `f_nc` (eq. 20/21) as in paper mode;
-//! 2. candidate pairs from the grid; the keep-right [`sidestep`](super::sidestep) shifts the
+//! 2. candidate pairs from the grid; the keep-right [`sidestep`] shifts the
 //!    tracking targets of pairs that must pass each other;
 //! 3. tracking rows (eq. 22, 26) with `α_t = control.alpha`, and from them the tracking-only
 //!    predictor `s⁰ = (α_t f_nc + b̂)/(α_t m + 1)` per axis (eq. 12 with those rows alone);
-//! 4. separation rows ([`collision`](super::collision)) with `α_c = α_t / priority_c` and `b`
+//! 4. separation rows ([`collision`]) with `α_c = α_t / priority_c` and `b`
 //!    capped at `max_snap` ([`collision::limited_row`]). A candidate row is on when
 //!    * it pushed apart last tick (λ < 0), or
 //!    * the tracking-only `s⁰` violates it — unless the row *pulled* (λ > 0) when last on and has
@@ -22,7 +22,7 @@
 //!    * (contact hysteresis) it was on, pulled by less than `contact_hysteresis` (`α_c λ`), and
 //!      joins two drones of one formation within 2 % of `d_safe` (they end at rest in contact,
 //!      where λ hovers around 0);
-//! 5. envelope rows ([`envelope`](super::envelope)) with `α_e = α_t / priority_e`, switched on
+//! 5. envelope rows ([`envelope`]) with `α_e = α_t / priority_e`, switched on
 //!    when the *last tick's command* violates them (or they pushed last tick), tilt gated to
 //!    `θ > θ_max − gate`, at most two (non-collinear) of tilt/p/q per drone. Measured: with the
 //!    tracking-only `s⁰` as their predictor the envelope rows switched on where the separation
