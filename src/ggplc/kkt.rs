@@ -4411,8 +4411,6 @@ mod tests {
         }
     }
 
-    /// `H x` from the adjacency lists (uniform weight and per-edge weights, odd and even
-    /// degrees, general rows) equals the dense `(M + Aᵀ D⁻¹ A) x` of the same rows.
     /// The compact `H` of `rows` over `nodes` columns of masses `m`, as `cg_run` builds it
     /// (identity local numbering), with the edges and weights handed to `solver` for
     /// [`KktSolver::build_adjacency`]. Returns `(d0, start, col, val, ia)`.
@@ -4488,6 +4486,8 @@ mod tests {
         DMatrix::from_diagonal(&DVector::from_vec(m.to_vec())) + a.transpose() * d_inv * &a
     }
 
+    /// `H x` from the adjacency lists (uniform weight and per-edge weights, odd and even
+    /// degrees, general rows) equals the dense `(M + Aᵀ D⁻¹ A) x` of the same rows.
     #[test]
     fn compact_h_product_equals_dense_product() {
         let mut rng = ChaCha8Rng::seed_from_u64(41);
@@ -5430,8 +5430,7 @@ mod tests {
         let mut cg_runs = 0;
         for (k, s) in systems.iter().enumerate() {
             let pairs = narrow(&s.rows);
-            for (wide, mut slim) in solvers().into_iter().zip(solvers()) {
-                let mut wide = wide;
+            for (mut wide, mut slim) in solvers().into_iter().zip(solvers()) {
                 let n = s.m.len();
                 for call in 0..2 {
                     let (mut xw, mut lw) = (vec![0.0; n], vec![0.0; s.rows.len()]);
