@@ -13,12 +13,12 @@
 //! 3-entry rows on one drone, tracking rows, α over six decades) split into components of K
 //! drones (K = 2..80, 240 drones' worth of components), solved with the block LDLᵀ over drones
 //! (`block/K`) and with it disabled (`scalar/K`): where the block path starts to pay
-//! (`KktSolver::block_min`).
+//! (`KktSettings::block_min`).
 
 use criterion::{black_box, criterion_group, criterion_main, BenchmarkId, Criterion};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use swarmctl::ggplc::kkt::{KktSolver, LargeMethod, Row};
+use swarmctl::ggplc::kkt::{KktSettings, KktSolver, LargeMethod, Row};
 
 struct Snapshot {
     m: Vec<f64>,
@@ -101,20 +101,21 @@ fn bench_kkt(c: &mut Criterion) {
     };
     for n in sizes {
         let s = snapshot(n, 42 + n as u64);
-        let mut solver = KktSolver::new();
         // Every repeat solves the same system: a warm start would begin at the answer, and the
         // factors of the last repeat would be reused.
-        solver.warm_start = false;
-        solver.reuse_factors = false;
+        let mut settings = KktSettings::default()
+            .with_warm_start(false)
+            .with_reuse_factors(false);
         if let Ok(v) = std::env::var("KKT_DENSE_MAX") {
-            solver.dense_max = v.parse().expect("KKT_DENSE_MAX");
+            settings.dense_max = v.parse().expect("KKT_DENSE_MAX");
         }
         if let Ok(v) = std::env::var("KKT_TWIN_SHIFTS") {
-            solver.twin_shifts = v.parse().expect("KKT_TWIN_SHIFTS");
+            settings.twin_shifts = v.parse().expect("KKT_TWIN_SHIFTS");
         }
         if std::env::var("KKT_CG").is_ok() {
-            solver.large_method = LargeMethod::Cg;
+            settings.large_method = LargeMethod::Cg;
         }
+        let mut solver = KktSolver::with_settings(settings);
         let mut x = vec![0.0; s.m.len()];
         let mut l = vec![0.0; s.rows.len()];
         let st = solver
@@ -192,9 +193,11 @@ fn bench_block(c: &mut Criterion) {
     for k in [2usize, 4, 6, 8, 12, 16, 32, 80] {
         let s = safe_snapshot(k, 240 / k, 7 + k as u64);
         for (name, block_min) in [("block", 0), ("scalar", usize::MAX)] {
-            let mut solver = KktSolver::new().with_block_min(block_min);
-            solver.warm_start = false;
-            solver.reuse_factors = false;
+            let settings = KktSettings::default()
+                .with_block_min(block_min)
+                .with_warm_start(false)
+                .with_reuse_factors(false);
+            let mut solver = KktSolver::with_settings(settings);
             let mut x = vec![0.0; s.m.len()];
             let mut l = vec![0.0; s.rows.len()];
             let st = solver

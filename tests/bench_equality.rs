@@ -50,7 +50,7 @@ fn check(label: &str, snap: &Snapshot) -> usize {
 fn check_with(label: &str, snap: &Snapshot, solver: Option<kkt::KktSolver>) -> usize {
     let mut inp = StepInputs::from(snap);
     if let Some(mut s) = solver {
-        s.warm_start = false;
+        s.set_settings(s.settings().with_warm_start(false));
         inp.law.set_solver(s);
     }
     let u_fast: Vec<f64> = inp
@@ -159,9 +159,11 @@ fn short_runs_match_the_dense_solve() {
 #[test]
 fn cg_path_matches_the_dense_solve() {
     let forced = || {
-        let mut s = kkt::KktSolver::new().with_dense_max(8).with_direct_max(8);
-        s.large_method = kkt::LargeMethod::Cg;
-        s
+        let settings = kkt::KktSettings::default()
+            .with_dense_max(8)
+            .with_direct_max(8)
+            .with_large_method(kkt::LargeMethod::Cg);
+        kkt::KktSolver::with_settings(settings)
     };
     let snap = Snapshot::load(&root().join("benches/snapshots/n80.snap")).expect("n80.snap");
     check_with("n80.snap via CG", &snap, Some(forced()));
@@ -216,7 +218,7 @@ fn dense_reference_catches_a_wrong_solution() {
 }
 
 /// Closed loop with the factors of an unchanged active set reused
-/// (`KktSolver::reuse_factors`) and the candidate pairs kept between ticks
+/// (`KktSettings::reuse_factors`) and the candidate pairs kept between ticks
 /// (`neighbors::PairList`), both the default, against the same loop factoring and searching
 /// afresh every tick: the flights are bit for bit the same, most ticks reuse, few search; on
 /// snapshots taken along the way the law equals the dense solve, so the reusing one does too.

@@ -35,5 +35,7 @@ pub mod kkt;
 pub mod tuning;
 
 pub use baumgarte::Baumgarte;
-pub use kkt::{CgPrecond, KktError, KktSolution, KktSolver, LargeMethod, PairRow, Row, SolveStats};
+pub use kkt::{
+    CgPrecond, KktError, KktSettings, KktSolution, KktSolver, LargeMethod, PairRow, Row, SolveStats,
+};
 pub use tuning::{peak, tune, TuningBounds, TuningError, TuningResult};

@@ -329,17 +329,19 @@ impl SwarmLaw {
     pub fn solve_stats(&self) -> SolveStats {
         self.last_solve
     }
-    /// Start CG from the last tick's `ẋ` ([`KktSolver::warm_start`], on by default). Replaying one
+    /// Start CG from the last tick's `ẋ` ([`KktSettings::warm_start`](crate::ggplc::KktSettings::warm_start), on by default). Replaying one
     /// snapshot over and over (a benchmark) must switch it off, or every repeat starts at the
     /// answer.
     pub fn set_warm_start(&mut self, on: bool) {
-        self.solver.warm_start = on;
+        self.solver
+            .set_settings(self.solver.settings().with_warm_start(on));
     }
     /// Reuse the last tick's factors when the active set's structure is unchanged
-    /// ([`KktSolver::reuse_factors`], on by default). A replay of one snapshot must switch it
+    /// ([`KktSettings::reuse_factors`](crate::ggplc::KktSettings::reuse_factors), on by default). A replay of one snapshot must switch it
     /// off too, or every repeat after the first skips the factorization.
     pub fn set_reuse_factors(&mut self, on: bool) {
-        self.solver.reuse_factors = on;
+        self.solver
+            .set_settings(self.solver.settings().with_reuse_factors(on));
     }
     /// Keep paper mode's candidate pairs from tick to tick ([`neighbors::PairList`], on by
     /// default). A replay of one snapshot must switch it off, or every repeat after the first
