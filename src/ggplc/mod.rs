@@ -24,8 +24,8 @@
 //!   used in the control loop: λ eliminated to the SPD system `(M + Aᵀ D⁻¹ A) ẋ = f + Aᵀ D⁻¹ b̂`,
 //!   split into the connected components of the column graph (union–find + counting sort), each
 //!   solved in closed form, by a bitmask sparse LDLᵀ (≤ 128 columns), by a list sparse LDLᵀ in
-//!   minimum-degree order (≤ 256 columns, and rows of mixed priority) or by Jacobi-PCG (large
-//!   single-priority components, warm-started, the x/y/z twins side by side), with reused
+//!   minimum-degree order (≤ 256 columns, and rows of mixed priority) or by preconditioned CG
+//!   (large single-priority components, warm-started, the x/y/z twins side by side), with reused
 //!   buffers so the steady state does not allocate. For the swarm (M = diag(m, m, m, I_z) per drone, rows touching one axis) the
 //!   components are automatically per axis, and components with an identical matrix (the x, y
 //!   and z systems of the paper's swarm) share one factorization, verified exactly.

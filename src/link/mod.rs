@@ -88,7 +88,7 @@ pub struct LinkSettings {
     /// Default 1 s.
     pub link_loss_timeout: Duration,
     /// Rate requested for LOCAL_POSITION_NED and ATTITUDE_QUATERNION by
-    /// [`LinkHandle::request_telemetry`]. Default 100 Hz (DESIGN.md §7).
+    /// [`LinkHandle::request_telemetry`]. Default 100 Hz (what the model-following setpoints need).
     pub telemetry_hz: f32,
     /// Rate requested for EXTENDED_SYS_STATE. Default 2 Hz.
     pub extended_sys_state_hz: f32,

@@ -110,7 +110,7 @@ pub const FORCE_DISARM_MAGIC: f32 = 21196.0;
 /// PX4's autopilot component id (MAV_COMP_ID_AUTOPILOT1).
 pub const AUTOPILOT_COMPID: u8 = 1;
 
-/// Default offboard peer identity, as the service issue prescribes: system 250 (not a vehicle id)
+/// Default offboard peer identity of the service: system 250 (not a vehicle id)
 /// and component 190 (MAV_COMP_ID_MISSIONPLANNER, the id ground stations and SDKs use).
 pub const DEFAULT_OWN_SYSID: u8 = 250;
 pub const DEFAULT_OWN_COMPID: u8 = 190;

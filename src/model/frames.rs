@@ -1,4 +1,4 @@
-//! Frame conventions, in one place (DESIGN.md §2).
+//! Frame conventions, in one place (`docs/design.md`, frames).
 //!
 //! The controller and the paper work in **ENU** (x east, y north, z up) with a **FLU** body
 //! (x forward, y left, z up). MAVLink and PX4 use **NED** with an **FRD** body. The maps are

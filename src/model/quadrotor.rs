@@ -118,7 +118,7 @@ impl Kinematics {
 }
 
 /// The non-control forces of eq. 20: `(f_ut, (Ix − Iy) p q)`, with the corrected `y_B` term
-/// `(Ix + Iz − Iy) f_t q r / Ix − 2 ḟ_t p` (DESIGN.md §3: the paper prints `f_t` for `ḟ_t`).
+/// `(Ix + Iz − Iy) f_t q r / Ix − 2 ḟ_t p` (the paper prints `f_t` for `ḟ_t`; `docs/design.md`).
 pub fn f_nc(k: &Kinematics, par: &Params) -> (Vector3<f64>, f64) {
     let [xb, yb, zb] = k.axes;
     let (ix, iy, iz) = (par.inertia.x, par.inertia.y, par.inertia.z);
@@ -143,7 +143,7 @@ pub fn b_matrix(k: &Kinematics, par: &Params) -> Matrix4<f64> {
     )
 }
 
-/// `u = B⁻¹ f_c` in closed form (DESIGN.md §3): with F the top three rows of `f_c`,
+/// `u = B⁻¹ f_c` in closed form (`B`'s columns are orthogonal): with F the top three rows of `f_c`,
 /// `f̈_t = z_B·F`, `τ1 = −Ix (y_B·F)/f_t`, `τ2 = Iy (x_B·F)/f_t`, `τ3 = f_c,4`.
 /// `f_t` must be positive (the caller keeps it above a minimum).
 pub fn input_from_control_force(
