@@ -1,9 +1,28 @@
 #!/usr/bin/env bash
-# The whole test suite, from a fresh clone: builds everything, installs the Python test
-# dependencies into a venv under target/, runs the Rust tests, then the pymavlink tests.
-# Exits non-zero on any failure.
+# The whole test suite, from a fresh clone: checks formatting, lints, the API docs and the
+# docs' links, builds everything, installs the Python test dependencies into a venv under
+# target/, runs the Rust tests, then the pymavlink tests. Exits non-zero on any failure.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+
+echo "== toolchain components (rustfmt, clippy)"
+for component in rustfmt clippy; do
+    if ! cargo "${component/rustfmt/fmt}" --version >/dev/null 2>&1; then
+        rustup component add "$component"
+    fi
+done
+
+echo "== format"
+cargo fmt --all --check
+
+echo "== clippy (warnings are errors)"
+cargo clippy --all-targets --workspace --locked -- -D warnings
+
+echo "== API docs (warnings are errors)"
+RUSTDOCFLAGS="-D warnings" cargo doc --no-deps --workspace --locked
+
+echo "== docs links and file references"
+cargo test --locked --test doc_links
 
 echo "== build (release: the Python tests fly the real binaries)"
 cargo build --release --workspace --locked
