@@ -388,7 +388,8 @@ fn path_mentions(text: &str, top: &BTreeSet<String>) -> Vec<String> {
     out
 }
 
-/// Whether a mentioned path exists, from the root or from the mentioning file's folder. A
+/// Whether a mentioned path exists, from the mentioning file's folder or any folder above it
+/// (`kkt/cg.rs` in `src/ggplc/mod.rs`, `src/lib.rs` anywhere). A
 /// component with `*` or `{` stands for any name, and so does a file named `x` (`configs/x.toml`
 /// in an example of an error message): only the folder before it must exist.
 fn mention_resolves(root: &Path, dir: &Path, token: &str) -> bool {
@@ -398,8 +399,7 @@ fn mention_resolves(root: &Path, dir: &Path, token: &str) -> bool {
         .take_while(|c| !is_placeholder(c))
         .collect();
     let fixed = Path::new(&fixed.join("/")).to_path_buf();
-    [Path::new(""), dir]
-        .iter()
+    dir.ancestors()
         .any(|base| normalize(&base.join(&fixed)).is_some_and(|p| root.join(p).exists()))
 }
 
@@ -552,6 +552,7 @@ fn missing_paths_and_forbidden_mentions_are_found() {
                 "src/lib.rs",
                 "//! Follows DESIGN.md §2.\nfn f() {} // see ../shared/x\n",
             ),
+            ("src/sub/mod.rs", "// see sub/mod.rs and sub/gone.rs\n"),
             ("tests/t.rs", "// nothing\n"),
         ],
     );
@@ -562,6 +563,7 @@ fn missing_paths_and_forbidden_mentions_are_found() {
         "configs/a.toml:1: `src/gone.rs` is not in the repository",
         "src/lib.rs: mentions one of [\"DESIGN.md\", \"../shared\"], which the repository's \
          users do not have",
+        "src/sub/mod.rs:1: `sub/gone.rs` is not in the repository",
     ];
     assert_eq!(problems, expect, "{problems:#?}");
     let _ = fs::remove_dir_all(root);
