@@ -69,6 +69,7 @@ pub use mavlink::dialects::common::{MavCmd, MavLandedState, MavResult};
 pub use px4::Px4Mode;
 pub use tlog::Tlog;
 
+pub(crate) use wire::local_bind_for;
 use wire::{split_datagram, Shared};
 
 /// Tunables of a link. Every field has a documented default ([`LinkSettings::default`]).

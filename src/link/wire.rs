@@ -162,7 +162,7 @@ impl Shared {
 
 /// udpout binds an ephemeral port on loopback for a loopback target (so nothing listens on the
 /// outside), else on the unspecified address of the target's family.
-fn local_bind_for(target: SocketAddr) -> SocketAddr {
+pub(crate) fn local_bind_for(target: SocketAddr) -> SocketAddr {
     let ip: IpAddr = match (target.ip(), target.ip().is_loopback()) {
         (IpAddr::V4(_), true) => Ipv4Addr::LOCALHOST.into(),
         (IpAddr::V4(_), false) => Ipv4Addr::UNSPECIFIED.into(),

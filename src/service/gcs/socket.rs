@@ -1,0 +1,260 @@
+//! The task that owns the GCS socket: sends our components' frames, heartbeats and status, and
+//! drives the relay, the request decoding and the mission protocol.
+
+use std::net::SocketAddr;
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+use std::time::Duration;
+
+use mavlink::dialects::common::{
+    MavAutopilot, MavMessage, MavModeFlag, MavSeverity, MavState, MavType, HEARTBEAT_DATA,
+    NAMED_VALUE_FLOAT_DATA,
+};
+use mavlink::{MAVLinkV2MessageRaw, MavHeader};
+use tokio::net::UdpSocket;
+use tokio::sync::{mpsc, watch};
+use tokio::time::{Instant, MissedTickBehavior};
+use tracing::{info, warn};
+
+use super::handle::{name10, statustext, GcsCounters, GcsLink, Outgoing};
+use super::mission::Upload;
+use super::relay::{local_position_ned, recv_tap, Forwarded};
+use super::requests::{Limits, Request, View, Waypoint};
+use super::{GcsError, GcsSettings, GcsSetup};
+use crate::config::Endpoint;
+use crate::link::{self, LinkHandle};
+
+/// Open the GCS endpoint and start its task (inside a tokio runtime).
+pub fn spawn(setup: GcsSetup) -> Result<GcsLink, GcsError> {
+    let endpoint = setup.endpoint;
+    let sock_err = |action: &'static str, source: std::io::Error| GcsError::Socket {
+        endpoint,
+        action,
+        source,
+    };
+    let (bind, peer) = match endpoint {
+        Endpoint::UdpOut(target) => (link::local_bind_for(target), Some(target)),
+        Endpoint::UdpIn(listen) => (listen, None),
+    };
+    let std_sock = std::net::UdpSocket::bind(bind).map_err(|e| sock_err("bind", e))?;
+    std_sock
+        .set_nonblocking(true)
+        .map_err(|e| sock_err("set non-blocking", e))?;
+    let local_addr = std_sock
+        .local_addr()
+        .map_err(|e| sock_err("read the local address", e))?;
+    let sock = UdpSocket::from_std(std_sock).map_err(|e| sock_err("register with tokio", e))?;
+
+    let s = &setup.settings;
+    let leader_compids: Vec<Option<u8>> = (0..setup.leader_names.len())
+        .map(|k| {
+            let c = s.leader_compid_base as usize + k;
+            (c <= 255 && c != s.compid as usize).then_some(c as u8)
+        })
+        .collect();
+    let hidden = leader_compids.iter().filter(|c| c.is_none()).count();
+    if hidden > 0 {
+        warn!(
+            hidden,
+            "leaders without a GCS component id (base {} + index passes 255 or hits compid {})",
+            s.leader_compid_base,
+            s.compid
+        );
+    }
+    let (req_tx, req_rx) = mpsc::channel(64);
+    let (out_tx, out_rx) = mpsc::channel(1024);
+    let (view_tx, view_rx) = watch::channel(View::default());
+    let counters = Arc::new(GcsCounters::default());
+    info!(endpoint = %endpoint, local = %local_addr, sysid = setup.own_sysid, compid = s.compid, "GCS link open");
+    let swarm_compid = s.compid;
+    let n_vehicles = setup.links.len();
+    let task = Task {
+        sock,
+        peer,
+        learn_peer: peer.is_none(),
+        own_sysid: setup.own_sysid,
+        swarm_compid,
+        leader_compids: leader_compids.clone(),
+        leader_names: setup.leader_names.clone(),
+        limits: setup.limits,
+        settings: setup.settings,
+        links: setup.links,
+        tap: setup.tap,
+        req_tx,
+        counters: counters.clone(),
+        start: Instant::now(),
+        seq_own: [0u8; 256],
+        seq_vehicle: vec![0u8; n_vehicles],
+        fwd: vec![Forwarded::default(); n_vehicles],
+        missions: vec![None; leader_compids.len()],
+        uploads: vec![None; leader_compids.len()],
+        last_bad_text: None,
+    };
+    let handle = tokio::spawn(task.run(out_rx, view_rx));
+    Ok(GcsLink {
+        requests: req_rx,
+        out: out_tx,
+        view: view_tx,
+        counters,
+        local_addr,
+        swarm_compid,
+        leader_compids,
+        task: Some(handle),
+    })
+}
+
+pub(super) struct Task {
+    pub(super) sock: UdpSocket,
+    pub(super) peer: Option<SocketAddr>,
+    pub(super) learn_peer: bool,
+    pub(super) own_sysid: u8,
+    pub(super) swarm_compid: u8,
+    pub(super) leader_compids: Vec<Option<u8>>,
+    pub(super) leader_names: Vec<String>,
+    pub(super) limits: Limits,
+    pub(super) settings: GcsSettings,
+    pub(super) links: Vec<LinkHandle>,
+    pub(super) tap: Option<mpsc::Receiver<Vec<u8>>>,
+    pub(super) req_tx: mpsc::Sender<Request>,
+    pub(super) counters: Arc<GcsCounters>,
+    pub(super) start: Instant,
+    pub(super) seq_own: [u8; 256],
+    pub(super) seq_vehicle: Vec<u8>,
+    pub(super) fwd: Vec<Forwarded>,
+    pub(super) missions: Vec<Option<Vec<Waypoint>>>,
+    pub(super) uploads: Vec<Option<Upload>>,
+    pub(super) last_bad_text: Option<Instant>,
+}
+
+pub(super) fn interval(period: Duration) -> tokio::time::Interval {
+    let mut i = tokio::time::interval(period);
+    i.set_missed_tick_behavior(MissedTickBehavior::Skip);
+    i
+}
+
+impl Task {
+    async fn run(mut self, mut out_rx: mpsc::Receiver<Outgoing>, view_rx: watch::Receiver<View>) {
+        let mut buf = vec![0u8; 65_536];
+        let mut hb = interval(Duration::from_secs(1));
+        let mut leader_tick = interval(Duration::from_secs_f64(
+            1.0 / self.settings.leader_position_hz,
+        ));
+        let fwd_period = if self.settings.forward_hz > 0.0 {
+            Duration::from_secs_f64(1.0 / self.settings.forward_hz)
+        } else {
+            Duration::from_millis(5)
+        };
+        let mut fwd_tick = interval(fwd_period);
+        loop {
+            tokio::select! {
+                r = self.sock.recv_from(&mut buf) => match r {
+                    Ok((n, from)) => {
+                        let d = buf[..n].to_vec();
+                        self.on_datagram(&d, from);
+                    }
+                    Err(_) => tokio::time::sleep(Duration::from_millis(5)).await,
+                },
+                m = out_rx.recv() => match m {
+                    Some(Outgoing::From(c, msg)) => self.send_own(c, &msg),
+                    None => break,
+                },
+                _ = hb.tick() => {
+                    let v = view_rx.borrow().clone();
+                    self.heartbeats(&v);
+                    self.status(&v);
+                }
+                _ = leader_tick.tick() => {
+                    let v = view_rx.borrow().clone();
+                    self.leader_positions(&v);
+                    self.upload_retries();
+                }
+                f = recv_tap(&mut self.tap) => match f {
+                    Some(bytes) => self.send_raw(&bytes),
+                    None => self.tap = None,
+                },
+                _ = fwd_tick.tick(), if self.tap.is_none() => self.forward(),
+            }
+        }
+    }
+
+    pub(super) fn time_boot_ms(&self) -> u32 {
+        self.start.elapsed().as_millis() as u32
+    }
+
+    pub(super) fn send_frame(&self, header: MavHeader, msg: &MavMessage) {
+        let Some(peer) = self.peer else {
+            return;
+        };
+        let mut raw = MAVLinkV2MessageRaw::new();
+        raw.serialize_message(header, msg);
+        match self.sock.try_send_to(raw.raw_bytes(), peer) {
+            Ok(_) => self.counters.sent.fetch_add(1, Ordering::Relaxed),
+            Err(_) => self.counters.dropped.fetch_add(1, Ordering::Relaxed),
+        };
+    }
+
+    pub(super) fn send_own(&mut self, compid: u8, msg: &MavMessage) {
+        let seq = &mut self.seq_own[compid as usize];
+        let header = MavHeader {
+            system_id: self.own_sysid as u32,
+            component_id: compid,
+            sequence: *seq,
+        };
+        *seq = seq.wrapping_add(1);
+        self.send_frame(header, msg);
+    }
+
+    pub(super) fn text(&mut self, compid: u8, severity: MavSeverity, text: &str) {
+        for m in statustext(severity, text) {
+            self.send_own(compid, &m);
+        }
+    }
+
+    fn heartbeats(&mut self, v: &View) {
+        let status = if v.active {
+            MavState::MAV_STATE_ACTIVE
+        } else {
+            MavState::MAV_STATE_STANDBY
+        };
+        let msg = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: 0,
+            mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+            base_mode: MavModeFlag::empty(),
+            system_status: status,
+            mavlink_version: 3,
+        });
+        self.send_own(self.swarm_compid, &msg);
+        for c in self.leader_compids.clone().into_iter().flatten() {
+            self.send_own(c, &msg);
+        }
+    }
+
+    fn status(&mut self, v: &View) {
+        let t = self.time_boot_ms();
+        let values = [
+            ("closest_m", v.closest_m),
+            ("coll_rows", v.collision_rows as f64),
+            ("loop_ms", v.loop_ms),
+            ("flying", v.flying as f64),
+        ];
+        for (name, value) in values {
+            let msg = MavMessage::NAMED_VALUE_FLOAT(NAMED_VALUE_FLOAT_DATA {
+                time_boot_ms: t,
+                value: value as f32,
+                name: name10(name),
+            });
+            self.send_own(self.swarm_compid, &msg);
+        }
+    }
+
+    fn leader_positions(&mut self, v: &View) {
+        let t = self.time_boot_ms();
+        for (k, c) in self.leader_compids.clone().into_iter().enumerate() {
+            let (Some(c), Some(Some((p, vel)))) = (c, v.leaders.get(k)) else {
+                continue;
+            };
+            self.send_own(c, &local_position_ned(t, *p, *vel));
+        }
+    }
+}
