@@ -109,7 +109,7 @@ fn paper_mode(text: String) -> String {
 
 /// Safe mode's closest approach is sensitive to the start (a 3 cm offset moves it by metres, see
 /// `swarmctl sweep`), so the ideal-simulator comparison is made in paper mode, whose symmetric
-/// swap is reproducible; safe mode is held to its own bound (issue 7: ≥ 1 m).
+/// swap is reproducible; safe mode is held to its own bound (at least 1 m apart).
 const SAFE_MIN_SEPARATION_M: f64 = 1.0;
 
 #[test]

@@ -1,4 +1,4 @@
-//! From the law to setpoints: model-following with prediction (DESIGN.md §7).
+//! From the law to setpoints: model-following with prediction.
 //!
 //! Feeding the law the *measured*, stale body rate puts the vehicle's rate loop and the link delay
 //! inside the law's jerk feedback, which diverges at 10-30 ms of delay. Instead each vehicle keeps

@@ -1,4 +1,5 @@
-//! The swarm controller service (in progress).
+//! The swarm controller service: `swarmctl run` (the control loop over every vehicle link), its
+//! GCS face, the follower that turns the law into rate setpoints, the flight plan, and the demo.
 pub mod demo;
 pub mod follower;
 pub mod gcs;

@@ -1,0 +1,501 @@
+//! `swarmctl run`: the fixed-rate control loop over every vehicle link.
+//!
+//! Design (after tokio's mini-redis): one [`LinkHandle`] per vehicle owns its socket and tasks and
+//! publishes the latest ENU/FLU snapshot. The loop's tick ([`Control::tick`], in `tick.rs`) is a
+//! plain function: it reads those snapshots, the command tasks' events and the GCS requests,
+//! runs the law for every vehicle under control and returns [`Action`]s; being synchronous, it
+//! cannot wait on a vehicle. The driver here hands each link its newest setpoint (latest wins),
+//! spawns the commands that wait for an ACK (mode, arm, land, disarm) as tasks that report back
+//! over a bounded channel, and queues the GCS messages. The GCS requests (`commands.rs`) and the
+//! phase machine (`phases.rs`) are transitions of the state, unit tested in `tests.rs`.
+//!
+//! Shutdown: the interrupt is a future passed in (Ctrl-C in the binary); it makes the swarm land.
+//! When the flight is over (or on any early return) a [`Shutdown`] broadcast stops every link
+//! task, after the disarm sweeps still running have finished.
+
+mod actions;
+mod commands;
+mod phases;
+mod state;
+#[cfg(test)]
+mod tests;
+mod tick;
+
+use std::future::Future;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use nalgebra::Vector3;
+use tokio::sync::{mpsc, watch};
+use tokio::task::JoinHandle;
+use tokio::time::{Instant, MissedTickBehavior};
+use tracing::{info, warn};
+
+use actions::{Action, Event, From, Telemetry};
+use state::{Control, Flow, Status};
+use tick::TickInput;
+
+use super::gcs::{self, GcsLink};
+use super::settings::ServiceSettings;
+use crate::config::{Config, ConfigError};
+use crate::link::{self, LinkError, LinkHandle, LinkSettings, Px4Mode, Tlog, VehicleTarget};
+use crate::sim::record::Recorder;
+
+#[derive(Debug, thiserror::Error)]
+pub enum ServiceError {
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error("{0}")]
+    Link(#[from] LinkError),
+    #[error("{} vehicle(s) did not answer; nothing was armed:\n  {}", .0.len(), .0.iter().map(|e| e.to_string()).collect::<Vec<_>>().join("\n  "))]
+    NoHeartbeat(Vec<LinkError>),
+    #[error(
+        "vehicle `{vehicle}` (sysid {sysid}): no position/attitude telemetry within {timeout:?}"
+    )]
+    NoTelemetry {
+        vehicle: String,
+        sysid: u8,
+        timeout: Duration,
+    },
+    #[error("bring-up failed, the swarm did not take off: {0}")]
+    BringUp(String),
+    #[error("leader `{0}`: {1}")]
+    Leader(String, String),
+    #[error(transparent)]
+    Gcs(#[from] gcs::GcsError),
+    #[error("tlog {path}: {source}")]
+    Tlog {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+}
+
+/// Options of one run.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    /// Record every MAVLink packet to this `.tlog`.
+    pub tlog: Option<PathBuf>,
+    /// Recording rate of the time series (Hz).
+    pub record_hz: f64,
+}
+
+impl Default for RunOptions {
+    fn default() -> Self {
+        RunOptions {
+            tlog: None,
+            record_hz: 50.0,
+        }
+    }
+}
+
+/// What became of one vehicle.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct VehicleOutcome {
+    pub name: String,
+    pub sysid: u8,
+    pub landed: bool,
+    pub disarmed: bool,
+    pub was_lost: bool,
+    pub lost_at_end: bool,
+    pub events: Vec<String>,
+}
+
+/// The result of a run.
+#[derive(Debug, Clone)]
+pub struct RunReport {
+    pub recorder: Recorder,
+    pub leader_of: Vec<usize>,
+    pub outcomes: Vec<VehicleOutcome>,
+    pub interrupted: bool,
+    pub ticks: u64,
+    pub missed_ticks: u64,
+    pub loop_us_p50: f64,
+    pub loop_us_p99: f64,
+    /// When the leaders started (run clock, s), if they did.
+    pub mission_t0: Option<f64>,
+}
+
+impl RunReport {
+    /// Every vehicle flew the mission and is down and disarmed, nobody was lost.
+    pub fn success(&self) -> bool {
+        !self.interrupted
+            && self
+                .outcomes
+                .iter()
+                .all(|o| !o.was_lost && o.landed && o.disarmed)
+    }
+}
+
+/// The broadcast that stops every link task (they hold its receivers): sent by
+/// [`Shutdown::trigger`], and when dropped, so an early return stops the links too.
+struct Shutdown(watch::Sender<bool>);
+
+impl Shutdown {
+    fn new() -> Shutdown {
+        Shutdown(watch::channel(false).0)
+    }
+
+    fn subscribe(&self) -> watch::Receiver<bool> {
+        self.0.subscribe()
+    }
+
+    fn trigger(&self) {
+        self.0.send_replace(true);
+    }
+}
+
+impl Drop for Shutdown {
+    fn drop(&mut self) {
+        self.trigger();
+    }
+}
+
+fn percentile(v: &mut [f64], q: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(|a, b| a.total_cmp(b));
+    v[((v.len() - 1) as f64 * q).round() as usize]
+}
+
+/// Fly the configured swarm. `interrupt` resolving (Ctrl-C) lands every flying vehicle.
+pub async fn run(
+    cfg: &Config,
+    opts: RunOptions,
+    interrupt: impl Future<Output = ()> + Send + 'static,
+) -> Result<RunReport, ServiceError> {
+    let settings = ServiceSettings::from_config(cfg)?;
+    let tlog = match &opts.tlog {
+        Some(p) => Some(Tlog::create(p).map_err(|source| ServiceError::Tlog {
+            path: p.clone(),
+            source,
+        })?),
+        None => None,
+    };
+    let shutdown = Shutdown::new();
+    // Raw vehicle frames for the GCS forwarder (bounded: a slow GCS loses frames, not the loop).
+    let (tap_tx, tap_rx) = match settings.gcs.enabled {
+        true => {
+            let (tx, rx) = mpsc::channel::<Vec<u8>>(1024 + 64 * cfg.vehicles.len());
+            (Some(tx), Some(rx))
+        }
+        false => (None, None),
+    };
+    let links = spawn_links(cfg, &settings, tap_tx, &tlog, &shutdown)?;
+    // The GCS face: up before the vehicles answer, so a GCS sees swarmctl during start-up.
+    let mut gcs_link = match settings.gcs.enabled {
+        true => Some(spawn_gcs(cfg, &settings, &links, tap_rx)?),
+        false => None,
+    };
+    let first_p = bring_links_up(&links, &settings).await?;
+    let mut ctl = Control::new(cfg, settings, opts.record_hz, &first_p)?;
+    drive(&mut ctl, &links, &mut gcs_link, interrupt).await?;
+
+    // Down: let the last acks out, stop the links and flush the log.
+    if let Some(g) = gcs_link.take() {
+        g.close().await;
+    }
+    shutdown.trigger();
+    for l in &links {
+        l.join().await;
+    }
+    if let Some(t) = &tlog {
+        if let Err(e) = t.close().await {
+            warn!("tlog: {e}");
+        }
+    }
+    Ok(report(ctl))
+}
+
+fn spawn_links(
+    cfg: &Config,
+    settings: &ServiceSettings,
+    tap: Option<mpsc::Sender<Vec<u8>>>,
+    tlog: &Option<Tlog>,
+    shutdown: &Shutdown,
+) -> Result<Vec<LinkHandle>, ServiceError> {
+    let link_settings = LinkSettings {
+        tap,
+        own_sysid: settings.link.own_sysid,
+        own_compid: settings.link.own_compid,
+        heartbeat_timeout: settings.link.heartbeat_timeout(),
+        link_loss_timeout: Duration::from_secs_f64(settings.safety.link_loss_timeout_s),
+        telemetry_hz: settings.link.telemetry_hz as f32,
+        ..LinkSettings::default()
+    };
+    let mut links = Vec::with_capacity(cfg.vehicles.len());
+    for v in &cfg.vehicles {
+        let endpoint = v
+            .endpoint
+            .expect("validated by ServiceSettings::from_config");
+        let target = VehicleTarget {
+            name: v.name.clone(),
+            sysid: v.sysid,
+            endpoint,
+        };
+        let l = link::spawn(
+            target,
+            link_settings.clone(),
+            tlog.clone(),
+            shutdown.subscribe(),
+        )?;
+        links.push(l);
+    }
+    Ok(links)
+}
+
+fn spawn_gcs(
+    cfg: &Config,
+    settings: &ServiceSettings,
+    links: &[LinkHandle],
+    tap: Option<mpsc::Receiver<Vec<u8>>>,
+) -> Result<GcsLink, ServiceError> {
+    let geofence = match (settings.safety.geofence_min, settings.safety.geofence_max) {
+        (Some(lo), Some(hi)) => Some((lo, hi)),
+        _ => None,
+    };
+    Ok(gcs::spawn(gcs::GcsSetup {
+        settings: settings.gcs.clone(),
+        endpoint: settings.gcs_endpoint,
+        own_sysid: settings.link.own_sysid,
+        leader_names: cfg.leaders.iter().map(|l| l.name.clone()).collect(),
+        limits: gcs::Limits {
+            geofence,
+            ground_z: state::ground_z(cfg),
+            min_height_m: settings.gcs.min_height_m,
+            max_range_m: settings.gcs.max_range_m,
+        },
+        links: links.to_vec(),
+        tap,
+    })?)
+}
+
+/// Heartbeats (all at once: any silent vehicle stops the start-up before anything is armed),
+/// telemetry rates, then every vehicle's first position and attitude, which it returns.
+async fn bring_links_up(
+    links: &[LinkHandle],
+    settings: &ServiceSettings,
+) -> Result<Vec<Option<Vector3<f64>>>, ServiceError> {
+    let hb_timeout = settings.link.heartbeat_timeout();
+    let waits = links.iter().map(|l| {
+        let l = l.clone();
+        async move { l.wait_heartbeat(hb_timeout).await }
+    });
+    let results = futures_join_all(waits).await;
+    let failures: Vec<LinkError> = results.into_iter().filter_map(|r| r.err()).collect();
+    if !failures.is_empty() {
+        return Err(ServiceError::NoHeartbeat(failures));
+    }
+    for l in links {
+        info!(vehicle = %l.target().name, sysid = l.target().sysid, "heartbeat received");
+    }
+    // Telemetry rates (an autopilot that refuses keeps its defaults: warn only).
+    let reqs = links.iter().map(|l| {
+        let l = l.clone();
+        async move { l.request_telemetry().await }
+    });
+    for (l, r) in links.iter().zip(futures_join_all(reqs).await) {
+        if let Err(e) = r {
+            warn!(vehicle = %l.target().name, "telemetry rate request: {e}");
+        }
+    }
+    let tel_timeout = hb_timeout;
+    for l in links {
+        let mut rx = l.subscribe();
+        let ok = tokio::time::timeout(
+            tel_timeout,
+            rx.wait_for(|s| s.position.is_some() && s.attitude.is_some()),
+        )
+        .await;
+        if !matches!(ok, Ok(Ok(_))) {
+            return Err(ServiceError::NoTelemetry {
+                vehicle: l.target().name.clone(),
+                sysid: l.target().sysid,
+                timeout: tel_timeout,
+            });
+        }
+    }
+    Ok(links.iter().map(|l| l.snapshot().position).collect())
+}
+
+/// The loop: tick at the control rate, execute each tick's actions, until the flight is over.
+/// The disarm sweeps still running are awaited before it returns.
+async fn drive(
+    ctl: &mut Control,
+    links: &[LinkHandle],
+    gcs_link: &mut Option<GcsLink>,
+    interrupt: impl Future<Output = ()> + Send + 'static,
+) -> Result<(), ServiceError> {
+    let (ev_tx, mut ev_rx) = mpsc::channel::<Event>(4 * links.len() + 4);
+    let mut sweeps: Vec<JoinHandle<()>> = Vec::new();
+    tokio::pin!(interrupt);
+    let mut interrupted = false;
+    let dt = ctl.dt;
+    let start = Instant::now();
+    let mut ticker = tokio::time::interval(Duration::from_secs_f64(dt));
+    ticker.set_missed_tick_behavior(MissedTickBehavior::Skip);
+    let mut expected_tick = start;
+    let flow = loop {
+        tokio::select! {
+            _ = ticker.tick() => {}
+            _ = &mut interrupt, if !interrupted => interrupted = true,
+        }
+        let now = Instant::now();
+        ctl.ticks += 1;
+        if now.saturating_duration_since(expected_tick).as_secs_f64() > dt {
+            ctl.missed += 1;
+        }
+        expected_tick = now + Duration::from_secs_f64(dt);
+        let telemetry: Vec<Telemetry> = links
+            .iter()
+            .map(|l| Telemetry {
+                snap: l.snapshot(),
+                lost: l.is_lost(now),
+            })
+            .collect();
+        let input = TickInput {
+            t: (now - start).as_secs_f64(),
+            now,
+            telemetry: &telemetry,
+            events: std::iter::from_fn(|| ev_rx.try_recv().ok()).collect(),
+            requests: match gcs_link.as_mut() {
+                Some(g) => std::iter::from_fn(|| g.try_recv()).collect(),
+                None => Vec::new(),
+            },
+            interrupt: interrupted,
+        };
+        let flow = ctl.tick(input);
+        for a in ctl.out.take() {
+            execute(a, links, gcs_link.as_ref(), &ev_tx, &mut sweeps);
+        }
+        if !matches!(flow, Flow::Continue) {
+            break flow;
+        }
+    };
+    for s in sweeps {
+        let _ = s.await;
+    }
+    match flow {
+        Flow::Failed(e) => Err(e),
+        _ => Ok(()),
+    }
+}
+
+/// Hand one action to a link, a command task or the GCS; never waits.
+fn execute(
+    a: Action,
+    links: &[LinkHandle],
+    gcs_link: Option<&GcsLink>,
+    ev_tx: &mpsc::Sender<Event>,
+    sweeps: &mut Vec<JoinHandle<()>>,
+) {
+    match a {
+        Action::Setpoint(i, sp) => {
+            if let Err(e) = links[i].send_attitude_target(sp) {
+                warn!(vehicle = %links[i].target().name, "setpoint not sent: {e}");
+            }
+        }
+        Action::BringUp(i) => {
+            let (l, tx) = (links[i].clone(), ev_tx.clone());
+            tokio::spawn(async move {
+                let r = async {
+                    l.set_mode(Px4Mode::OFFBOARD).await?;
+                    l.arm().await
+                }
+                .await;
+                let _ = tx.send(Event::BroughtUp(i, r)).await;
+            });
+        }
+        Action::Land(i) => {
+            let (l, tx) = (links[i].clone(), ev_tx.clone());
+            tokio::spawn(async move {
+                let r = l.land().await;
+                let _ = tx.send(Event::LandSent(i, r)).await;
+            });
+        }
+        Action::Disarm { vehicle, force } => {
+            let l = links[vehicle].clone();
+            tokio::spawn(async move {
+                let _ = l.disarm(force).await;
+            });
+        }
+        Action::AbortBringUp => {
+            let (links, tx) = (links.to_vec(), ev_tx.clone());
+            sweeps.push(tokio::spawn(async move {
+                disarm_armed(links).await;
+                let _ = tx.send(Event::Aborted).await;
+            }));
+        }
+        a => to_gcs(a, gcs_link),
+    }
+}
+
+fn to_gcs(a: Action, gcs_link: Option<&GcsLink>) {
+    let Some(g) = gcs_link else { return };
+    let compid = |from| match from {
+        From::Swarm => g.swarm_compid(),
+        From::Leader(k) => g.leader_compid(k).unwrap_or(g.swarm_compid()),
+        From::Comp(c) => c,
+    };
+    match a {
+        Action::Ack { from, cmd, result } => g.ack(compid(from), cmd, result),
+        Action::Text {
+            from,
+            severity,
+            text,
+        } => g.text_from(compid(from), severity, &text),
+        Action::LeaderMsg(k, msg) => g.leader_msg(k, *msg),
+        Action::View(v) => g.publish(v),
+        _ => unreachable!("vehicle actions are executed by `execute`"),
+    }
+}
+
+/// Disarm every armed vehicle (the commands retry for a while: a spawned task).
+async fn disarm_armed(links: Vec<LinkHandle>) {
+    let all = links.into_iter().map(|l| async move {
+        if l.snapshot().heartbeat.is_some_and(|h| h.armed) {
+            let _ = l.disarm(false).await;
+        }
+    });
+    futures_join_all(all).await;
+}
+
+/// Await every future concurrently (spawned on the runtime), keeping their order.
+async fn futures_join_all<F, T>(futs: impl IntoIterator<Item = F>) -> Vec<T>
+where
+    F: Future<Output = T> + Send + 'static,
+    T: Send + 'static,
+{
+    let handles: Vec<_> = futs.into_iter().map(tokio::spawn).collect();
+    let mut out = Vec::with_capacity(handles.len());
+    for h in handles {
+        match h.await {
+            Ok(v) => out.push(v),
+            Err(e) => std::panic::resume_unwind(e.into_panic()),
+        }
+    }
+    out
+}
+
+fn report(mut ctl: Control) -> RunReport {
+    let outcomes = ctl
+        .vehicles
+        .iter_mut()
+        .map(|v| {
+            v.outcome.lost_at_end = matches!(v.status, Status::Lost { .. });
+            v.outcome.clone()
+        })
+        .collect();
+    let loop_us = &mut ctl.law.loop_us;
+    RunReport {
+        leader_of: ctl.cfg.vehicles.iter().map(|v| v.leader).collect(),
+        outcomes,
+        interrupted: ctl.interrupted,
+        ticks: ctl.ticks,
+        missed_ticks: ctl.missed,
+        loop_us_p50: percentile(loop_us, 0.5),
+        loop_us_p99: percentile(loop_us, 0.99),
+        mission_t0: ctl.mission_started_at,
+        recorder: ctl.recorder,
+    }
+}

@@ -1,0 +1,545 @@
+//! The loop's transitions without a socket: GCS commands, the phase machine, a tick's actions.
+
+use mavlink::dialects::common::{MavMessage, MavModeFlag, MavSeverity, MavState};
+use nalgebra::{UnitQuaternion, Vector3};
+use tokio::time::Instant;
+
+use super::actions::{Action, Event, From, Telemetry};
+use super::state::{Control, Flow, Status};
+use super::tick::TickInput;
+use crate::link::{HeartbeatInfo, LinkError, LinkId, MavCmd, MavLandedState, MavResult, Snapshot};
+use crate::service::gcs::{Request, SwarmCommand, Waypoint};
+use crate::service::mission::Phase;
+use crate::service::settings::ServiceSettings;
+
+use MavResult::*;
+
+fn control(file: &str) -> Control {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("configs")
+        .join(file);
+    let cfg = crate::config::load(&path).expect("shipped config loads");
+    let settings = ServiceSettings::from_config(&cfg).expect("service settings");
+    let first: Vec<_> = cfg
+        .vehicles
+        .iter()
+        .map(|v| Some(Vector3::from(v.spawn)))
+        .collect();
+    Control::new(&cfg, settings, 50.0, &first).expect("control state")
+}
+
+/// The GCS-driven config (three vehicles wait on the ground).
+fn gcs_control() -> Control {
+    control("missions-sitl.toml")
+}
+
+fn actions(c: &mut Control) -> Vec<Action> {
+    c.out.take()
+}
+
+/// The swarm acks of a batch of actions.
+fn acks(a: &[Action]) -> Vec<(MavCmd, MavResult)> {
+    a.iter()
+        .filter_map(|a| match a {
+            Action::Ack {
+                from: From::Swarm,
+                cmd,
+                result,
+            } => Some((*cmd, *result)),
+            _ => None,
+        })
+        .collect()
+}
+
+fn texts(a: &[Action]) -> Vec<String> {
+    a.iter()
+        .filter_map(|a| match a {
+            Action::Text { text, .. } => Some(text.clone()),
+            _ => None,
+        })
+        .collect()
+}
+
+fn command(c: &mut Control, cmd: SwarmCommand, t: f64) -> Vec<Action> {
+    c.on_swarm_command(cmd, t).expect("no transfer error");
+    actions(c)
+}
+
+/// Every vehicle armed in OFFBOARD and the state in `phase`.
+fn flying(c: &mut Control, phase: Phase) {
+    for v in c.vehicles.iter_mut() {
+        v.status = Status::Controlled;
+    }
+    c.brought_up = c.vehicles.len();
+    c.phase = phase;
+}
+
+const ARM: MavCmd = MavCmd::MAV_CMD_COMPONENT_ARM_DISARM;
+
+#[test]
+fn arm_starts_the_bring_up_from_idle_only() {
+    let mut c = gcs_control();
+    assert_eq!(c.phase, Phase::Idle);
+    let a = command(&mut c, SwarmCommand::Arm, 0.1);
+    assert_eq!(acks(&a), [(ARM, MAV_RESULT_IN_PROGRESS)]);
+    assert_eq!(c.phase, Phase::BringUp);
+    assert!(c.pending.arm);
+    c.phase = Phase::Ready;
+    assert_eq!(
+        acks(&command(&mut c, SwarmCommand::Arm, 0.2)),
+        [(ARM, MAV_RESULT_ACCEPTED)]
+    );
+    c.phase = Phase::Landing;
+    assert_eq!(
+        acks(&command(&mut c, SwarmCommand::Arm, 0.3)),
+        [(ARM, MAV_RESULT_DENIED)]
+    );
+}
+
+#[test]
+fn takeoff_from_ready_climbs_to_the_height_above_spawn() {
+    let mut c = gcs_control();
+    let tk = MavCmd::MAV_CMD_NAV_TAKEOFF;
+    flying(&mut c, Phase::Ready);
+    let a = command(&mut c, SwarmCommand::Takeoff { height: 2.5 }, 3.0);
+    assert_eq!(acks(&a), [(tk, MAV_RESULT_IN_PROGRESS)]);
+    assert_eq!(c.phase, Phase::Takeoff { t0: 3.0 });
+    for v in &c.vehicles {
+        let goal = v.transfer.as_ref().expect("take-off transfer").goal;
+        assert!((goal.z - (v.cfg.spawn[2] + 2.5)).abs() < 1e-12);
+    }
+    // From idle it is remembered for after the bring-up; while landing it is refused.
+    let mut c = gcs_control();
+    let a = command(&mut c, SwarmCommand::Takeoff { height: 2.0 }, 0.5);
+    assert_eq!(acks(&a), [(tk, MAV_RESULT_IN_PROGRESS)]);
+    assert_eq!((c.phase, c.takeoff_height), (Phase::BringUp, Some(2.0)));
+    c.phase = Phase::Landing;
+    let a = command(&mut c, SwarmCommand::Takeoff { height: 2.0 }, 0.6);
+    assert_eq!(acks(&a), [(tk, MAV_RESULT_TEMPORARILY_REJECTED)]);
+}
+
+#[test]
+fn land_depends_on_the_phase() {
+    let land = MavCmd::MAV_CMD_NAV_LAND;
+    let mut c = gcs_control();
+    assert_eq!(
+        acks(&command(&mut c, SwarmCommand::Land, 0.1)),
+        [(land, MAV_RESULT_ACCEPTED)]
+    );
+    assert_eq!(c.phase, Phase::Done);
+
+    // Armed on the ground: a disarm sweep in the background, nothing waits for it.
+    let mut c = gcs_control();
+    flying(&mut c, Phase::Ready);
+    let a = command(&mut c, SwarmCommand::Land, 2.0);
+    assert!(a.iter().any(|a| matches!(a, Action::AbortBringUp)));
+    assert_eq!((c.phase, c.aborting), (Phase::Done, 1));
+
+    // In the mission: approach to the landing slots, acked when down.
+    let mut c = gcs_control();
+    flying(&mut c, Phase::Mission { t0: 5.0 });
+    let a = command(&mut c, SwarmCommand::Land, 9.0);
+    assert_eq!(acks(&a), [(land, MAV_RESULT_IN_PROGRESS)]);
+    assert_eq!(c.phase, Phase::Approach { t0: 9.0 });
+    assert!(c.pending.land);
+    assert!(c.vehicles.iter().all(|v| v.transfer.is_some()));
+}
+
+#[test]
+fn disarm_is_refused_in_flight_unless_forced() {
+    let mut c = gcs_control();
+    c.phase = Phase::BringUp;
+    let a = command(&mut c, SwarmCommand::Disarm { force: false }, 1.0);
+    assert_eq!(acks(&a), [(ARM, MAV_RESULT_TEMPORARILY_REJECTED)]);
+
+    flying(&mut c, Phase::Mission { t0: 5.0 });
+    let a = command(&mut c, SwarmCommand::Disarm { force: false }, 6.0);
+    assert_eq!(acks(&a), [(ARM, MAV_RESULT_DENIED)]);
+    assert!(texts(&a)[0].contains("disarm refused in flight"));
+    assert!(!a.iter().any(|a| matches!(a, Action::Disarm { .. })));
+
+    let a = command(&mut c, SwarmCommand::Disarm { force: true }, 6.1);
+    assert_eq!(acks(&a), [(ARM, MAV_RESULT_ACCEPTED)]);
+    let disarms = a
+        .iter()
+        .filter(|a| matches!(a, Action::Disarm { force: true, .. }))
+        .count();
+    assert_eq!(disarms, c.vehicles.len());
+    assert_eq!(c.phase, Phase::Landing);
+    assert!(c.vehicles.iter().all(|v| v.status == Status::Landing));
+}
+
+#[test]
+fn disarm_when_ready_goes_back_to_idle() {
+    let mut c = gcs_control();
+    flying(&mut c, Phase::Ready);
+    c.bring_up_started = true;
+    let a = command(&mut c, SwarmCommand::Disarm { force: false }, 4.0);
+    assert_eq!(acks(&a), [(ARM, MAV_RESULT_ACCEPTED)]);
+    assert!(a.iter().any(|a| matches!(a, Action::AbortBringUp)));
+    assert_eq!(
+        (c.phase, c.brought_up, c.bring_up_started),
+        (Phase::Idle, 0, false)
+    );
+    assert!(c.vehicles.iter().all(|v| v.status == Status::Streaming));
+}
+
+#[test]
+fn pause_and_continue_only_in_the_mission() {
+    let pc = MavCmd::MAV_CMD_DO_PAUSE_CONTINUE;
+    let mut c = gcs_control();
+    let a = command(&mut c, SwarmCommand::Pause, 1.0);
+    assert_eq!(acks(&a), [(pc, MAV_RESULT_DENIED)]);
+    assert!(texts(&a)[0].contains("only in the mission (now idle)"));
+
+    flying(&mut c, Phase::Mission { t0: 5.0 });
+    assert_eq!(
+        acks(&command(&mut c, SwarmCommand::Pause, 6.0)),
+        [(pc, MAV_RESULT_ACCEPTED)]
+    );
+    assert!(c.ctl.iter().all(|l| l.paused));
+    assert_eq!(
+        acks(&command(&mut c, SwarmCommand::Continue, 7.0)),
+        [(pc, MAV_RESULT_ACCEPTED)]
+    );
+    assert!(c.ctl.iter().all(|l| !l.paused));
+}
+
+#[test]
+fn goto_and_mission_start_wait_for_the_mission() {
+    let mut c = gcs_control();
+    let p = Vector3::new(1.0, 2.0, 3.0);
+    c.on_request(Request::Goto { leader: 1, p }, 1.0).unwrap();
+    let a = actions(&mut c);
+    assert!(matches!(
+        &a[..],
+        [Action::Text {
+            from: From::Leader(1),
+            ..
+        }]
+    ));
+    assert!(c.ctl[1].goal.is_none());
+
+    let wp = Waypoint {
+        p,
+        hold_s: 1.0,
+        accept_m: 0.5,
+    };
+    let start = Request::StartMission {
+        compid: 101,
+        first: 0,
+        missions: vec![(1, vec![wp])],
+    };
+    c.on_request(start.clone(), 1.0).unwrap();
+    let a = actions(&mut c);
+    let rejected = a.iter().any(|a| {
+        matches!(
+            a,
+            Action::Ack {
+                from: From::Comp(101),
+                result: MAV_RESULT_TEMPORARILY_REJECTED,
+                ..
+            }
+        )
+    });
+    assert!(rejected, "{a:?}");
+
+    // In the mission the set-point re-plans the leader and is echoed.
+    flying(&mut c, Phase::Mission { t0: 5.0 });
+    c.on_request(Request::Goto { leader: 1, p }, 6.0).unwrap();
+    let a = actions(&mut c);
+    assert!(
+        matches!(&a[..], [Action::LeaderMsg(1, m)] if matches!(**m, MavMessage::POSITION_TARGET_LOCAL_NED(_)))
+    );
+    assert_eq!(c.ctl[1].goal, Some(p));
+    c.on_request(start, 6.0).unwrap();
+    let a = actions(&mut c);
+    assert!(a.iter().any(|a| matches!(
+        a,
+        Action::Ack {
+            result: MAV_RESULT_ACCEPTED,
+            ..
+        }
+    )));
+    assert!(c.ctl[1].mission.is_some());
+}
+
+#[test]
+fn bring_up_starts_once_and_waits_for_a_disarm_sweep() {
+    let mut c = control("swap8-sitl.toml");
+    assert_eq!(c.phase, Phase::BringUp);
+    c.advance_phase(0.5).unwrap();
+    assert!(!actions(&mut c)
+        .iter()
+        .any(|a| matches!(a, Action::BringUp(_))));
+    c.aborting = 1;
+    c.advance_phase(1.5).unwrap();
+    assert!(!actions(&mut c)
+        .iter()
+        .any(|a| matches!(a, Action::BringUp(_))));
+    c.aborting = 0;
+    c.advance_phase(1.6).unwrap();
+    let n = actions(&mut c)
+        .iter()
+        .filter(|a| matches!(a, Action::BringUp(_)))
+        .count();
+    assert_eq!(n, c.vehicles.len());
+    c.advance_phase(1.7).unwrap();
+    assert!(!actions(&mut c)
+        .iter()
+        .any(|a| matches!(a, Action::BringUp(_))));
+    // Every vehicle armed: without a GCS the take-off starts at once.
+    c.brought_up = c.vehicles.len();
+    c.advance_phase(2.0).unwrap();
+    assert_eq!(c.phase, Phase::Takeoff { t0: 2.0 });
+
+    // With a GCS it waits in Ready, and answers a pending arm.
+    let mut c = gcs_control();
+    command(&mut c, SwarmCommand::Arm, 0.1);
+    c.brought_up = c.vehicles.len();
+    c.advance_phase(2.0).unwrap();
+    assert_eq!(c.phase, Phase::Ready);
+    assert_eq!(acks(&actions(&mut c)), [(ARM, MAV_RESULT_ACCEPTED)]);
+}
+
+#[test]
+fn takeoff_ends_at_the_start_points_and_approach_lands_each_vehicle() {
+    let mut c = control("swap8-sitl.toml");
+    flying(&mut c, Phase::BringUp);
+    c.advance_phase(2.0).unwrap();
+    assert_eq!(c.phase, Phase::Takeoff { t0: 2.0 });
+    c.advance_phase(3.0).unwrap();
+    assert_eq!(c.phase, Phase::Takeoff { t0: 2.0 }, "still climbing");
+    for v in c.vehicles.iter_mut() {
+        v.last_p = v.transfer.as_ref().unwrap().goal;
+    }
+    c.advance_phase(1e3).unwrap();
+    assert_eq!(c.phase, Phase::Mission { t0: 1e3 });
+    assert_eq!(c.mission_started_at, Some(1e3));
+
+    let end = 1e3 + c.duration;
+    c.advance_phase(end).unwrap();
+    assert_eq!(c.phase, Phase::Approach { t0: end });
+    for v in c.vehicles.iter_mut().skip(1) {
+        v.last_p = v.transfer.as_ref().unwrap().goal;
+    }
+    actions(&mut c);
+    c.advance_phase(end + 1e3).unwrap();
+    let lands = actions(&mut c)
+        .iter()
+        .filter(|a| matches!(a, Action::Land(_)))
+        .count();
+    assert_eq!(
+        lands,
+        c.vehicles.len() - 1,
+        "the one off its slot still flies"
+    );
+    assert_eq!(c.vehicles[0].status, Status::Controlled);
+    c.advance_phase(end + 1e3 + 9.0).unwrap();
+    assert!(
+        matches!(&actions(&mut c)[..], [Action::Land(0), ..]),
+        "grace over"
+    );
+    assert_eq!(c.phase, Phase::Landing);
+}
+
+#[test]
+fn landing_ends_when_down_or_on_timeout() {
+    let land = MavCmd::MAV_CMD_NAV_LAND;
+    let mut c = gcs_control();
+    c.phase = Phase::Landing;
+    c.landing_since = Some(10.0);
+    c.pending.land = true;
+    c.advance_phase(11.0).unwrap();
+    assert_eq!(c.phase, Phase::Landing);
+    for v in c.vehicles.iter_mut() {
+        (v.outcome.landed, v.outcome.disarmed) = (true, true);
+    }
+    c.advance_phase(12.0).unwrap();
+    assert_eq!(c.phase, Phase::Done);
+    assert_eq!(acks(&actions(&mut c)), [(land, MAV_RESULT_ACCEPTED)]);
+
+    let mut c = gcs_control();
+    c.phase = Phase::Landing;
+    c.landing_since = Some(10.0);
+    c.pending.land = true;
+    c.advance_phase(10.0 + c.settings.mission.land_timeout_s + 0.1)
+        .unwrap();
+    assert_eq!(c.phase, Phase::Done);
+    let a = actions(&mut c);
+    assert_eq!(acks(&a), [(land, MAV_RESULT_FAILED)]);
+    assert!(texts(&a).iter().any(|t| t.contains("land timeout")));
+}
+
+#[test]
+fn waypoint_reached_then_next_after_the_hold() {
+    let mut c = gcs_control();
+    flying(&mut c, Phase::Mission { t0: 0.0 });
+    let here = c
+        .vehicles
+        .iter()
+        .find(|v| v.cfg.leader == 0)
+        .unwrap()
+        .last_p;
+    let wp = |p| Waypoint {
+        p,
+        hold_s: 2.0,
+        accept_m: 0.5,
+    };
+    let far = here + Vector3::new(0.0, 0.0, 1.0);
+    let missions = vec![(0, vec![wp(here), wp(far)])];
+    let start = Request::StartMission {
+        compid: 100,
+        first: 3,
+        missions,
+    };
+    c.on_request(start, 1.0).unwrap();
+    actions(&mut c);
+    c.advance_phase(1.0).unwrap();
+    let reached = actions(&mut c).iter().any(|a| {
+        matches!(a, Action::LeaderMsg(0, m) if matches!(**m, MavMessage::MISSION_ITEM_REACHED(ref r) if r.seq == 3))
+    });
+    assert!(reached);
+    c.advance_phase(2.0).unwrap();
+    assert!(actions(&mut c).is_empty(), "holding");
+    c.advance_phase(3.1).unwrap();
+    let next = actions(&mut c).iter().any(|a| {
+        matches!(a, Action::LeaderMsg(0, m) if matches!(**m, MavMessage::MISSION_CURRENT(ref r) if r.seq == 4))
+    });
+    assert!(next);
+}
+
+fn heartbeat(armed: bool, at: Instant) -> HeartbeatInfo {
+    HeartbeatInfo {
+        base_mode: MavModeFlag::empty(),
+        custom_mode: 0,
+        system_status: MavState::MAV_STATE_STANDBY,
+        mavtype: mavlink::dialects::common::MavType::MAV_TYPE_QUADROTOR,
+        autopilot: mavlink::dialects::common::MavAutopilot::MAV_AUTOPILOT_PX4,
+        armed,
+        px4_main_mode: 0,
+        px4_sub_mode: 0,
+        offboard: false,
+        received: at,
+    }
+}
+
+fn telemetry(c: &Control, at: Instant, lost: bool) -> Vec<Telemetry> {
+    c.vehicles
+        .iter()
+        .map(|v| Telemetry {
+            snap: Snapshot {
+                received: at,
+                time_boot_ms: 0,
+                position: Some(Vector3::from(v.cfg.spawn)),
+                velocity: Some(Vector3::zeros()),
+                attitude: Some(UnitQuaternion::identity()),
+                rates_flu: Some(Vector3::zeros()),
+                position_age_ref: at,
+                position_time_boot_ms: 0,
+                attitude_received: at,
+                attitude_time_boot_ms: 0,
+                heartbeat: Some(heartbeat(false, at)),
+                landed_state: Some(MavLandedState::MAV_LANDED_STATE_ON_GROUND),
+                last_heard: Some(at),
+                bad_packets: 0,
+                packets: 1,
+                ignored_packets: 0,
+            },
+            lost,
+        })
+        .collect()
+}
+
+fn tick(c: &mut Control, t: f64, tel: &[Telemetry], events: Vec<Event>) -> (Flow, Vec<Action>) {
+    let input = TickInput {
+        t,
+        now: Instant::now(),
+        telemetry: tel,
+        events,
+        requests: Vec::new(),
+        interrupt: false,
+    };
+    let flow = c.tick(input);
+    (flow, actions(c))
+}
+
+#[test]
+fn a_tick_returns_one_setpoint_per_streaming_vehicle() {
+    let mut c = control("swap8-sitl.toml");
+    let tel = telemetry(&c, Instant::now(), false);
+    let (flow, a) = tick(&mut c, 0.1, &tel, vec![]);
+    assert!(matches!(flow, Flow::Continue));
+    let mut sp: Vec<usize> = a
+        .iter()
+        .filter_map(|a| match a {
+            Action::Setpoint(i, s) => Some((*i, s)).filter(|(_, s)| s.thrust.is_finite()),
+            _ => None,
+        })
+        .map(|(i, _)| i)
+        .collect();
+    sp.sort();
+    assert_eq!(sp, (0..c.vehicles.len()).collect::<Vec<_>>());
+    assert!(a.iter().any(|a| matches!(a, Action::View(_))));
+}
+
+#[test]
+fn a_failed_bring_up_disarms_and_stops() {
+    let mut c = control("swap8-sitl.toml");
+    let tel = telemetry(&c, Instant::now(), false);
+    let link = LinkId {
+        name: c.vehicles[0].cfg.name.clone(),
+        sysid: 1,
+        endpoint: c.vehicles[0].cfg.endpoint.unwrap(),
+    };
+    let err = LinkError::Closed { link };
+    let (flow, a) = tick(&mut c, 2.0, &tel, vec![Event::BroughtUp(0, Err(err))]);
+    assert!(matches!(
+        flow,
+        Flow::Failed(super::ServiceError::BringUp(_))
+    ));
+    assert!(a.iter().any(|a| matches!(a, Action::AbortBringUp)));
+}
+
+#[test]
+fn a_lost_link_makes_an_obstacle_and_is_told_to_the_gcs() {
+    let mut c = control("swap8-sitl.toml");
+    flying(&mut c, Phase::Mission { t0: 0.0 });
+    let mut tel = telemetry(&c, Instant::now(), false);
+    tel[2].lost = true;
+    let (_, a) = tick(&mut c, 1.0, &tel, vec![]);
+    assert!(matches!(c.vehicles[2].status, Status::Lost { .. }));
+    assert!(c.vehicles[2].outcome.was_lost);
+    let lost = a.iter().any(|a| {
+        matches!(a, Action::Text { severity: MavSeverity::MAV_SEVERITY_CRITICAL, text, .. } if text.contains("link lost"))
+    });
+    assert!(lost, "{a:?}");
+    assert!(!a.iter().any(|a| matches!(a, Action::Setpoint(2, _))));
+    let tel = telemetry(&c, Instant::now(), false);
+    let (_, a) = tick(&mut c, 1.1, &tel, vec![]);
+    assert_eq!(
+        c.vehicles[2].status,
+        Status::Landing,
+        "back, but not in OFFBOARD"
+    );
+    assert!(texts(&a).iter().any(|t| t.contains("link back")));
+}
+
+#[test]
+fn an_interrupt_before_take_off_disarms_and_ends() {
+    let mut c = gcs_control();
+    let tel = telemetry(&c, Instant::now(), false);
+    let input = TickInput {
+        t: 0.5,
+        now: Instant::now(),
+        telemetry: &tel,
+        events: vec![],
+        requests: vec![],
+        interrupt: true,
+    };
+    assert!(matches!(c.tick(input), Flow::Done));
+    assert!(c.interrupted);
+    assert!(actions(&mut c)
+        .iter()
+        .any(|a| matches!(a, Action::AbortBringUp)));
+}
