@@ -416,3 +416,88 @@ fn ctrl_c_in_flight_lands_every_vehicle() {
     }
     assert!(armed_at_end(&out.join("truth.csv")).values().all(|a| !a));
 }
+
+/// Two MAVLink networks that reuse the same sysids: swap8 with vehicles 5–8 moved to network
+/// `net1` as sysids 1–4. Each vehicle is flown on its own link (the sysid alone would confuse
+/// `d1` with `d5`), the outcomes say which network each is on, and each network has its own tlog.
+#[test]
+fn two_networks_with_the_same_sysids_fly_and_are_told_apart() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let out = scratch("networks");
+    let mut cfg = config_with("swap8-sitl.toml", &out, |t| {
+        (5..=8).fold(t, |t, id| {
+            t.replace(
+                &format!("\nsysid = {id}\n"),
+                &format!("\nnetwork = \"net1\"\nsysid = {}\n", id - 4),
+            )
+        })
+    });
+    assert_eq!(cfg.networks, ["default", "net1"]);
+    assert_eq!(cfg.vehicles[0].sysid, cfg.vehicles[4].sysid);
+    let truth = out.join("truth.csv");
+    let tlog = out.join("flight.tlog");
+    let r = rt().block_on(async {
+        let sitl = sitl_wired(&mut cfg, &truth, &out).await;
+        let opts = RunOptions {
+            tlog: Some(tlog.clone()),
+            ..RunOptions::default()
+        };
+        let r = run(&cfg, opts, std::future::pending()).await;
+        sitl.stop().await;
+        r.expect("the run completes")
+    });
+    assert!(
+        r.success(),
+        "every vehicle landed and disarmed: {:?}",
+        r.outcomes
+    );
+    let labels: Vec<String> = r.outcomes.iter().map(|o| o.label()).collect();
+    assert_eq!(
+        labels[0],
+        format!("{} [default/sysid 1]", cfg.vehicles[0].name)
+    );
+    assert_eq!(
+        labels[4],
+        format!("{} [net1/sysid 1]", cfg.vehicles[4].name)
+    );
+    // Every vehicle reached its own goal: none was flown with another's telemetry.
+    let last = r.recorder.samples.last().expect("samples recorded");
+    for (k, v) in cfg.vehicles.iter().enumerate() {
+        let goal = swarmctl::leader::Leader::from_config(&cfg.leaders[v.leader])
+            .unwrap()
+            .eval(1e9)
+            .p[0];
+        let best = r
+            .recorder
+            .samples
+            .iter()
+            .map(|s| (nalgebra::Vector3::from(s.pos[k]) - goal).norm())
+            .fold(f64::INFINITY, f64::min);
+        assert!(
+            best < 0.2,
+            "{}: within {best:.3} m of its goal only",
+            labels[k]
+        );
+        assert!(last.pos[k][2].is_finite());
+    }
+    for (path, network) in [
+        (tlog.clone(), "default"),
+        (out.join("flight.net1.tlog"), "net1"),
+    ] {
+        let recs = swarmctl::link::tlog::read_file(&path).expect("tlog parses");
+        let ours = |s: u32| {
+            cfg.vehicles
+                .iter()
+                .any(|v| v.network == network && v.sysid as u32 == s)
+        };
+        let from_vehicles = recs.iter().filter(|r| r.header.system_id != 250);
+        assert!(
+            from_vehicles.clone().count() > 1000,
+            "{network}: vehicle frames recorded"
+        );
+        assert!(
+            from_vehicles.clone().all(|r| ours(r.header.system_id)),
+            "{network}: only its own sysids"
+        );
+    }
+}

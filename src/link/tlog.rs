@@ -25,6 +25,19 @@ use mavlink::dialects::common::MavMessage;
 use mavlink::{MAVLinkMessageRaw, MavHeader, MavlinkReader, MavlinkVersion, Message};
 use tokio::sync::{mpsc, oneshot};
 
+/// The tlog of MAVLink network `network` beside `path`: `flight.tlog` → `flight.net1.tlog`.
+/// A tlog holds one sysid space, so a run over several networks writes one per network.
+pub fn network_path(path: &Path, network: &str) -> PathBuf {
+    let stem = path
+        .file_stem()
+        .map_or("flight".into(), |s| s.to_string_lossy());
+    let name = match path.extension() {
+        Some(ext) => format!("{stem}.{network}.{}", ext.to_string_lossy()),
+        None => format!("{stem}.{network}"),
+    };
+    path.with_file_name(name)
+}
+
 /// Records queued before new ones are dropped (about 20 MB at worst).
 pub const DEFAULT_CAPACITY: usize = 65_536;
 
@@ -280,5 +293,17 @@ pub(crate) fn raw_frame_bytes(raw: &MAVLinkMessageRaw) -> &[u8] {
     match raw {
         MAVLinkMessageRaw::V1(m) => m.raw_bytes(),
         MAVLinkMessageRaw::V2(m) => m.raw_bytes(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn each_network_has_its_own_tlog_beside_the_first() {
+        let p = Path::new("out/flight.tlog");
+        assert_eq!(network_path(p, "net1"), Path::new("out/flight.net1.tlog"));
+        assert_eq!(network_path(Path::new("log"), "b"), Path::new("log.b"));
     }
 }

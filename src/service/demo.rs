@@ -47,7 +47,9 @@ pub fn default_sitl_bin() -> PathBuf {
 /// A running swarm-sitl child with its vehicles' addresses.
 pub struct SitlProcess {
     child: Child,
-    pub addrs: BTreeMap<u8, SocketAddr>,
+    /// Each vehicle's (sysid, address), in the order of the config (sysids repeat across
+    /// networks).
+    pub addrs: Vec<(u8, SocketAddr)>,
 }
 
 impl SitlProcess {
@@ -80,7 +82,7 @@ impl SitlProcess {
             .take()
             .ok_or_else(|| DemoError::NotReady(Duration::ZERO, "no stdout".into()))?;
         let mut lines = BufReader::new(stdout).lines();
-        let mut addrs = BTreeMap::new();
+        let mut addrs = Vec::new();
         let wait = Duration::from_secs(30);
         let ready = tokio::time::timeout(wait, async {
             while let Ok(Some(line)) = lines.next_line().await {
@@ -99,7 +101,7 @@ impl SitlProcess {
                         }
                     }
                     if let (Some(s), Some(a)) = (sysid, addr) {
-                        addrs.insert(s, a);
+                        addrs.push((s, a));
                     }
                 }
             }
@@ -121,14 +123,15 @@ impl SitlProcess {
         Ok(SitlProcess { child, addrs })
     }
 
-    /// Point every vehicle of `cfg` at the SITL's port for its sysid.
+    /// Point every vehicle of `cfg` at the SITL's port for it (the SITL reports them in config
+    /// order).
     pub fn wire(&self, cfg: &mut Config) -> Result<(), DemoError> {
-        for v in cfg.vehicles.iter_mut() {
-            let a = self
-                .addrs
-                .get(&v.sysid)
-                .ok_or_else(|| DemoError::MissingVehicle(v.name.clone(), v.sysid))?;
-            v.endpoint = Some(Endpoint::UdpOut(*a));
+        for (k, v) in cfg.vehicles.iter_mut().enumerate() {
+            let a = match self.addrs.get(k) {
+                Some(&(sysid, a)) if sysid == v.sysid => a,
+                _ => return Err(DemoError::MissingVehicle(v.name.clone(), v.sysid)),
+            };
+            v.endpoint = Some(Endpoint::UdpOut(a));
         }
         Ok(())
     }

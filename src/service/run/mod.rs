@@ -38,7 +38,7 @@ use tick::TickInput;
 use super::gcs::{self, GcsLink};
 use super::settings::ServiceSettings;
 use crate::config::{Config, ConfigError};
-use crate::link::{self, LinkError, LinkHandle, LinkSettings, Px4Mode, Tlog, VehicleTarget};
+use crate::link::{self, tlog, LinkError, LinkHandle, LinkSettings, Px4Mode, Tlog, VehicleTarget};
 use crate::sim::record::Recorder;
 
 #[derive(Debug, thiserror::Error)]
@@ -50,10 +50,11 @@ pub enum ServiceError {
     #[error("{} vehicle(s) did not answer; nothing was armed:\n  {}", .0.len(), .0.iter().map(|e| e.to_string()).collect::<Vec<_>>().join("\n  "))]
     NoHeartbeat(Vec<LinkError>),
     #[error(
-        "vehicle `{vehicle}` (sysid {sysid}): no position/attitude telemetry within {timeout:?}"
+        "vehicle `{vehicle}` [{network}/sysid {sysid}]: no position/attitude telemetry within {timeout:?}"
     )]
     NoTelemetry {
         vehicle: String,
+        network: String,
         sysid: u8,
         timeout: Duration,
     },
@@ -92,12 +93,21 @@ impl Default for RunOptions {
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct VehicleOutcome {
     pub name: String,
+    /// MAVLink network of the vehicle (its sysid space).
+    pub network: String,
     pub sysid: u8,
     pub landed: bool,
     pub disarmed: bool,
     pub was_lost: bool,
     pub lost_at_end: bool,
     pub events: Vec<String>,
+}
+
+impl VehicleOutcome {
+    /// `name [network/sysid N]`.
+    pub fn label(&self) -> String {
+        format!("{} [{}/sysid {}]", self.name, self.network, self.sysid)
+    }
 }
 
 /// The result of a run.
@@ -165,12 +175,9 @@ pub async fn run(
     interrupt: impl Future<Output = ()> + Send + 'static,
 ) -> Result<RunReport, ServiceError> {
     let settings = ServiceSettings::from_config(cfg)?;
-    let tlog = match &opts.tlog {
-        Some(p) => Some(Tlog::create(p).map_err(|source| ServiceError::Tlog {
-            path: p.clone(),
-            source,
-        })?),
-        None => None,
+    let tlogs = match &opts.tlog {
+        Some(p) => open_tlogs(cfg, p)?,
+        None => Vec::new(),
     };
     let shutdown = Shutdown::new();
     // Raw vehicle frames for the GCS forwarder (bounded: a slow GCS loses frames, not the loop).
@@ -181,13 +188,13 @@ pub async fn run(
         }
         false => (None, None),
     };
-    let links = spawn_links(cfg, &settings, tap_tx, &tlog, &shutdown)?;
+    let links = spawn_links(cfg, &settings, tap_tx, &tlogs, &shutdown)?;
     // The GCS face: up before the vehicles answer, so a GCS sees swarmctl during start-up.
     let mut gcs_link = match settings.gcs.enabled {
         true => Some(spawn_gcs(cfg, &settings, &links, tap_rx)?),
         false => None,
     };
-    let first_p = bring_links_up(&links, &settings).await?;
+    let first_p = bring_links_up(cfg, &links, &settings).await?;
     let mut ctl = Control::new(cfg, settings, opts.record_hz, &first_p)?;
     drive(&mut ctl, &links, &mut gcs_link, interrupt).await?;
 
@@ -199,9 +206,9 @@ pub async fn run(
     for l in &links {
         l.join().await;
     }
-    if let Some(t) = &tlog {
+    for (_, t) in &tlogs {
         if let Err(e) = t.close().await {
-            warn!("tlog: {e}");
+            warn!("tlog {}: {e}", t.path().display());
         }
     }
     Ok(report(ctl))
@@ -211,7 +218,7 @@ fn spawn_links(
     cfg: &Config,
     settings: &ServiceSettings,
     tap: Option<mpsc::Sender<Vec<u8>>>,
-    tlog: &Option<Tlog>,
+    tlogs: &[(String, Tlog)],
     shutdown: &Shutdown,
 ) -> Result<Vec<LinkHandle>, ServiceError> {
     let link_settings = LinkSettings {
@@ -233,15 +240,31 @@ fn spawn_links(
             sysid: v.sysid,
             endpoint,
         };
+        let tlog = tlogs.iter().find(|(n, _)| *n == v.network).map(|(_, t)| t);
         let l = link::spawn(
             target,
             link_settings.clone(),
-            tlog.clone(),
+            tlog.cloned(),
             shutdown.subscribe(),
         )?;
         links.push(l);
     }
     Ok(links)
+}
+
+/// One `.tlog` per MAVLink network (a tlog is one sysid space): the first network's at `path`,
+/// every other one's beside it ([`tlog::network_path`]).
+fn open_tlogs(cfg: &Config, path: &std::path::Path) -> Result<Vec<(String, Tlog)>, ServiceError> {
+    let mut out = Vec::new();
+    for (k, network) in cfg.networks.iter().enumerate() {
+        let p = match k {
+            0 => path.to_path_buf(),
+            _ => tlog::network_path(path, network),
+        };
+        let t = Tlog::create(&p).map_err(|source| ServiceError::Tlog { path: p, source })?;
+        out.push((network.clone(), t));
+    }
+    Ok(out)
 }
 
 fn spawn_gcs(
@@ -273,6 +296,7 @@ fn spawn_gcs(
 /// Heartbeats (all at once: any silent vehicle stops the start-up before anything is armed),
 /// telemetry rates, then every vehicle's first position and attitude, which it returns.
 async fn bring_links_up(
+    cfg: &Config,
     links: &[LinkHandle],
     settings: &ServiceSettings,
 ) -> Result<Vec<Option<Vector3<f64>>>, ServiceError> {
@@ -286,8 +310,8 @@ async fn bring_links_up(
     if !failures.is_empty() {
         return Err(ServiceError::NoHeartbeat(failures));
     }
-    for l in links {
-        info!(vehicle = %l.target().name, sysid = l.target().sysid, "heartbeat received");
+    for (l, v) in links.iter().zip(&cfg.vehicles) {
+        info!(vehicle = %l.target().name, network = %v.network, sysid = l.target().sysid, "heartbeat received");
     }
     // Telemetry rates (an autopilot that refuses keeps its defaults: warn only).
     let reqs = links.iter().map(|l| {
@@ -300,7 +324,7 @@ async fn bring_links_up(
         }
     }
     let tel_timeout = hb_timeout;
-    for l in links {
+    for (l, v) in links.iter().zip(&cfg.vehicles) {
         let mut rx = l.subscribe();
         let ok = tokio::time::timeout(
             tel_timeout,
@@ -310,6 +334,7 @@ async fn bring_links_up(
         if !matches!(ok, Ok(Ok(_))) {
             return Err(ServiceError::NoTelemetry {
                 vehicle: l.target().name.clone(),
+                network: v.network.clone(),
                 sysid: l.target().sysid,
                 timeout: tel_timeout,
             });

@@ -46,9 +46,9 @@ pub(super) struct Vehicle {
 }
 
 impl Vehicle {
-    /// `name [network/sysid N]` for logs, STATUSTEXT and events.
+    /// `name [network/sysid N]` for logs and STATUSTEXT: sysids repeat across networks.
     pub fn label(&self) -> String {
-        format!("{} (sysid {})", self.cfg.name, self.cfg.sysid)
+        self.outcome.label()
     }
 }
 
@@ -233,6 +233,7 @@ fn vehicle_of(v: &VehicleConfig, settings: &ServiceSettings) -> Vehicle {
         last_seen_t: 0.0,
         outcome: VehicleOutcome {
             name: v.name.clone(),
+            network: v.network.clone(),
             sysid: v.sysid,
             landed: false,
             disarmed: false,

@@ -132,7 +132,7 @@ impl Control {
             match v.status {
                 Status::Lost { .. } if !tel.lost => {
                     let offboard = s.heartbeat.is_some_and(|h| h.offboard && h.armed);
-                    info!(vehicle = %v.cfg.name, offboard, "link back");
+                    info!(vehicle = %v.cfg.name, network = %v.cfg.network, offboard, "link back");
                     let text = format!("{}: link back", v.label());
                     self.out.say(MavSeverity::MAV_SEVERITY_NOTICE, text);
                     v.outcome.events.push(format!("t = {t:.1} s: link back"));
@@ -144,7 +144,7 @@ impl Control {
                     };
                 }
                 Status::Streaming | Status::Controlled if tel.lost => {
-                    warn!(vehicle = %v.cfg.name, sysid = v.cfg.sysid, "link lost: kept clear of as an obstacle");
+                    warn!(vehicle = %v.cfg.name, network = %v.cfg.network, sysid = v.cfg.sysid, "link lost: kept clear of as an obstacle");
                     let text = format!("{}: link lost", v.label());
                     self.out.say(MavSeverity::MAV_SEVERITY_CRITICAL, text);
                     v.outcome.was_lost = true;
@@ -171,7 +171,7 @@ impl Control {
             let p = v.last_p;
             if v.status == Status::Controlled && (0..3).any(|a| p[a] < lo[a] || p[a] > hi[a]) {
                 error!(vehicle = %v.cfg.name, "left the geofence at {p:?}: landing it");
-                let text = format!("{}: geofence breach, landing it", v.cfg.name);
+                let text = format!("{}: geofence breach, landing it", v.label());
                 self.out.say(MavSeverity::MAV_SEVERITY_CRITICAL, text);
                 self.land(i, "geofence");
             }
