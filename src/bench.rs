@@ -7,8 +7,14 @@
 //! `7 (N/80)^(1/3)` beyond, so that the density stays that of N = 80 ([`cube_edge`]).
 //! `--config` picks another file of the same shape; the bench always overrides the count, the
 //! cube edge and the seed. `configs/table1-safe.toml` is the same set-up in **safe mode**
-//! (issue 7: sphere separation rows, envelope rows), so that the two modes are measured on the
-//! same swarm; the table's title line names the file and the mode ([`mode_label`]).
+//! (sphere separation rows, envelope rows), so that the two modes are measured on the same
+//! swarm; the table's title line names the file and the mode ([`mode_label`]).
+//!
+//! # Configs flown as written
+//! A config without `[swarm] random_cube` (one that lists its own vehicles and leaders, such as
+//! a show transition) is flown as written: its vehicles, leaders, `t_end` (or `--t-end`) and
+//! seedless start, one row per config ([`flies_as_written`]). `--config` may be given several
+//! times; the rows go into one table.
 //!
 //! # What is measured
 //! Every size runs the closed loop of [`crate::sim::Simulation`] for the whole simulated span and
@@ -50,7 +56,8 @@ use crate::config::{self, Config, ConfigError};
 use crate::ggplc::Baumgarte;
 use crate::leader::LeaderState;
 use crate::model::{Kinematics, Params, State};
-use crate::sim::{Scenario, SimError, Simulation};
+use crate::record::{Scenario, ScenarioError};
+use crate::sim::{SimError, Simulation};
 use crate::swarm::safe::SafeSettings;
 use crate::swarm::{LawSettings, SwarmLaw};
 
@@ -84,6 +91,8 @@ pub enum BenchError {
     Config(#[from] ConfigError),
     #[error(transparent)]
     Sim(#[from] SimError),
+    #[error(transparent)]
+    Scenario(#[from] ScenarioError),
     #[error("{path}: {source}")]
     Io {
         path: PathBuf,
@@ -120,6 +129,9 @@ pub struct BenchRow {
     pub step_us_mean: f64,
     /// Peak resident set of the process that ran this size (MB, from `VmHWM`); 0 if unknown.
     pub peak_rss_mb: f64,
+    /// The config flown as written, if the row is one ([`flies_as_written`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub config: Option<String>,
 }
 
 /// The `--json` document.
@@ -204,12 +216,56 @@ pub fn scenario(
         })
         .collect();
     if let Some(t) = t_end {
-        if !(t.is_finite() && t > 0.0) {
-            return Err(BenchError::Invalid(format!("--t-end must be > 0, got {t}")));
-        }
-        cfg.t_end = t;
+        cfg.t_end = positive_t_end(t)?;
     }
     Ok(Scenario::from_config(&cfg)?)
+}
+
+/// Whether `cfg` is flown as written (it has no `[swarm] random_cube` to resize).
+pub fn flies_as_written(cfg: &Config) -> bool {
+    cfg.raw.swarm.is_none()
+}
+
+/// The scenario of `base` with `n` drones: resized ([`scenario`]) if `base` is a random cube,
+/// else as written, where `n` must be its number of vehicles.
+pub fn scenario_of(
+    base: &Config,
+    n: usize,
+    seed: u64,
+    t_end: Option<f64>,
+) -> Result<Scenario, BenchError> {
+    if !flies_as_written(base) {
+        return scenario(base, n, seed, t_end);
+    }
+    if n != base.vehicles.len() {
+        return Err(BenchError::Invalid(format!(
+            "{}: flown as written with its {} vehicles, not N = {n}",
+            base.file.display(),
+            base.vehicles.len()
+        )));
+    }
+    let mut cfg = base.clone();
+    if let Some(t) = t_end {
+        cfg.t_end = positive_t_end(t)?;
+    }
+    Ok(Scenario::from_config(&cfg)?)
+}
+
+fn positive_t_end(t: f64) -> Result<f64, BenchError> {
+    if t.is_finite() && t > 0.0 {
+        Ok(t)
+    } else {
+        Err(BenchError::Invalid(format!("--t-end must be > 0, got {t}")))
+    }
+}
+
+/// The sizes `opts` runs of `cfg`: its own vehicle count if it is flown as written.
+pub fn sizes_of(cfg: &Config, opts: &BenchOptions) -> Vec<usize> {
+    if flies_as_written(cfg) {
+        vec![cfg.vehicles.len()]
+    } else {
+        opts.sizes.clone()
+    }
 }
 
 /// Peak resident set of this process (MB), from `VmHWM` in `/proc/self/status`.
@@ -282,6 +338,7 @@ pub fn measure(
         active_rows_peak: rows_peak,
         step_us_mean: step_s_total / count * 1e6,
         peak_rss_mb: 0.0,
+        config: None,
     };
     let snapshot = if keep_snapshot {
         Some(Snapshot::capture(&scenario, &snap_states, snap_t)?)
@@ -295,7 +352,7 @@ pub fn measure(
 /// return its row with the peak memory of this process.
 pub fn run_single(opts: &BenchOptions, n: usize) -> Result<BenchRow, BenchError> {
     let base = config::load(&opts.config)?;
-    let sc = scenario(&base, n, opts.seed, opts.t_end)?;
+    let sc = scenario_of(&base, n, opts.seed, opts.t_end)?;
     let safe = sc.safe.is_some();
     let run = measure(sc, opts.snapshot_dir.is_some(), opts.repeat)?;
     if let (Some(dir), Some(mut snap)) = (&opts.snapshot_dir, run.snapshot) {
@@ -306,6 +363,7 @@ pub fn run_single(opts: &BenchOptions, n: usize) -> Result<BenchRow, BenchError>
     }
     let mut row = run.row;
     row.peak_rss_mb = peak_rss_mb().unwrap_or(0.0);
+    row.config = flies_as_written(&base).then(|| opts.config.display().to_string());
     Ok(row)
 }
 
@@ -358,14 +416,15 @@ pub fn run_in_child(exe: &Path, opts: &BenchOptions, n: usize) -> Result<BenchRo
     })
 }
 
-/// Every size of `opts`, each in its own child process of `exe`.
+/// Every size of `opts` ([`sizes_of`] its config), each in its own child process of `exe`.
 pub fn run_all(
     exe: &Path,
     opts: &BenchOptions,
     mut progress: impl FnMut(&BenchRow),
 ) -> Result<Vec<BenchRow>, BenchError> {
-    let mut rows = Vec::with_capacity(opts.sizes.len());
-    for &n in &opts.sizes {
+    let sizes = sizes_of(&config::load(&opts.config)?, opts);
+    let mut rows = Vec::with_capacity(sizes.len());
+    for &n in &sizes {
         let row = run_in_child(exe, opts, n)?;
         progress(&row);
         rows.push(row);
@@ -397,15 +456,25 @@ pub fn mode_label(cfg: &Config) -> Result<String, BenchError> {
     })
 }
 
-/// Table I with the paper's figures beside ours. `config` and `mode` ([`mode_label`]) name what
-/// ran in the title line.
-pub fn table(rows: &[BenchRow], t_end: f64, dt: f64, config: &Path, mode: &str) -> String {
+/// Table I with the paper's figures beside ours. `sources` name what ran in the title line: each
+/// config file and its mode ([`mode_label`]). Rows of configs flown as written have no cube edge
+/// and end with their config file.
+pub fn table(rows: &[BenchRow], t_end: f64, dt: f64, sources: &[(PathBuf, String)]) -> String {
     let mut s = String::new();
     s.push_str(&format!(
         "Table I (paper §IV-3): control computation per iteration, {t_end} s at dt = {dt} s, one core\n"
     ));
-    s.push_str(&format!("config {}: {mode}\n", config.display()));
-    if mode.starts_with("safe") {
+    match sources {
+        [(config, mode)] => s.push_str(&format!("config {}: {mode}\n", config.display())),
+        _ => {
+            let list: Vec<String> = sources
+                .iter()
+                .map(|(c, m)| format!("{} ({m})", c.display()))
+                .collect();
+            s.push_str(&format!("configs {}\n", list.join(", ")));
+        }
+    }
+    if sources.iter().any(|(_, m)| m.starts_with("safe")) {
         s.push_str(
             "(rows = separation rows, one per active pair; the paper's figures are paper mode)\n",
         );
@@ -424,17 +493,21 @@ pub fn table(rows: &[BenchRow], t_end: f64, dt: f64, config: &Path, mode: &str) 
         "RSS MB"
     ));
     for r in rows {
-        let (paper, speedup) = match paper_ms(r.n) {
+        let (paper, speedup) = match paper_ms(r.n).filter(|_| r.config.is_none()) {
             Some(ms) => (
                 format!("{ms}"),
                 format!("{:.1}×", ms * 1e3 / r.control_us_mean),
             ),
             None => ("-".into(), "-".into()),
         };
+        let edge = match r.config {
+            None => format!("{:.2}", cube_edge(r.n)),
+            Some(_) => "-".into(),
+        };
         s.push_str(&format!(
-            "{:>6} {:>7.2} {:>11} {:>12.2} {:>12.2} {:>9} {:>11.1} {:>10} {:>11.1} {:>9.1}\n",
+            "{:>6} {:>7} {:>11} {:>12.2} {:>12.2} {:>9} {:>11.1} {:>10} {:>11.1} {:>9.1}{}\n",
             r.n,
-            cube_edge(r.n),
+            edge,
             paper,
             r.control_us_mean,
             r.control_us_p99,
@@ -442,7 +515,10 @@ pub fn table(rows: &[BenchRow], t_end: f64, dt: f64, config: &Path, mode: &str) 
             r.active_rows_mean,
             r.active_rows_peak,
             r.step_us_mean,
-            r.peak_rss_mb
+            r.peak_rss_mb,
+            r.config
+                .as_ref()
+                .map_or(String::new(), |c| format!("  {c}"))
         ));
     }
     let find = |n: usize| rows.iter().find(|r| r.n == n);
@@ -885,13 +961,13 @@ mod tests {
             active_rows_peak: 4,
             step_us_mean: 110.0,
             peak_rss_mb: 5.0,
+            config: None,
         };
         let t = table(
             &[row],
             20.0,
             0.005,
-            Path::new("configs/table1-safe.toml"),
-            &label,
+            &[(PathBuf::from("configs/table1-safe.toml"), label.clone())],
         );
         let second = t.lines().nth(1).unwrap();
         assert!(second.contains("configs/table1-safe.toml"), "{t}");

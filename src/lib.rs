@@ -12,7 +12,9 @@
 //! * [`model`]: the quadrotor (eq. 13-20) and the frame conventions ([`model::frames`]).
 //! * [`swarm`]: constraint rows: tracking, the collision active set, assembly of eq. 12.
 //! * [`leader`]: virtual-leader trajectories with four continuous derivatives.
-//! * [`sim`]: an ideal in-process plant and the scenario runner with its outputs.
+//! * [`sim`]: an ideal in-process plant and the scenario runner.
+//! * [`record`]: scenarios, samples, online summaries, output tables and plots, shared by the
+//!   simulator, the service, the sweep and the benchmark.
 //! * [`link`]: one MAVLink UDP link per vehicle (knows nothing of the law).
 //! * [`service`]: the fixed-rate control loop over all links.
 //! * [`config`]: the validated form of `configs/*.toml`.
@@ -23,6 +25,7 @@ pub mod ggplc;
 pub mod leader;
 pub mod link;
 pub mod model;
+pub mod record;
 pub mod service;
 pub mod sim;
 pub mod swarm;

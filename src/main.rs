@@ -6,7 +6,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 use clap::{Parser, Subcommand};
 
-use swarmctl::{bench, service, sim};
+use swarmctl::{bench, record, service, sim};
 
 #[derive(Parser)]
 #[command(
@@ -34,6 +34,12 @@ enum Cmd {
         /// Skip the PNG plots.
         #[arg(long)]
         no_plots: bool,
+        /// Rows written to the tables per simulated second (the summary always takes every
+        /// tick). Default: every tick while that stays within 100,000 drone rows per simulated
+        /// second (every tick for up to 1,000 drones at dt = 0.01 s), fewer ticks beyond
+        /// (10 Hz for 10,000 drones at dt = 0.01 s).
+        #[arg(long)]
+        record_hz: Option<f64>,
     },
     /// Reproduce the paper's Table I (§IV-3) and beyond: control time per iteration vs N.
     Bench {
@@ -54,9 +60,11 @@ enum Cmd {
         #[arg(long, default_value_t = 1)]
         seed: u64,
         /// The §IV-3 scenario (count, cube edge and seed are overridden);
-        /// configs/table1-safe.toml is the same set-up in safe mode.
+        /// configs/table1-safe.toml is the same set-up in safe mode. A config without
+        /// `[swarm] random_cube` is flown as written (its own vehicles and leaders), one row.
+        /// Repeatable: every config's rows go into one table.
         #[arg(long, default_value = "configs/table1.toml")]
-        config: PathBuf,
+        config: Vec<PathBuf>,
         /// Save every size's snapshot (swarm at its peak active rows) there as n{N}.snap.
         #[arg(long)]
         snapshot_dir: Option<PathBuf>,
@@ -174,22 +182,23 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             out,
             t_end,
             no_plots,
+            record_hz,
         } => {
             let mut cfg = swarmctl::config::load(&config)?;
             if let Some(t) = t_end {
                 cfg.t_end = t;
             }
-            let scenario = sim::Scenario::from_config(&cfg)?;
-            let leader_of = scenario.leader_of.clone();
-            let rec = sim::run(scenario, sim::RunOptions { progress: true })?;
-            let summary = rec.summary(&leader_of);
-            std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
-            sim::output::write_summary(&summary, &out.join("summary.json"))?;
-            sim::output::write_timeseries(&rec, &out.join("timeseries.csv"))?;
-            if !no_plots {
-                sim::output::write_plots(&rec, &out)?;
-            }
-            outln!("{}", sim::output::human(&summary));
+            let scenario = record::Scenario::from_config(&cfg)?;
+            let record_every = match record_hz {
+                Some(hz) => record::stream::record_every_for_hz(hz, scenario.dt)?,
+                None => record::stream::default_record_every(scenario.n(), scenario.dt),
+            };
+            let stream = record::stream::StreamOptions {
+                record_every,
+                plots: !no_plots,
+            };
+            let summary = sim::fly(scenario, &out, stream, sim::RunOptions { progress: true })?;
+            outln!("{}", record::output::human(&summary));
             outln!("outputs in {}", out.display());
             Ok(ExitCode::SUCCESS)
         }
@@ -203,8 +212,8 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             repeat,
             single,
         } => {
-            let opts = bench::BenchOptions {
-                config,
+            let mut opts = bench::BenchOptions {
+                config: config.first().cloned().unwrap_or_default(),
                 sizes: n,
                 t_end,
                 seed,
@@ -216,31 +225,32 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 outln!("{}", serde_json::to_string(&row)?);
                 return Ok(ExitCode::SUCCESS);
             }
-            let cfg = swarmctl::config::load(&opts.config)?;
             let exe = std::env::current_exe().context("locating the swarmctl binary")?;
-            let rows = bench::run_all(&exe, &opts, |r| {
-                eprintln!(
-                    "  N = {:>5}: control {:.2} µs mean, step {:.1} µs, {:.1} MB",
-                    r.n, r.control_us_mean, r.step_us_mean, r.peak_rss_mb
-                )
-            })?;
+            let (mut rows, mut sources) = (Vec::new(), Vec::new());
+            let mut first: Option<swarmctl::config::Config> = None;
+            for file in config {
+                let cfg = swarmctl::config::load(&file)?;
+                sources.push((file.clone(), bench::mode_label(&cfg)?));
+                opts.config = file;
+                rows.extend(bench::run_all(&exe, &opts, |r| {
+                    eprintln!(
+                        "  N = {:>5}: control {:.2} µs mean, step {:.1} µs, {:.1} MB",
+                        r.n, r.control_us_mean, r.step_us_mean, r.peak_rss_mb
+                    )
+                })?);
+                first.get_or_insert(cfg);
+            }
+            let Some(cfg) = first else {
+                anyhow::bail!("--config: no config given");
+            };
             if json {
                 outln!("{}", serde_json::to_string(&bench::BenchReport { rows })?);
             } else {
-                let mode = bench::mode_label(&cfg)?;
                 if repeat > 1 {
                     outln!("each tick: the least of {repeat} identical flights");
                 }
-                out!(
-                    "{}",
-                    bench::table(
-                        &rows,
-                        t_end.unwrap_or(cfg.t_end),
-                        cfg.dt,
-                        &opts.config,
-                        &mode
-                    )
-                );
+                let t = t_end.unwrap_or(cfg.t_end);
+                out!("{}", bench::table(&rows, t, cfg.dt, &sources));
             }
             Ok(ExitCode::SUCCESS)
         }
@@ -258,7 +268,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             ))?;
             if !report.recorder.samples.is_empty() {
                 let s = report.recorder.summary(&report.leader_of);
-                sim::output::write_all(&report.recorder, &s, &out)?;
+                record::output::write_all(&report.recorder, &s, &out)?;
             }
             print_outcomes(&report)?;
             outln!("outputs in {}", out.display());
@@ -300,7 +310,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             }
             let cfg = swarmctl::config::load(&config)?;
             // Validate once up front so a bad config fails before N runs do.
-            sim::Scenario::from_config(&cfg)?;
+            record::Scenario::from_config(&cfg)?;
             eprintln!(
                 "sweep: {seeds} runs of {} on {} threads",
                 cfg.name,

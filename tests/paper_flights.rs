@@ -2,14 +2,14 @@
 
 use std::path::Path;
 
-use swarmctl::{config, sim};
+use swarmctl::{config, record, sim};
 
-fn fly(file: &str) -> (sim::record::Recorder, sim::record::Summary) {
+fn fly(file: &str) -> (record::Recorder, record::Summary) {
     let path = Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("configs")
         .join(file);
     let cfg = config::load(&path).expect("shipped config is valid");
-    let sc = sim::Scenario::from_config(&cfg).expect("scenario");
+    let sc = record::Scenario::from_config(&cfg).expect("scenario");
     let leader_of = sc.leader_of.clone();
     let rec = sim::run(sc, sim::RunOptions::default()).expect("flight completes");
     let s = rec.summary(&leader_of);
@@ -19,7 +19,7 @@ fn fly(file: &str) -> (sim::record::Recorder, sim::record::Summary) {
 #[test]
 fn swap8_reproduces_the_paper() {
     let (rec, s) = fly("swap8.toml");
-    println!("{}", sim::output::human(&s));
+    println!("{}", record::output::human(&s));
     // Collision rows stop being active near t = 5.4 s (paper, Fig. 4).
     let last = s
         .last_collision_active_s
@@ -49,7 +49,7 @@ fn swap8_reproduces_the_paper() {
 #[test]
 fn spiral10_holds_formation_and_centroid() {
     let (rec, s) = fly("spiral10.toml");
-    println!("{}", sim::output::human(&s));
+    println!("{}", record::output::human(&s));
     assert!(
         s.centroid_tracking_error_m < 1e-3,
         "centroid error {}",
@@ -61,7 +61,7 @@ fn spiral10_holds_formation_and_centroid() {
     // A stable formation after 5 s: relative positions drift slowly, all speeds bounded.
     let at = |t: f64| rec.samples.iter().find(|x| x.t >= t).unwrap();
     let end = rec.samples.last().unwrap();
-    let rel = |x: &sim::record::Sample, i: usize| {
+    let rel = |x: &record::Sample, i: usize| {
         let c: [f64; 3] = (0..3)
             .map(|a| x.pos.iter().map(|p| p[a]).sum::<f64>() / x.pos.len() as f64)
             .collect::<Vec<_>>()

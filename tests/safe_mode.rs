@@ -12,12 +12,12 @@ use swarmctl::ggplc::Baumgarte;
 use swarmctl::leader::Leader;
 use swarmctl::model::quadrotor::{f_nc, rk4_step, xdot_eq20};
 use swarmctl::model::{Input, Kinematics, Params, State};
-use swarmctl::sim;
 use swarmctl::swarm::collision::{self, CollisionModel, CollisionSettings};
 use swarmctl::swarm::envelope::{self, EnvKind};
 use swarmctl::swarm::safe::SafeSettings;
 use swarmctl::swarm::sidestep::{pair_shift, SidestepSettings};
 use swarmctl::swarm::{LawSettings, SwarmLaw};
+use swarmctl::{record, sim};
 
 fn params() -> Params {
     Params {
@@ -376,12 +376,12 @@ fn sweep(file: &str, seeds: usize, offset: f64) -> sim::sweep::SweepSummary {
 #[test]
 fn swap8_safe_nominal_flight() {
     let cfg = load("swap8-safe.toml");
-    let sc = sim::Scenario::from_config(&cfg).unwrap();
+    let sc = record::Scenario::from_config(&cfg).unwrap();
     assert!(sc.safe.is_some());
     let leader_of = sc.leader_of.clone();
     let rec = sim::run(sc, sim::RunOptions::default()).unwrap();
     let s = rec.summary(&leader_of);
-    println!("{}", sim::output::human(&s));
+    println!("{}", record::output::human(&s));
     assert!(
         s.min_pair_distance_m.unwrap() >= 1.0,
         "closest {:?}",
@@ -514,7 +514,7 @@ fn pulling_rows_do_not_latch_at_the_goals() {
 #[test]
 fn paper_configs_stay_in_paper_mode_and_safe_sections_are_validated() {
     let cfg = load("swap8.toml");
-    assert!(sim::Scenario::from_config(&cfg).unwrap().safe.is_none());
+    assert!(record::Scenario::from_config(&cfg).unwrap().safe.is_none());
     let base = std::fs::read_to_string(
         Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/swap8-safe.toml"),
     )
@@ -523,7 +523,7 @@ fn paper_configs_stay_in_paper_mode_and_safe_sections_are_validated() {
         let text = base.replace(from, to);
         assert_ne!(text, base);
         let cfg = config::from_str(&text, Path::new("bad.toml")).unwrap();
-        let e = sim::Scenario::from_config(&cfg).unwrap_err().to_string();
+        let e = record::Scenario::from_config(&cfg).unwrap_err().to_string();
         assert!(e.contains("bad.toml") && e.contains(expect), "{e}");
     };
     bad("d_act = 9.0", "d_act = 5.0", "collision.d_act");

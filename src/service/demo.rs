@@ -268,7 +268,7 @@ pub async fn demo(
 
 /// Closest approach of `cfg`'s flight in the ideal simulator, from `start` (ENU) if given.
 fn ideal_closest(cfg: &Config, start: Option<&Vec<[f64; 3]>>) -> Option<f64> {
-    let mut sc = crate::sim::Scenario::from_config(cfg).ok()?;
+    let mut sc = crate::record::Scenario::from_config(cfg).ok()?;
     if let Some(p) = start {
         for (s, q) in sc.initial.iter_mut().zip(p) {
             s.p = nalgebra::Vector3::from(*q);
@@ -292,7 +292,8 @@ pub fn write_outputs(
     let e = |x: String| DemoError::Output(x);
     if !report.recorder.samples.is_empty() {
         let s = report.recorder.summary(&report.leader_of);
-        crate::sim::output::write_all(&report.recorder, &s, out).map_err(|x| e(x.to_string()))?;
+        crate::record::output::write_all(&report.recorder, &s, out)
+            .map_err(|x| e(x.to_string()))?;
     }
     let text = serde_json::to_string_pretty(summary).map_err(|x| e(x.to_string()))?;
     std::fs::write(out.join("truth_summary.json"), text + "\n").map_err(|x| e(x.to_string()))?;
@@ -300,7 +301,7 @@ pub fn write_outputs(
         .values()
         .map(|tr| tr.iter().map(|(_, p)| [p.x, p.y, p.z]).collect())
         .collect();
-    crate::sim::plot::trajectories_png(
+    crate::record::plot::trajectories_png(
         &out.join("truth_trajectories.png"),
         &format!("{}: ground truth", summary.scenario),
         &drones,

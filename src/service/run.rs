@@ -33,8 +33,8 @@ use crate::link::{
 };
 use crate::model::quadrotor::tilt;
 use crate::model::{frames, Params};
-use crate::sim::record::{Recorder, Sample};
-use crate::sim::rpy_deg;
+use crate::record::rpy_deg;
+use crate::record::{Recorder, Sample};
 use crate::swarm::{LawSettings, Obstacle, StepStats, SwarmLaw};
 
 #[derive(Debug, thiserror::Error)]
@@ -413,7 +413,7 @@ pub async fn run(
             l.trajectory = crate::config::Trajectory::Stationary { position };
         }
     }
-    let scenario = crate::sim::Scenario::from_config(&scenario_cfg)
+    let scenario = crate::record::Scenario::from_config(&scenario_cfg)
         .map_err(|e| ServiceError::Leader("scenario".into(), e.to_string()))?;
     let mut law =
         SwarmLaw::new(LawSettings::from_config(&cfg.control)).with_safe(scenario.safe.clone());

@@ -3,106 +3,42 @@
 //! [`Simulation`] integrates every drone's nonlinear rigid body (eq. 15-16) with constant-step RK4;
 //! the law is evaluated once per step and its command `u = (f̈_t, τ_B)` held over the step, as in
 //! the paper (§III-E, §IV). The law is handed p̈ and p⃛ from eq. 15 and 17, never integrated
-//! copies, so hover thrust settles at exactly m g. [`run`] drives a whole scenario, records a
-//! [`record::Recorder`] and produces a [`record::Summary`]; [`output`] writes the files.
+//! copies, so hover thrust settles at exactly m g. [`run`] drives a whole scenario and keeps every
+//! sample in a [`Recorder`]; [`fly`] streams a scenario of any size to disk in bounded memory
+//! ([`crate::record::stream`]) and returns its [`Summary`].
 
-pub mod output;
-pub mod plot;
-pub mod record;
 pub mod sweep;
 
+use std::path::Path;
 use std::time::Instant;
 
-use nalgebra::{UnitQuaternion, Vector3};
+use nalgebra::Vector3;
 
-use crate::config::Config;
-use crate::leader::{Leader, LeaderError, LeaderState};
-use crate::model::quadrotor::rk4_step;
-use crate::model::{Input, Kinematics, Params, State};
-use crate::swarm::safe::SafeSettings;
-use crate::swarm::{LawError, LawSettings, StepStats, SwarmLaw};
+use crate::leader::LeaderState;
+use crate::model::quadrotor::{rk4_step, tilt};
+use crate::model::{Input, Kinematics, State};
+use crate::record::closest::ClosestPair;
+use crate::record::output::OutputError;
+use crate::record::stream::{StreamOptions, Streamer};
+use crate::record::{rpy_deg, Recorder, Sample, Scenario, ScenarioError, Summary};
+use crate::swarm::envelope;
+use crate::swarm::{LawError, StepStats, SwarmLaw};
 
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {
-    #[error("{file}: leader `{name}`: {source}")]
-    Leader {
-        file: String,
-        name: String,
-        source: LeaderError,
-    },
+    #[error(transparent)]
+    Scenario(#[from] ScenarioError),
     #[error("t = {t:.3} s: {source}")]
     Law { t: f64, source: LawError },
     #[error("t = {t:.3} s: drone {drone} diverged (non-finite state)")]
     Diverged { t: f64, drone: usize },
     #[error("writing outputs: {0}")]
     Output(String),
-    #[error(transparent)]
-    Safe(#[from] crate::swarm::safe::SafeConfigError),
 }
 
-/// A scenario ready to integrate: parameters, leaders and initial states of every drone.
-#[derive(Debug, Clone)]
-pub struct Scenario {
-    pub name: String,
-    pub dt: f64,
-    pub t_end: f64,
-    pub law: LawSettings,
-    /// Safe mode (`[collision]`/`[envelope]`, issue 7); `None` = the paper's law.
-    pub safe: Option<SafeSettings>,
-    pub params: Vec<Params>,
-    pub leaders: Vec<Leader>,
-    /// Leader index of every drone.
-    pub leader_of: Vec<usize>,
-    pub initial: Vec<State>,
-    /// Lowest thrust the law may command, per drone (N).
-    pub min_thrust: Vec<f64>,
-}
-
-impl Scenario {
-    /// The paper's initial conditions: every state zero except `f_t = m g` and the position.
-    pub fn from_config(c: &Config) -> Result<Scenario, SimError> {
-        let leaders = c
-            .leaders
-            .iter()
-            .map(|l| {
-                Leader::from_config(l).map_err(|source| SimError::Leader {
-                    file: c.file.display().to_string(),
-                    name: l.name.clone(),
-                    source,
-                })
-            })
-            .collect::<Result<Vec<_>, _>>()?;
-        let params: Vec<Params> = c
-            .vehicles
-            .iter()
-            .map(|v| Params::from(&v.physical))
-            .collect();
-        let initial = c
-            .vehicles
-            .iter()
-            .zip(&params)
-            .map(|(v, p)| State::hover(Vector3::from(v.position), p))
-            .collect();
-        Ok(Scenario {
-            name: c.name.clone(),
-            dt: c.dt,
-            t_end: c.t_end,
-            law: LawSettings::from_config(&c.control),
-            safe: SafeSettings::from_config(c)?,
-            params,
-            leaders,
-            leader_of: c.vehicles.iter().map(|v| v.leader).collect(),
-            initial,
-            min_thrust: c.vehicles.iter().map(|v| v.physical.min_thrust_n).collect(),
-        })
-    }
-
-    pub fn n(&self) -> usize {
-        self.initial.len()
-    }
-
-    pub fn steps(&self) -> usize {
-        (self.t_end / self.dt).round() as usize
+impl From<OutputError> for SimError {
+    fn from(e: OutputError) -> Self {
+        SimError::Output(e.0)
     }
 }
 
@@ -209,23 +145,126 @@ impl Simulation {
     }
 }
 
-/// How [`run`] reports progress.
+impl Simulation {
+    /// The current instant into `s` (its buffers reused): states, leaders, the closest pair
+    /// (exact, from `closest`), the closest active pair, and the envelope margins.
+    pub fn fill_sample(&self, s: &mut Sample, stats: StepStats, closest: &mut ClosestPair) {
+        let sc = &self.scenario;
+        s.t = self.t;
+        s.pos.clear();
+        s.pos
+            .extend(self.states.iter().map(|x| [x.p.x, x.p.y, x.p.z]));
+        s.vel.clear();
+        s.vel
+            .extend(self.states.iter().map(|x| [x.v.x, x.v.y, x.v.z]));
+        s.rpy_deg.clear();
+        s.rpy_deg.extend(self.states.iter().map(|x| rpy_deg(&x.q)));
+        s.rates.clear();
+        s.rates
+            .extend(self.states.iter().map(|x| [x.w.x, x.w.y, x.w.z]));
+        s.thrust.clear();
+        s.thrust.extend(self.states.iter().map(|x| x.ft));
+        s.tracking_error.clear();
+        s.tracking_error.extend(
+            self.states
+                .iter()
+                .zip(&sc.leader_of)
+                .map(|(x, &k)| (x.p - self.leader_now[k].p[0]).norm()),
+        );
+        s.leaders.clear();
+        s.leaders.extend(
+            self.leader_now
+                .iter()
+                .map(|l| [l.p[0].x, l.p[0].y, l.p[0].z]),
+        );
+        s.stats = stats;
+        self.fill_distances(s, closest);
+        s.max_tilt_deg = self
+            .states
+            .iter()
+            .map(|x| tilt(&x.q).to_degrees())
+            .fold(0.0, f64::max);
+        s.control_s = self.last_control_s;
+        s.max_pq_rad_s = self
+            .states
+            .iter()
+            .map(|x| x.w.x.abs().max(x.w.y.abs()))
+            .fold(0.0, f64::max);
+        s.margins = self.margins();
+    }
+
+    /// The closest pair over all pairs and the per-axis minima over the active pairs.
+    // `!(x >= y)` is deliberate: it is true for NaN as well, so the first pair sets the minimum.
+    #[allow(clippy::neg_cmp_op_on_partial_ord)]
+    fn fill_distances(&self, s: &mut Sample, closest: &mut ClosestPair) {
+        let p: Vec<Vector3<f64>> = self.states.iter().map(|x| x.p).collect();
+        match closest.find(&p) {
+            Some(c) => (s.closest, s.closest_dxyz) = (c.distance, c.dxyz),
+            None => (s.closest, s.closest_dxyz) = (f64::NAN, [f64::NAN; 3]),
+        }
+        s.active_min = f64::NAN;
+        s.active_min_dxyz = [f64::NAN; 3];
+        for &(i, j) in self.law.pairs() {
+            let d = p[i as usize] - p[j as usize];
+            let n = d.norm();
+            if !(n >= s.active_min) {
+                s.active_min = n;
+            }
+            for a in 0..3 {
+                if !(d[a].abs() >= s.active_min_dxyz[a]) {
+                    s.active_min_dxyz[a] = d[a].abs();
+                }
+            }
+        }
+    }
+
+    /// Smallest envelope margins over the drones: thrust (units of m g), tilt (deg), roll/pitch
+    /// rate (rad/s); NaN without an `[envelope]` or for a limit that is off.
+    fn margins(&self) -> [f64; 3] {
+        let Some(e) = self
+            .scenario
+            .safe
+            .as_ref()
+            .and_then(|s| s.envelope.as_ref())
+        else {
+            return [f64::NAN; 3];
+        };
+        let mut m = [f64::INFINITY; 3];
+        for (s, par) in self.states.iter().zip(&self.scenario.params) {
+            let k = Kinematics::from_state(s, par, Vector3::zeros());
+            let x = envelope::margins(&k, par, e);
+            m[0] = m[0].min(x[0] / (par.mass * par.g));
+            m[1] = m[1].min(x[1].to_degrees());
+            m[2] = m[2].min(x[2]);
+        }
+        m.map(|v| if v.is_finite() { v } else { f64::NAN })
+    }
+}
+
+/// How [`run`] and [`fly`] report progress.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct RunOptions {
     /// Print progress to stderr when the run takes more than a few seconds.
     pub progress: bool,
 }
 
-/// Run a scenario to its end, recording everything.
-pub fn run(scenario: Scenario, opts: RunOptions) -> Result<record::Recorder, SimError> {
+/// Fly `scenario` to its end, handing every tick's sample (the initial state through the final
+/// one, with the command that would follow) to `tick`.
+fn fly_with(
+    scenario: Scenario,
+    opts: RunOptions,
+    mut tick: impl FnMut(&Sample) -> Result<(), SimError>,
+) -> Result<Sample, SimError> {
     let steps = scenario.steps();
     let mut sim = Simulation::new(scenario);
-    let mut rec = record::Recorder::new(&sim.scenario);
+    let mut closest = ClosestPair::new();
+    let mut sample = Sample::default();
     let wall = Instant::now();
     let mut last_print = 0.0;
     for _ in 0..steps {
         let stats = sim.control()?;
-        rec.record(&sim, stats);
+        sim.fill_sample(&mut sample, stats, &mut closest);
+        tick(&sample)?;
         sim.integrate()?;
         if opts.progress {
             let el = wall.elapsed().as_secs_f64();
@@ -240,14 +279,35 @@ pub fn run(scenario: Scenario, opts: RunOptions) -> Result<record::Recorder, Sim
             }
         }
     }
-    // The final state, with the command that would follow.
     let stats = sim.control()?;
-    rec.record(&sim, stats);
+    sim.fill_sample(&mut sample, stats, &mut closest);
+    tick(&sample)?;
+    Ok(sample)
+}
+
+/// Run a scenario to its end, keeping every sample in memory.
+pub fn run(scenario: Scenario, opts: RunOptions) -> Result<Recorder, SimError> {
+    let mut rec = Recorder::new(&scenario);
+    fly_with(scenario, opts, |s| {
+        rec.samples.push(s.clone());
+        Ok(())
+    })?;
     Ok(rec)
 }
 
-/// Roll, pitch, yaw in degrees (ZYX, eq. 13).
-pub fn rpy_deg(q: &UnitQuaternion<f64>) -> [f64; 3] {
-    let (r, p, y) = crate::model::quadrotor::euler_zyx(q);
-    [r.to_degrees(), p.to_degrees(), y.to_degrees()]
+/// Run a scenario to its end, streaming its tables into `dir` (created if needed) and
+/// summarising every tick online; writes `summary.json` (and the plots if asked) at the end.
+pub fn fly(
+    scenario: Scenario,
+    dir: &Path,
+    stream: StreamOptions,
+    opts: RunOptions,
+) -> Result<Summary, SimError> {
+    let leader_of = scenario.leader_of.clone();
+    let mut out = Streamer::create(&scenario, dir, stream)?;
+    let last = fly_with(scenario, opts, |s| Ok(out.tick(s)?))?;
+    Ok(out.finish(&last, &leader_of)?)
 }
+
+#[cfg(test)]
+mod tests;

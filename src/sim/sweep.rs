@@ -1,4 +1,4 @@
-//! `swarmctl sweep`: Monte Carlo validation of a flight before it flies (issue 7).
+//! `swarmctl sweep`: Monte Carlo validation of a flight before it flies.
 //!
 //! Run `k` (k = 0 .. N−1, the *seed*) flies the config with
 //! * every drone's start displaced by an independent uniform offset in `[−offset, offset]` per
@@ -23,9 +23,9 @@ use rand::{Rng, SeedableRng};
 use rayon::prelude::*;
 use serde::Serialize;
 
-use super::record::Recorder;
-use super::{run, RunOptions, Scenario, SimError};
+use super::{run, RunOptions, SimError};
 use crate::config::{random_cube, Config};
+use crate::record::{plot, Recorder, Sample, Scenario};
 
 /// Tolerance of "settled" (m).
 pub const SETTLE_TOL_M: f64 = 0.05;
@@ -157,7 +157,7 @@ pub fn settle_time(rec: &Recorder, leader_of: &[usize]) -> (Option<f64>, bool) {
             ok = false;
         }
     }
-    let err = |x: &super::record::Sample, i: usize| {
+    let err = |x: &Sample, i: usize| {
         let k = leader_of[i];
         let target = if count[k] >= 2 {
             last.pos[i]
@@ -314,9 +314,9 @@ pub fn table(s: &SweepSummary) -> String {
     out
 }
 
-/// Histogram of one figure over the runs (the shared `sim::plot` style).
+/// Histogram of one figure over the runs (the shared `record::plot` style).
 fn histogram(path: &Path, title: &str, xlabel: &str, values: &[f64]) -> Result<(), String> {
-    super::plot::histogram_png(path, title, xlabel, values, 20).map_err(|e| e.to_string())
+    plot::histogram_png(path, title, xlabel, values, 20).map_err(|e| e.to_string())
 }
 
 /// Write `sweep.json` and the histograms into `dir` (created if needed).

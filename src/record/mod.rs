@@ -1,0 +1,16 @@
+//! What a flight leaves behind, shared by the simulator, the MAVLink service, the sweep and the
+//! benchmark: the [`Scenario`] a flight is built from, its [`Sample`]s, the online
+//! [`summary`], the exact [`closest`] pair, the [`output`] files, the [`stream`]ing writer of
+//! large flights and the PNG [`plot`]s.
+
+pub mod closest;
+pub mod output;
+pub mod plot;
+pub mod recorder;
+pub mod scenario;
+pub mod stream;
+pub mod summary;
+
+pub use recorder::{rpy_deg, Recorder, Sample};
+pub use scenario::{Scenario, ScenarioError};
+pub use summary::{RowsByClass, Summary, SummaryAcc, SummaryHead};

@@ -1,0 +1,399 @@
+//! Files of a run: `summary.json`, the tables and the PNG plots.
+//!
+//! * `timeseries.csv` (swarms of up to [`WIDE_MAX`] drones): one row per recorded tick, one
+//!   column group per drone ([`wide_header`]).
+//! * `drones.csv` and `swarm.csv` (larger swarms): the long tables, one row per drone per
+//!   recorded tick ([`DRONE_COLUMNS`]) and one row per recorded tick for the swarm
+//!   ([`SWARM_COLUMNS`]), the shape pandas and polars read directly.
+
+use std::fmt::Write as _;
+use std::io::Write;
+use std::path::Path;
+
+use super::plot;
+use super::recorder::{Recorder, Sample};
+use super::summary::Summary;
+
+/// An output file could not be written.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct OutputError(pub String);
+
+pub(crate) fn io(e: impl std::fmt::Display, what: &Path) -> OutputError {
+    OutputError(format!("{}: {e}", what.display()))
+}
+
+/// Largest swarm written as the wide `timeseries.csv`; larger ones get the long tables.
+pub const WIDE_MAX: usize = 100;
+
+/// Per-drone columns of `timeseries.csv` (suffixed `_<index>`) and of `drones.csv`.
+pub const STATE_COLUMNS: [&str; 14] = [
+    "x",
+    "y",
+    "z",
+    "vx",
+    "vy",
+    "vz",
+    "roll_deg",
+    "pitch_deg",
+    "yaw_deg",
+    "p",
+    "q",
+    "r",
+    "thrust_n",
+    "tracking_error_m",
+];
+
+/// The swarm's columns after `t`: in `timeseries.csv` after the drones, and `swarm.csv`.
+pub const SWARM_COLUMNS: [&str; 17] = [
+    "active_collision_rows",
+    "closest_m",
+    "closest_dx_m",
+    "closest_dy_m",
+    "closest_dz_m",
+    "active_min_m",
+    "active_min_dx_m",
+    "active_min_dy_m",
+    "active_min_dz_m",
+    "active_envelope_rows",
+    "active_thrust_rows",
+    "active_tilt_rows",
+    "active_rate_rows",
+    "active_set_changes",
+    "min_thrust_margin_mg",
+    "min_tilt_margin_deg",
+    "min_rate_margin_rad_s",
+];
+
+/// `drones.csv`'s columns before [`STATE_COLUMNS`].
+pub const DRONE_COLUMNS: [&str; 4] = ["t", "drone", "network", "sysid"];
+
+/// Header of `timeseries.csv`: t, then per drone (suffix `_<index>`) position, velocity,
+/// roll/pitch/yaw in degrees, body rates, thrust and tracking error; then [`SWARM_COLUMNS`]: the
+/// active collision rows, the closest pair's distance and |Δx|, |Δy|, |Δz|, the same minima over
+/// active pairs only, the active envelope rows in total and per class (thrust, tilt, rate), the
+/// rows switched on/off since the last tick, and the smallest envelope margins over the drones
+/// (thrust in m g, tilt in degrees, roll/pitch rate in rad/s; NaN without `[envelope]`).
+pub fn wide_header(n: usize) -> String {
+    let mut header = vec!["t".to_string()];
+    for i in 0..n {
+        for c in STATE_COLUMNS {
+            header.push(format!("{c}_{i}"));
+        }
+    }
+    header.extend(SWARM_COLUMNS.iter().map(|c| c.to_string()));
+    header.join(",")
+}
+
+/// Drone `i`'s [`STATE_COLUMNS`], each after a comma.
+fn push_state(line: &mut String, s: &Sample, i: usize) {
+    for v in s.pos[i]
+        .iter()
+        .chain(&s.vel[i])
+        .chain(&s.rpy_deg[i])
+        .chain(&s.rates[i])
+    {
+        let _ = write!(line, ",{v:.6}");
+    }
+    let _ = write!(line, ",{:.6},{:.6}", s.thrust[i], s.tracking_error[i]);
+}
+
+/// The [`SWARM_COLUMNS`], each after a comma.
+fn push_swarm(line: &mut String, s: &Sample) {
+    let _ = write!(line, ",{}", s.stats.collision_rows);
+    for v in [
+        s.closest,
+        s.closest_dxyz[0],
+        s.closest_dxyz[1],
+        s.closest_dxyz[2],
+        s.active_min,
+    ]
+    .iter()
+    .chain(&s.active_min_dxyz)
+    {
+        let _ = write!(line, ",{v:.6}");
+    }
+    let st = &s.stats;
+    let _ = write!(
+        line,
+        ",{},{},{},{},{}",
+        st.envelope_rows, st.thrust_rows, st.tilt_rows, st.rate_rows, st.set_changes
+    );
+    for v in s.margins {
+        let _ = write!(line, ",{v:.6}");
+    }
+}
+
+/// One row of `timeseries.csv` (no newline) into `line` (cleared first).
+pub fn wide_line(line: &mut String, s: &Sample) {
+    line.clear();
+    let _ = write!(line, "{:.4}", s.t);
+    for i in 0..s.pos.len() {
+        push_state(line, s, i);
+    }
+    push_swarm(line, s);
+}
+
+/// One row of `swarm.csv` (no newline) into `line` (cleared first).
+pub fn swarm_line(line: &mut String, s: &Sample) {
+    line.clear();
+    let _ = write!(line, "{:.4}", s.t);
+    push_swarm(line, s);
+}
+
+/// Who each drone is, for `drones.csv`.
+#[derive(Debug, Clone, Copy)]
+pub struct DroneIds<'a> {
+    pub names: &'a [String],
+    pub networks: &'a [String],
+    pub sysids: &'a [u8],
+}
+
+/// The rows of `drones.csv` for one tick, each ending in a newline, into `out` (cleared first).
+pub fn drone_lines(out: &mut String, s: &Sample, ids: DroneIds) {
+    out.clear();
+    for i in 0..s.pos.len() {
+        let _ = write!(
+            out,
+            "{:.4},{},{},{}",
+            s.t, ids.names[i], ids.networks[i], ids.sysids[i]
+        );
+        push_state(out, s, i);
+        out.push('\n');
+    }
+}
+
+/// The header of `drones.csv`.
+pub fn drones_header() -> String {
+    DRONE_COLUMNS
+        .iter()
+        .chain(&STATE_COLUMNS)
+        .copied()
+        .collect::<Vec<_>>()
+        .join(",")
+}
+
+/// The header of `swarm.csv`.
+pub fn swarm_header() -> String {
+    std::iter::once("t")
+        .chain(SWARM_COLUMNS)
+        .collect::<Vec<_>>()
+        .join(",")
+}
+
+/// `timeseries.csv` of every sample of `rec` ([`wide_header`]).
+pub fn write_timeseries(rec: &Recorder, path: &Path) -> Result<(), OutputError> {
+    let f = std::fs::File::create(path).map_err(|e| io(e, path))?;
+    let mut w = std::io::BufWriter::new(f);
+    writeln!(w, "{}", wide_header(rec.n)).map_err(|e| io(e, path))?;
+    let mut line = String::new();
+    for s in &rec.samples {
+        wide_line(&mut line, s);
+        writeln!(w, "{line}").map_err(|e| io(e, path))?;
+    }
+    w.flush().map_err(|e| io(e, path))
+}
+
+pub fn write_summary(summary: &Summary, path: &Path) -> Result<(), OutputError> {
+    let text = serde_json::to_string_pretty(summary).map_err(|e| io(e, path))?;
+    std::fs::write(path, text + "\n").map_err(|e| io(e, path))
+}
+
+/// Most drones drawn in the trajectory and thrust plots; larger swarms show this many, evenly
+/// spaced by index.
+pub const PLOT_DRONES: usize = 100;
+
+/// The drones a plot of `n` shows.
+pub fn plotted_drones(n: usize) -> Vec<usize> {
+    if n <= PLOT_DRONES {
+        (0..n).collect()
+    } else {
+        (0..PLOT_DRONES).map(|k| k * n / PLOT_DRONES).collect()
+    }
+}
+
+/// What the plots need, collected tick by tick: every tick, but only the plotted drones
+/// ([`plotted_drones`]) and their leaders.
+#[derive(Debug, Clone, Default)]
+pub struct PlotTrace {
+    pub name: String,
+    pub n: usize,
+    pub r: [f64; 3],
+    pub hover_n: Option<f64>,
+    drones: Vec<usize>,
+    leaders: Vec<usize>,
+    t: Vec<f64>,
+    pos: Vec<Vec<[f64; 3]>>,
+    thrust: Vec<Vec<f64>>,
+    leader_pos: Vec<Vec<[f64; 3]>>,
+    active_min: Vec<f64>,
+    active_min_dxyz: Vec<[f64; 3]>,
+}
+
+impl PlotTrace {
+    /// A trace of the drones of `leader_of`, drawing the leaders of the plotted drones (every
+    /// leader when every drone is plotted).
+    pub fn new(name: &str, r: [f64; 3], hover_n: Option<f64>, leader_of: &[usize]) -> Self {
+        let n = leader_of.len();
+        let drones = plotted_drones(n);
+        let leaders: Vec<usize> = if drones.len() == n {
+            (0..leader_of.iter().map(|k| k + 1).max().unwrap_or(0)).collect()
+        } else {
+            let mut l: Vec<usize> = drones.iter().map(|&i| leader_of[i]).collect();
+            l.sort_unstable();
+            l.dedup();
+            l
+        };
+        Self::with(name, r, hover_n, n, drones, leaders)
+    }
+
+    fn with(
+        name: &str,
+        r: [f64; 3],
+        hover_n: Option<f64>,
+        n: usize,
+        drones: Vec<usize>,
+        leaders: Vec<usize>,
+    ) -> Self {
+        PlotTrace {
+            name: name.to_string(),
+            n,
+            r,
+            hover_n,
+            pos: vec![Vec::new(); drones.len()],
+            thrust: vec![Vec::new(); drones.len()],
+            leader_pos: vec![Vec::new(); leaders.len()],
+            drones,
+            leaders,
+            ..Default::default()
+        }
+    }
+
+    /// The trace of every sample of `rec`, with every leader.
+    pub fn of(rec: &Recorder) -> Self {
+        let n_leaders = rec.samples.first().map_or(0, |s| s.leaders.len());
+        let mut tr = PlotTrace::with(
+            &rec.name,
+            rec.r,
+            rec.mg.first().copied(),
+            rec.n,
+            plotted_drones(rec.n),
+            (0..n_leaders).collect(),
+        );
+        for s in &rec.samples {
+            tr.push(s);
+        }
+        tr
+    }
+
+    pub fn push(&mut self, s: &Sample) {
+        self.t.push(s.t);
+        for (k, &i) in self.drones.iter().enumerate() {
+            self.pos[k].push(s.pos[i]);
+            self.thrust[k].push(s.thrust[i]);
+        }
+        for (k, &l) in self.leaders.iter().enumerate() {
+            self.leader_pos[k].push(s.leaders[l]);
+        }
+        self.active_min.push(s.active_min);
+        self.active_min_dxyz.push(s.active_min_dxyz);
+    }
+
+    /// `" (100 of 10000 drones)"` when not every drone is drawn.
+    fn subset(&self) -> String {
+        if self.drones.len() < self.n {
+            format!(" ({} of {} drones)", self.drones.len(), self.n)
+        } else {
+            String::new()
+        }
+    }
+}
+
+/// `trajectories.png`, `min_distance.png`, `thrust.png`.
+pub fn write_plots(tr: &PlotTrace, dir: &Path) -> Result<(), OutputError> {
+    let p = dir.join("trajectories.png");
+    plot::trajectories_png(
+        &p,
+        &format!("{}: trajectories{}", tr.name, tr.subset()),
+        &tr.pos,
+        &tr.leader_pos,
+    )
+    .map_err(|e| io(e, &p))?;
+    let p = dir.join("min_distance.png");
+    plot::min_distance_png(
+        &p,
+        &format!("{}: closest active pair", tr.name),
+        &tr.t,
+        &tr.active_min,
+        &tr.active_min_dxyz,
+        Some(tr.r),
+        None,
+    )
+    .map_err(|e| io(e, &p))?;
+    let p = dir.join("thrust.png");
+    plot::thrust_png(
+        &p,
+        &format!("{}: thrust{}", tr.name, tr.subset()),
+        &tr.t,
+        &tr.thrust,
+        tr.hover_n,
+    )
+    .map_err(|e| io(e, &p))?;
+    Ok(())
+}
+
+/// Write every output of an in-memory run into `dir` (created if needed).
+pub fn write_all(rec: &Recorder, summary: &Summary, dir: &Path) -> Result<(), OutputError> {
+    std::fs::create_dir_all(dir).map_err(|e| io(e, dir))?;
+    write_summary(summary, &dir.join("summary.json"))?;
+    write_timeseries(rec, &dir.join("timeseries.csv"))?;
+    write_plots(&PlotTrace::of(rec), dir)
+}
+
+/// A short human summary.
+pub fn human(summary: &Summary) -> String {
+    let f =
+        |o: Option<f64>, unit: &str| o.map_or("never".to_string(), |v| format!("{v:.3} {unit}"));
+    format!(
+        "{name}: {n} drones, {steps} steps of {dt} s ({t:.1} s)\n\
+         closest approach      {dmin} at t = {tmin}\n\
+         collision rows        last active {last}, peak {peak}, mean {mean:.1}\n\
+         tracking settled 1 cm {settled}; centroid error {cerr:.2e} m\n\
+         max tilt {tilt:.1}°, thrust range [{fmin:.2}, {fmax:.2}] N, final thrust error ≤ {ferr:.2e} N\n\
+         control step          {us:.1} µs mean{safe}",
+        name = summary.scenario,
+        n = summary.n,
+        steps = summary.steps,
+        dt = summary.dt,
+        t = summary.t_end,
+        dmin = f(summary.min_pair_distance_m, "m"),
+        tmin = f(summary.t_min_pair_distance_s, "s"),
+        last = f(summary.last_collision_active_s, "s"),
+        peak = summary.max_active_rows,
+        mean = summary.mean_active_rows,
+        settled = f(summary.tracking_settled_1cm_s, "s"),
+        cerr = summary.centroid_tracking_error_m,
+        tilt = summary.max_tilt_deg,
+        fmin = summary.min_thrust_n,
+        fmax = summary.max_thrust_n,
+        ferr = summary.max_final_thrust_error_n,
+        us = summary.control_us_per_step,
+        safe = if summary.safe_mode {
+            format!(
+                "\nsafe mode             closest after 1 s {c1}; thrust [{a:.2}, {b:.2}] m g; \
+                 max |p|,|q| {pq:.2} rad/s; envelope rows peak {pe}, mean {me:.2}; \
+                 set changes in last 5 s {ch}; second solves on {ss} ticks",
+                c1 = f(summary.closest_after_1s_m, "m"),
+                a = summary.min_thrust_mg,
+                b = summary.max_thrust_mg,
+                pq = summary.max_roll_pitch_rate_rad_s,
+                pe = summary.max_envelope_rows,
+                me = summary.mean_envelope_rows,
+                ch = summary.active_set_changes_last_5s,
+                ss = summary.second_solve_ticks,
+            )
+        } else {
+            String::new()
+        },
+    )
+}
