@@ -45,8 +45,7 @@ pub struct Scenario {
 
 /// The MAVLink network a vehicle is on.
 fn network_of(v: &VehicleConfig) -> String {
-    let _ = v;
-    "default".to_string()
+    v.network.clone()
 }
 
 impl Scenario {
