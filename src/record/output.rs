@@ -199,16 +199,18 @@ pub fn write_summary(summary: &Summary, path: &Path) -> Result<(), OutputError> 
     std::fs::write(path, text + "\n").map_err(|e| io(e, path))
 }
 
-/// Most drones drawn in the trajectory and thrust plots; larger swarms show this many, evenly
-/// spaced by index.
+/// Most drones drawn in the trajectory and thrust plots; larger swarms show this many, one from
+/// each of as many equal blocks of indices.
 pub const PLOT_DRONES: usize = 100;
 
-/// The drones a plot of `n` shows.
+/// The drones a plot of `n` shows: the `k`-th from block `k`, at offset `k` within the block
+/// (so that a swarm numbered row by row on a grid is sampled across its rows and columns).
 pub fn plotted_drones(n: usize) -> Vec<usize> {
     if n <= PLOT_DRONES {
         (0..n).collect()
     } else {
-        (0..PLOT_DRONES).map(|k| k * n / PLOT_DRONES).collect()
+        let block = n / PLOT_DRONES;
+        (0..PLOT_DRONES).map(|k| k * block + k % block).collect()
     }
 }
 
