@@ -39,7 +39,7 @@ use super::gcs::{self, GcsLink};
 use super::settings::ServiceSettings;
 use crate::config::{Config, ConfigError};
 use crate::link::{self, tlog, LinkError, LinkHandle, LinkSettings, Px4Mode, Tlog, VehicleTarget};
-use crate::sim::record::Recorder;
+use crate::record::Recorder;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ServiceError {

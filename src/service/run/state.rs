@@ -12,7 +12,7 @@ use crate::service::follower::{Follower, FollowerSettings};
 use crate::service::gcs::Waypoint;
 use crate::service::mission::{Phase, Transfer};
 use crate::service::settings::ServiceSettings;
-use crate::sim::record::Recorder;
+use crate::record::Recorder;
 use crate::swarm::{LawSettings, StepStats, SwarmLaw};
 
 use super::VehicleOutcome;
@@ -198,7 +198,7 @@ fn leaders_of(cfg: &Config) -> Result<Vec<Leader>, ServiceError> {
 
 /// The scenario (law settings, recorder layout) needs concrete leaders: a hold leader stands for
 /// its (first) vehicle's start point there.
-fn scenario_of(cfg: &Config) -> Result<crate::sim::Scenario, ServiceError> {
+fn scenario_of(cfg: &Config) -> Result<crate::record::Scenario, ServiceError> {
     let mut scenario_cfg = cfg.clone();
     for (k, l) in scenario_cfg.leaders.iter_mut().enumerate() {
         if matches!(l.trajectory, Trajectory::Hold) {
@@ -210,7 +210,7 @@ fn scenario_of(cfg: &Config) -> Result<crate::sim::Scenario, ServiceError> {
             l.trajectory = Trajectory::Stationary { position };
         }
     }
-    crate::sim::Scenario::from_config(&scenario_cfg)
+    crate::record::Scenario::from_config(&scenario_cfg)
         .map_err(|e| ServiceError::Leader("scenario".into(), e.to_string()))
 }
 

@@ -17,8 +17,8 @@ use crate::model::quadrotor::tilt;
 use crate::service::follower::{Measurement, Setpoint};
 use crate::service::gcs::{Request, View};
 use crate::service::mission::Phase;
-use crate::sim::record::Sample;
-use crate::sim::rpy_deg;
+use crate::record::Sample;
+use crate::record::rpy_deg;
 use crate::swarm::{Obstacle, SwarmLaw};
 
 /// Everything a tick reads.
