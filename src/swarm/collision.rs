@@ -60,9 +60,9 @@ pub struct RawCollision {
     pub d_safe: Option<f64>,
     /// A pair closer than this is a candidate, m [1.5 d_safe]; must exceed `d_safe`.
     pub d_act: Option<f64>,
-    /// Braking time, s [1.0]: a pair closing at speed `v` is also a candidate while
-    /// `|Δp| < d_safe + braking_time_s · v` (fast pairs must start braking earlier than `d_act`).
-    /// 0 switches it off.
+    /// Braking time, s [none: the barrier's own reach, [`barrier_reach`]]: when given, a pair
+    /// closing at speed `v` is also a candidate while `|Δp| < d_safe + braking_time_s · v`
+    /// (an override of the reach the gains and the closing motion imply; 0 switches it off).
     pub braking_time_s: Option<f64>,
     /// Weight of the collision rows over tracking: `α_c = control.alpha / priority` \[1000\].
     pub priority: Option<f64>,
@@ -77,8 +77,13 @@ pub struct RawCollision {
     pub contact_hysteresis: Option<f64>,
     /// Release pulling rows [true]: a row (separation, obstacle or envelope) that only a
     /// predictor switched on and that pulls (λ > 0) in the solve is dropped, and eq. 12 is
-    /// solved once more — at most two solves per tick. `false` keeps strictly one solve.
+    /// solved again (the active-set iteration, see `max_solves`). `false` keeps strictly one
+    /// solve per tick.
     pub release_pulling: Option<bool>,
+    /// Most eq. 12 solves per tick of the active-set iteration \[8\]: after each solve, rows
+    /// that pull are released and candidate separation rows the command violates are switched
+    /// on, until the set is a fixed point or this many solves ran.
+    pub max_solves: Option<usize>,
     /// Keep-right sidestep against deadlock [on, see `sidestep`].
     pub sidestep: Option<RawSidestep>,
 }
@@ -89,8 +94,9 @@ pub struct CollisionSettings {
     pub model: CollisionModel,
     pub d_safe: f64,
     pub d_act: f64,
-    /// Braking time (s) of the speed-dependent candidate distance.
-    pub braking_time: f64,
+    /// Braking time (s) of the speed-dependent candidate distance; `None`: the barrier's own
+    /// reach ([`barrier_reach`]).
+    pub braking_time: Option<f64>,
     /// `α_c / α_t = 1 / priority`.
     pub priority: f64,
     pub gains: Baumgarte,
@@ -100,6 +106,8 @@ pub struct CollisionSettings {
     pub contact_hysteresis: f64,
     /// See [`RawCollision::release_pulling`].
     pub release_pulling: bool,
+    /// Most solves per tick (1 when `release_pulling` is off).
+    pub max_solves: usize,
     pub sidestep: Option<SidestepSettings>,
 }
 
@@ -111,6 +119,9 @@ pub const DEFAULT_MAX_SNAP: f64 = 500.0;
 
 /// Default contact hysteresis (m/s⁴).
 pub const DEFAULT_CONTACT_HYSTERESIS: f64 = 5.0;
+
+/// Default bound on the solves of one tick's active-set iteration.
+pub const DEFAULT_MAX_SOLVES: usize = 8;
 
 /// A formation pair counts as in contact within `(1 + CONTACT_BAND) d_safe`.
 pub const CONTACT_BAND: f64 = 0.02;
@@ -143,11 +154,18 @@ impl CollisionSettings {
                 format!("must exceed d_safe = {d_safe} m, got {d_act}"),
             ));
         }
-        let braking_time = raw.braking_time_s.unwrap_or(1.0);
-        if !(braking_time.is_finite() && braking_time >= 0.0) {
+        let braking_time = raw.braking_time_s;
+        if let Some(t) = braking_time.filter(|t| !(t.is_finite() && *t >= 0.0)) {
             return Err(err(
                 "braking_time_s",
-                format!("must be a finite number >= 0, got {braking_time}"),
+                format!("must be a finite number >= 0, got {t}"),
+            ));
+        }
+        let max_solves = raw.max_solves.unwrap_or(DEFAULT_MAX_SOLVES);
+        if !(1..=100).contains(&max_solves) {
+            return Err(err(
+                "max_solves",
+                format!("must lie in 1..=100, got {max_solves}"),
             ));
         }
         let priority = positive(
@@ -177,6 +195,7 @@ impl CollisionSettings {
             max_snap,
             contact_hysteresis,
             release_pulling: raw.release_pulling.unwrap_or(true),
+            max_solves,
             sidestep,
         }))
     }
@@ -284,21 +303,43 @@ pub(crate) fn limited_row_at(
 
 impl CollisionSettings {
     /// Candidate distance of a pair with relative kinematics `d`: `d_act`, or more when the pair
-    /// closes fast (`d_safe + braking_time · closing speed`).
+    /// closes ([`barrier_reach`] of its closing speed, acceleration and jerk, or
+    /// `d_safe + braking_time · closing speed` when `braking_time_s` is given).
     pub fn candidate_distance(&self, d: &[Vector3<f64>; 4]) -> f64 {
-        self.candidate_distance_at(&d[0], &d[1], d[0].norm())
+        self.candidate_distance_at(d, d[0].norm())
     }
 
-    /// [`candidate_distance`](Self::candidate_distance) of `(Δp, Δv)` with `dist = |Δp|`
-    /// already known (`Δp.norm()`, bit for bit).
+    /// [`candidate_distance`](Self::candidate_distance) with `dist = |Δp|` already known
+    /// (`Δp.norm()`, bit for bit).
     #[inline]
-    fn candidate_distance_at(&self, dp: &Vector3<f64>, dv: &Vector3<f64>, dist: f64) -> f64 {
-        let closing = if dist > 0.0 {
-            (-dp.dot(dv) / dist).max(0.0)
-        } else {
-            0.0
+    fn candidate_distance_at(&self, d: &[Vector3<f64>; 4], dist: f64) -> f64 {
+        // Closing components along −n (n = Δp/|Δp|): −n·Δv, −n·Δa, −n·Δj.
+        let closing = |x: &Vector3<f64>| {
+            if dist > 0.0 {
+                (-d[0].dot(x) / dist).max(0.0)
+            } else {
+                0.0
+            }
         };
-        self.d_act.max(self.d_safe + self.braking_time * closing)
+        let reach = match self.braking_time {
+            Some(t) => self.d_safe + t * closing(&d[1]),
+            None => barrier_reach(
+                &self.gains,
+                self.d_safe,
+                [closing(&d[1]), closing(&d[2]), closing(&d[3])],
+            ),
+        };
+        self.d_act.max(reach)
+    }
+
+    /// Largest candidate distance of any pair whose closing speed, acceleration and jerk are
+    /// at most `bound` (the law's neighbour search reach).
+    pub fn reach_bound(&self, bound: [f64; 3]) -> f64 {
+        let reach = match self.braking_time {
+            Some(t) => self.d_safe + t * bound[0],
+            None => barrier_reach(&self.gains, self.d_safe, bound),
+        };
+        self.d_act.max(reach)
     }
 
     /// The candidate test `!(|Δp| >= candidate_distance)` for the relative position and
@@ -306,10 +347,40 @@ impl CollisionSettings {
     /// one). Measured: an early rejection of far pairs on `|Δp|²` before the square root made
     /// the law's candidate loop slower (one more unpredictable branch), so there is none.
     #[inline]
-    pub(crate) fn candidate(&self, dp: &Vector3<f64>, dv: &Vector3<f64>) -> Option<f64> {
-        let dist = dp.norm();
-        (!(dist >= self.candidate_distance_at(dp, dv, dist))).then_some(dist)
+    pub(crate) fn candidate(&self, d: &[Vector3<f64>; 4]) -> Option<f64> {
+        let dist = d[0].norm();
+        (!(dist >= self.candidate_distance_at(d, dist))).then_some(dist)
     }
+}
+
+/// Safety factor on [`barrier_reach`]'s cruise distance: it covers the terms the bound drops
+/// (tangential speed, `Δv·Δa`, `Δv·Δj`, `|Δa|²`) and one tick of travel.
+pub const REACH_MARGIN: f64 = 1.25;
+
+/// The barrier's own reach: the distance below which the separation row of a pair can switch
+/// on, for a pair closing at speed `v`, acceleration `a` and jerk `j` (`closing = [v, a, j]`,
+/// each ≥ 0, along the line of centres), times [`REACH_MARGIN`].
+///
+/// With zero relative snap the row `g⁗ ≥ b̂_g` of `g = |Δp|² = D²` (eq. 26, gains β) is
+/// violated when `0 < b̂_g = −β3 g⃛ − β2 g̈ − β1 ġ − β0 (D² − d²)`. For a pair at distance `D`
+/// closing at `(v, a, j)`: `ġ = −2Dv`, `g̈ ≥ 2(v² − Da)`, `g⃛ ≈ −2Dj`, so it is violated inside
+/// the larger root of `β0 D² − 2(β1 v + β2 a + β3 j) D + 2β2 v² − β0 d² = 0`. Beyond it the
+/// tracking command does not switch the row on, so a pair need not be a candidate; inside it
+/// the row is on early enough that the barrier's own (stable, real-pole) response brakes the
+/// pair to rest outside `d_safe`: from that switch-on state the zero-input response of the
+/// fourth-order Baumgarte dynamics decays to `d_safe` without crossing it, and every solution
+/// of `g⁗ ≥ b̂_g` stays above it (the impulse response of real poles is positive). That this
+/// braking fits inside the envelope is [`super::feasibility`]'s check of the leader plans.
+/// With `β1² < 2β0β2` the quadratic may have no root at high speed (the row never switches on
+/// in cruise); the bound falls back to `d_safe + (β1/β0) v` (`β1/β0` = the sum of the poles'
+/// time constants).
+pub fn barrier_reach(gains: &Baumgarte, d_safe: f64, closing: [f64; 3]) -> f64 {
+    let [b0, b1, b2, b3] = gains.beta;
+    let [v, a, j] = closing.map(|x| x.max(0.0));
+    let p = b1 * v + b2 * a + b3 * j;
+    let disc = p * p - b0 * (2.0 * b2 * v * v - b0 * d_safe * d_safe);
+    let root = (p + disc.max(0.0).sqrt()) / b0;
+    REACH_MARGIN * root.max(d_safe + b1 / b0 * v)
 }
 
 /// Relative kinematics `i − j`.
@@ -357,12 +428,13 @@ mod tests {
             model: CollisionModel::Sphere,
             d_safe: 0.4,
             d_act: 0.6,
-            braking_time: 1.0,
+            braking_time: Some(1.0),
             priority: 1e3,
             gains: gains(),
             max_snap: DEFAULT_MAX_SNAP,
             contact_hysteresis: DEFAULT_CONTACT_HYSTERESIS,
             release_pulling: true,
+            max_solves: DEFAULT_MAX_SOLVES,
             sidestep: None,
         };
         let (mut near, mut far) = (0, 0);
@@ -385,7 +457,7 @@ mod tests {
             );
             let d = [dp, dv, z, z];
             let exact = !(d[0].norm() >= col.candidate_distance(&d));
-            let fast = col.candidate(&dp, &dv);
+            let fast = col.candidate(&d);
             assert_eq!(fast.is_some(), exact, "{dp:?} {dv:?}");
             match fast {
                 Some(dist) => {
@@ -397,7 +469,36 @@ mod tests {
         }
         assert!(near > 1000 && far > 1000, "{near} {far}");
         let nan = Vector3::new(f64::NAN, 0.0, 0.0);
-        assert!(col.candidate(&nan, &z).is_some(), "as `!(NaN >= x)`");
+        assert!(col.candidate(&[nan, z, z, z]).is_some(), "as `!(NaN >= x)`");
+    }
+
+    #[test]
+    fn barrier_reach_is_where_a_cruising_pair_switches_on() {
+        let g = Baumgarte::from_pairs([3.0, 3.5], [1.0, 1.0]);
+        let z = Vector3::zeros();
+        for v in [0.5, 1.0, 3.0, 6.0] {
+            let d = barrier_reach(&g, 1.5, [v, 0.0, 0.0]) / REACH_MARGIN;
+            let b_at = |dist: f64| {
+                let rel = [
+                    Vector3::new(dist, 0.0, 0.0),
+                    Vector3::new(-v, 0.0, 0.0),
+                    z,
+                    z,
+                ];
+                separation_row(&rel, 1.5, &g).unwrap().b
+            };
+            // Zero relative snap satisfies the row just outside, violates it just inside.
+            assert!(
+                b_at(d * 1.001) < 0.0 && b_at(d * 0.999) > 0.0,
+                "v = {v}: {d}"
+            );
+        }
+        // The former fixed reach at 6 m/s closing (1.5 + 1 s · 6 = 7.5 m) is far inside it.
+        assert!(barrier_reach(&g, 1.5, [6.0, 0.0, 0.0]) / REACH_MARGIN > 11.0);
+        // Closing acceleration and jerk only widen it.
+        let base = barrier_reach(&g, 1.5, [3.0, 0.0, 0.0]);
+        assert!(barrier_reach(&g, 1.5, [3.0, 1.0, 0.0]) > base);
+        assert!(barrier_reach(&g, 1.5, [3.0, 0.0, 1.0]) > base);
     }
 
     #[test]

@@ -24,6 +24,7 @@
 pub mod active_set;
 pub mod collision;
 pub mod envelope;
+pub mod feasibility;
 pub mod neighbors;
 pub mod safe;
 pub mod sidestep;
@@ -84,9 +85,17 @@ pub struct StepStats {
     pub rate_rows: usize,
     /// Safe mode: rows switched on or off since the previous tick (chatter measure).
     pub set_changes: usize,
-    /// Safe mode: rows a predictor switched on that pulled and were released before a second
-    /// solve of eq. 12 (0: this tick took one solve).
+    /// Safe mode: rows a predictor switched on that pulled and were released by the active-set
+    /// iteration (over all its solves).
     pub released_rows: usize,
+    /// Safe mode: eq. 12 solves this tick (1 + the active-set iterations).
+    pub solves: usize,
+    /// Safe mode: off candidate separation rows the final command violates (0: the active-set
+    /// iteration reached a fixed point).
+    pub violated_rows: usize,
+    /// Safe mode: largest shortfall `b − a·s` of an on separation row after the last solve
+    /// (m/s⁴; the regularization `α_c` lets an on row fall short by `α_c |λ|`).
+    pub row_shortfall: f64,
 }
 
 #[derive(Debug, thiserror::Error)]

@@ -2,10 +2,18 @@
 //! solve (issue 7). Paper mode (no `[collision]`/`[envelope]`, or `model = "paper-cuboid"` without
 //! `[envelope]`) never enters this module, so the paper's figures stay bit for bit.
 //!
-//! One tick of [`SwarmLaw`] in safe mode: **one linear solve, and at most one more** (step 7):
+//! One tick of [`SwarmLaw`] in safe mode: **an active-set iteration of eq. 12 solves**, warm
+//! started from the last tick's set, bounded by `[collision] max_solves` (step 7):
 //! 1. `M`, `f_nc` (eq. 20/21) as in paper mode;
-//! 2. candidate pairs from the grid; the keep-right [`sidestep`] shifts the
-//!    tracking targets of pairs that must pass each other;
+//! 2. candidate pairs from the grid, within the **barrier's own reach**
+//!    ([`collision::barrier_reach`]): the distance below which a pair closing at its speed,
+//!    acceleration and jerk could switch its separation row on, from the Baumgarte gains
+//!    (`braking_time_s` replaces it by `d_safe + t·v` when given); the grid searches the reach
+//!    of the swarm's largest relative speed, acceleration and jerk. A pair outside it cannot need
+//!    its row, so the row is on in time for the barrier's stable response to stop the pair
+//!    outside `d_safe` — as long as that braking fits the envelope, which
+//!    [`super::feasibility`] checks for the leader plans at load. The keep-right [`sidestep`]
+//!    shifts the tracking targets of pairs that must pass each other;
 //! 3. tracking rows (eq. 22, 26) with `α_t = control.alpha`, and from them the tracking-only
 //!    predictor `s⁰ = (α_t f_nc + b̂)/(α_t m + 1)` per axis (eq. 12 with those rows alone);
 //! 4. separation rows ([`collision`]) with `α_c = α_t / priority_c` and `b`
@@ -29,20 +37,29 @@
 //!    rows had already changed the command, drove drones to their limits and diverged in 17 of
 //!    20 swap runs with 0.3 m start offsets; with the last command, none did;
 //! 6. eq. 12, `u = −B⁻¹Aᵀλ`; the signs of the multipliers decide which rows may stay on;
-//! 7. **release** (`[collision] release_pulling`, on by default): rows that only a predictor
-//!    switched on (not pushing last tick, not held by the contact hysteresis) and that *pull* in
-//!    this solve (λ > 0: the row holds the command back to its boundary instead of pushing it
-//!    off) are dropped, and eq. 12 is solved once more with the rest; the command is the second
-//!    solve's. No further iteration: rows that pull in the second solve are only remembered
-//!    (step 4). Measured in the Table I crush (80 drones onto one leader, d_safe = 0.4 m): with
-//!    one solve, a pulling separation row and its neighbours and envelope rows switched on and
-//!    off in turn, multipliers reached 1e10 and 3 of 20 seeds diverged (seed 3 at 12.685 s);
-//!    with the release 0 of 100 diverge, closest after 1 s 0.372 m, tilt ≤ 46.2°, and the
-//!    second solve runs on ~9 % of the ticks (0.7 % in spiral10-safe, none in the nominal swap).
+//! 7. **active-set iteration** (`[collision] release_pulling`, on by default): after each
+//!    solve, rows that only a predictor switched on (not pushing last tick, not held by the
+//!    contact hysteresis) and that *pull* (λ > 0: the row holds the command back to its boundary
+//!    instead of pushing it off) are released, and candidate separation rows that are off but
+//!    violated by the new command are switched on; eq. 12 is solved again until the set is a
+//!    fixed point or `max_solves` (8) solves ran. The last tick's set is the warm start (rows
+//!    that pushed stay on), so most ticks take one solve. A released separation row is only
+//!    asked for again by the last command next tick (step 4). The stats count the solves
+//!    ([`StepStats::solves`]), the off rows still violated after the last one
+//!    ([`StepStats::violated_rows`], 0 at a fixed point) and the on rows' shortfall (the rows are
+//!    regularized by `α_c`). Measured before the iteration, with one release and a second solve:
+//!    in the Table I crush (80 drones onto one leader, d_safe = 0.4 m) one solve let a pulling
+//!    separation row and its neighbours and envelope rows switch on and off in turn (multipliers
+//!    1e10, 3 of 20 seeds diverged); the release fixed it. In the 100-drone show transition
+//!    (3 m grid, each drone to a random slot 10 m up, 3 m/s) the former fixed reach
+//!    (`d_safe + 1 s · v`, 7.5 m at 6 m/s closing; the row wants to switch on at 11.4 m) let 21
+//!    pairs inside d_safe (0.655 m closest); with the barrier's reach and the iteration it
+//!    keeps 1.500 m.
 //!
-//! Priorities are therefore per-row regularizations: envelope > separation > tracking.
-//! Two solves cannot guarantee separation and envelope together either; the sweep measures how far
-//! the law gets.
+//! Priorities are therefore per-row regularizations: envelope > separation > tracking. Where
+//! the envelope cannot deliver what the rows ask (a plan beyond the feasibility check, or a crowd
+//! pushing one drone from several sides) the envelope wins; the sweeps measure how far the law
+//! gets.
 
 // Per-axis loops index several arrays at once.
 #![allow(clippy::needless_range_loop)]
@@ -141,17 +158,21 @@ impl SafeSettings {
                     model: CollisionModel::PaperCuboid,
                     d_safe: r_min,
                     d_act: 1.5 * r_min,
-                    braking_time: 0.0,
+                    braking_time: Some(0.0),
                     priority: 1.0,
                     gains: Baumgarte::from_gains(&c.control.collision),
                     max_snap: collision::DEFAULT_MAX_SNAP,
                     contact_hysteresis: collision::DEFAULT_CONTACT_HYSTERESIS,
                     release_pulling: true,
+                    max_solves: collision::DEFAULT_MAX_SOLVES,
                     sidestep: None,
                 })
             }
             (_, None) => return Ok(None),
         };
+        if let (CollisionModel::Sphere, Some(env)) = (collision.model, &envelope) {
+            super::feasibility::check_plans(c, &collision.gains, collision.d_safe, env)?;
+        }
         Ok(Some(SafeSettings {
             collision,
             envelope,
@@ -185,6 +206,9 @@ fn class_counts(keys: &[u64]) -> [usize; 5] {
 
 /// Two attitude rows whose directions have |cos| above this are not both kept.
 const ATT_COLLINEAR: f64 = 0.7;
+
+/// Bits of one drone index in a pair key.
+const PAIR_MASK: u64 = (1 << 30) - 1;
 
 fn pair_key(class: u64, i: usize, j: usize) -> u64 {
     class | ((i as u64) << 30) | j as u64
@@ -229,13 +253,18 @@ const BRUTE_FORCE_MAX: usize = 256;
 /// velocity bounds all pairs. A formation that flies fast but together keeps it small (the former
 /// bound, twice the largest speed, made every pair of the Table I swarm a candidate in flight).
 fn closing_speed_bound(drones: &[Kinematics]) -> f64 {
+    relative_bound(drones, |d| d.v)
+}
+
+/// [`closing_speed_bound`] of any vector of the drones (velocity, acceleration, jerk).
+fn relative_bound(drones: &[Kinematics], x: impl Fn(&Kinematics) -> Vector3<f64>) -> f64 {
     if drones.len() < 2 {
         return 0.0;
     }
-    let mean = drones.iter().map(|d| d.v).sum::<Vector3<f64>>() / drones.len() as f64;
+    let mean = drones.iter().map(&x).sum::<Vector3<f64>>() / drones.len() as f64;
     let (mut d1, mut d2) = (0.0f64, 0.0f64);
     for d in drones {
-        let e = (d.v - mean).norm();
+        let e = (x(d) - mean).norm();
         if e > d1 {
             d2 = d1;
             d1 = e;
@@ -322,7 +351,62 @@ pub(crate) struct SafeState {
     pred_on: Vec<bool>,
     /// Drone count of the last tick (the last `ẋ` is a predictor only for the same swarm).
     prev_n: usize,
+    /// Candidate separation rows that are off (the iteration switches on those the command
+    /// violates).
+    off: Vec<OffRow>,
 }
+
+/// A candidate separation row that is off: `n·(s_i − s_j) ≥ b`.
+#[derive(Debug, Clone, Copy)]
+struct OffRow {
+    i: usize,
+    j: usize,
+    n: Vector3<f64>,
+    b: f64,
+    key: u64,
+}
+
+impl OffRow {
+    /// `b − n·(s_i − s_j)` for the command `ẋ` (> 0: violated).
+    fn shortfall(&self, xdot: &[f64]) -> f64 {
+        self.b - self.n.dot(&(snap_of(xdot, self.i) - snap_of(xdot, self.j)))
+    }
+
+    /// Violated by the command `ẋ` (relative tolerance [`VIOLATION_TOL`]).
+    fn violated(&self, xdot: &[f64]) -> bool {
+        self.shortfall(xdot) > VIOLATION_TOL * (1.0 + self.b.abs())
+    }
+
+    fn row(&self, alpha: f64) -> Row {
+        let (n, i, j) = (self.n, self.i, self.j);
+        row(
+            &[
+                (4 * i, n.x),
+                (4 * i + 1, n.y),
+                (4 * i + 2, n.z),
+                (4 * j, -n.x),
+                (4 * j + 1, -n.y),
+                (4 * j + 2, -n.z),
+            ],
+            self.b,
+            alpha,
+        )
+    }
+
+    /// The off row of an on separation row (its first three entries are `n` on i's snap).
+    fn of_row(r: &Row, key: u64) -> OffRow {
+        OffRow {
+            i: r.col[0] as usize / 4,
+            j: r.col[3] as usize / 4,
+            n: Vector3::new(r.val[0], r.val[1], r.val[2]),
+            b: r.b_hat,
+            key,
+        }
+    }
+}
+
+/// A row counts as violated when `a·s < b − VIOLATION_TOL (1 + |b|)`.
+const VIOLATION_TOL: f64 = 1e-6;
 
 impl SwarmLaw {
     /// Tell the law which leader every drone tracks (sidestep never acts within a group).
@@ -338,6 +422,86 @@ impl SwarmLaw {
     /// The tracking-only predictor `s⁰` of the last tick, one per drone.
     pub fn predictor(&self) -> &[Vector3<f64>] {
         &self.safe.pred
+    }
+
+    /// The active-set iteration after the first solve: rows that only a predictor switched on
+    /// and that pull (λ > 0) are released, candidate separation rows the command violates are
+    /// switched on, and eq. 12 is solved again, until nothing changes or
+    /// `max_solves` solves ran. Returns (solves, rows released).
+    fn iterate_active_set(
+        &mut self,
+        tracking_rows: usize,
+        alpha_c: f64,
+        col: &CollisionSettings,
+    ) -> Result<(usize, usize), LawError> {
+        let (mut solves, mut released) = (1, 0);
+        while col.release_pulling && solves < col.max_solves {
+            let st = &mut self.safe;
+            let n_off = st.off.len();
+            // Release pulling rows (the separation rows among them become off rows again).
+            let mut w = 0;
+            for k in 0..st.keys.len() {
+                let r = self.rows[tracking_rows + k];
+                if st.pred_on[k] && self.lambda[tracking_rows + k] > 0.0 {
+                    if st.keys[k] >> 60 == K_SEP >> 60 {
+                        // Only the last command may ask for it next tick (as for a row that
+                        // pulled when on).
+                        st.blocked_next.push(st.keys[k]);
+                        st.off.push(OffRow::of_row(&r, st.keys[k]));
+                    }
+                    continue;
+                }
+                self.rows[tracking_rows + w] = r;
+                st.keys[w] = st.keys[k];
+                st.pred_on[w] = st.pred_on[k];
+                w += 1;
+            }
+            let dropped = st.keys.len() - w;
+            released += dropped;
+            self.rows.truncate(tracking_rows + w);
+            st.keys.truncate(w);
+            st.pred_on.truncate(w);
+            // Switch on the off rows (of before this pass) that the command violates.
+            let mut added = 0;
+            let (xdot, rows, keys, pred_on) =
+                (&self.xdot, &mut self.rows, &mut st.keys, &mut st.pred_on);
+            let mut idx = 0;
+            st.off.retain(|o| {
+                idx += 1;
+                if idx > n_off || !o.violated(xdot) {
+                    return true;
+                }
+                rows.push(o.row(alpha_c));
+                keys.push(o.key);
+                pred_on.push(true);
+                added += 1;
+                false
+            });
+            if dropped == 0 && added == 0 {
+                break;
+            }
+            self.solve_kkt()?;
+            solves += 1;
+        }
+        Ok((solves, released))
+    }
+
+    /// After the last solve: the off candidate separation rows the command violates (0 at a
+    /// fixed point), and the largest shortfall `b − n·Δs` of an on separation row (m/s⁴; the
+    /// rows are regularized by `α_c`, so an on row falls short by `α_c |λ|`).
+    fn separation_residuals(&self, tracking_rows: usize) -> (usize, f64) {
+        let st = &self.safe;
+        let off = st.off.iter().filter(|o| o.violated(&self.xdot)).count();
+        let on = st
+            .keys
+            .iter()
+            .enumerate()
+            .filter(|(_, key)| **key >> 60 == K_SEP >> 60)
+            .map(|(k, key)| {
+                OffRow::of_row(&self.rows[tracking_rows + k], *key).shortfall(&self.xdot)
+            })
+            .fold(0.0, f64::max);
+        (off, on)
     }
 
     pub(super) fn step_safe(
@@ -381,9 +545,13 @@ impl SwarmLaw {
         self.positions.extend(drones.iter().map(|d| d.p));
         let reach = if sphere {
             let side = sidestep.map_or(0.0, |x| x.reach);
-            let brake = col.d_safe + col.braking_time * closing_speed_bound(drones);
-            // Margin: the pair test below computes the closing speed with its own round-off.
-            Vector3::repeat(col.d_act.max(side).max(brake) * (1.0 + 1e-9) + 1e-9)
+            let bound = [
+                closing_speed_bound(drones),
+                relative_bound(drones, |d| d.a),
+                relative_bound(drones, |d| d.j),
+            ];
+            // Margin: the pair test below computes the closing motion with its own round-off.
+            Vector3::repeat(col.reach_bound(bound).max(side) * (1.0 + 1e-9) + 1e-9)
         } else {
             s.r
         };
@@ -448,6 +616,7 @@ impl SwarmLaw {
         st.keys.clear();
         st.pred_on.clear();
         st.blocked_next.clear();
+        st.off.clear();
         self.pairs.clear();
 
         // Collision rows.
@@ -458,12 +627,10 @@ impl SwarmLaw {
             let mut weak_c = KeyCursor::new(&st.weak);
             for &(i, j) in &self.candidates {
                 let (iu, ju) = (i as usize, j as usize);
-                let (di, dj) = (&drones[iu], &drones[ju]);
-                let (dp, dv) = (di.p - dj.p, di.v - dj.v);
-                let Some(dist) = col.candidate(&dp, &dv) else {
+                let d = collision::relative(&drones[iu], &drones[ju]);
+                let Some(dist) = col.candidate(&d) else {
                     continue;
                 };
-                let d = [dp, dv, di.a - dj.a, di.j - dj.j];
                 let r = collision::limited_row_at(&d, dist, col.d_safe, &col.gains, col.max_snap);
                 let key = pair_key(K_SEP, iu, ju);
                 let pushing = pushing_c.contains(key);
@@ -489,6 +656,13 @@ impl SwarmLaw {
                     if blocked {
                         st.blocked_next.push(key);
                     }
+                    st.off.push(OffRow {
+                        i: iu,
+                        j: ju,
+                        n: r.n,
+                        b: r.b,
+                        key,
+                    });
                     continue;
                 }
                 let nn = r.n;
@@ -533,15 +707,13 @@ impl SwarmLaw {
                 }
             }
         }
-        // Collision rows come first among the non-tracking rows (sphere: one per `pairs` entry).
-        let sep_rows = self.rows.len() - tracking_rows;
 
         // Obstacles (lost vehicles, constant velocity): the same rows on the live drone only.
         for (o_idx, o) in obstacles.iter().enumerate() {
             for (i, k) in drones.iter().enumerate() {
                 let d = [k.p - o.p, k.v - o.v, k.a, k.j];
                 if sphere {
-                    let Some(dist) = col.candidate(&d[0], &d[1]) else {
+                    let Some(dist) = col.candidate(&d) else {
                         continue;
                     };
                     let r =
@@ -657,45 +829,21 @@ impl SwarmLaw {
 
         // Eq. 12.
         self.solve_kkt()?;
-        let st = &mut self.safe;
 
-        // Release (at most one correction): rows that a predictor alone switched on and that
-        // pull in this solve are dropped and eq. 12 is solved once more (module docs, step 7).
-        let mut released_rows = 0;
-        if col.release_pulling {
-            let pulls = |l: f64, pred_on: bool| pred_on && l > 0.0;
-            if (0..st.keys.len()).any(|k| pulls(self.lambda[tracking_rows + k], st.pred_on[k])) {
-                let (mut w, mut wp) = (0, 0);
-                for k in 0..st.keys.len() {
-                    let is_sep = sphere && k < sep_rows;
-                    if pulls(self.lambda[tracking_rows + k], st.pred_on[k]) {
-                        // A released separation row pulled: only the last command may ask
-                        // for it again (as for a row that pulled when on).
-                        if st.keys[k] >> 60 == K_SEP >> 60 {
-                            st.blocked_next.push(st.keys[k]);
-                        }
-                        continue;
-                    }
-                    self.rows[tracking_rows + w] = self.rows[tracking_rows + k];
-                    st.keys[w] = st.keys[k];
-                    st.pred_on[w] = st.pred_on[k];
-                    if is_sep {
-                        self.pairs[wp] = self.pairs[k];
-                        wp += 1;
-                    }
-                    w += 1;
-                }
-                released_rows = st.keys.len() - w;
-                self.rows.truncate(tracking_rows + w);
-                st.keys.truncate(w);
-                if sphere {
-                    self.pairs.truncate(wp);
-                }
-                st.pred_on.truncate(w);
-                self.solve_kkt()?;
-            }
-        }
+        // The active-set iteration (module docs, step 7).
+        let (solves, released_rows) = self.iterate_active_set(tracking_rows, alpha_c, col)?;
+        let (violated_rows, row_shortfall) = self.separation_residuals(tracking_rows);
         let st = &mut self.safe;
+        if sphere {
+            // Active pairs from the keys: the iteration appends and removes rows in any order.
+            self.pairs.clear();
+            self.pairs.extend(
+                st.keys
+                    .iter()
+                    .filter(|k| *k >> 60 == K_SEP >> 60)
+                    .map(|k| (((k >> 30) & PAIR_MASK) as u32, (k & PAIR_MASK) as u32)),
+            );
+        }
 
         // Memory for the next tick: rows that pushed (λ < 0: −Aᵀλ acts along +a), and separation
         // rows that pulled (blocked from the s⁰ test until the last command asks for them).
@@ -737,6 +885,9 @@ impl SwarmLaw {
             rate_rows,
             set_changes,
             released_rows,
+            solves,
+            violated_rows,
+            row_shortfall,
         };
         Ok(())
     }
