@@ -190,8 +190,10 @@ mod tests {
             ..EnvelopeSettings::defaults()
         };
         let a = braking_accel(&env, 9.81).unwrap();
-        // Tilt binds: g tan 35° (thrust 2 m g would allow 60°; vertical 0.7 g and 1 g).
-        assert!((a - 9.81 * 35f64.to_radians().tan()).abs() < 1e-12, "{a}");
+        // Braking a climb binds: (1 − 0.3) g = 6.867, just below g tan 35° = 6.869 (thrust
+        // 2 m g would allow 60° of tilt; braking a descent 1 g).
+        assert!((a - 0.7 * 9.81).abs() < 1e-12, "{a}");
+        assert!(9.81 * 35f64.to_radians().tan() > a);
     }
 
     #[test]

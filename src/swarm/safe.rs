@@ -230,6 +230,22 @@ fn row(entries: &[(usize, f64)], b_hat: f64, alpha: f64) -> Row {
     r
 }
 
+/// The separation row `n·(s_i − s_j) ≥ b` of pair (i, j).
+fn separation_pair_row(i: usize, j: usize, n: &Vector3<f64>, b: f64, alpha: f64) -> Row {
+    row(
+        &[
+            (4 * i, n.x),
+            (4 * i + 1, n.y),
+            (4 * i + 2, n.z),
+            (4 * j, -n.x),
+            (4 * j + 1, -n.y),
+            (4 * j + 2, -n.z),
+        ],
+        b,
+        alpha,
+    )
+}
+
 fn snap_row(i: usize, a: &Vector3<f64>, b: f64, alpha: f64) -> Row {
     row(
         &[(4 * i, a.x), (4 * i + 1, a.y), (4 * i + 2, a.z)],
@@ -378,19 +394,7 @@ impl OffRow {
     }
 
     fn row(&self, alpha: f64) -> Row {
-        let (n, i, j) = (self.n, self.i, self.j);
-        row(
-            &[
-                (4 * i, n.x),
-                (4 * i + 1, n.y),
-                (4 * i + 2, n.z),
-                (4 * j, -n.x),
-                (4 * j + 1, -n.y),
-                (4 * j + 2, -n.z),
-            ],
-            self.b,
-            alpha,
-        )
+        separation_pair_row(self.i, self.j, &self.n, self.b, alpha)
     }
 
     /// The off row of an on separation row (its first three entries are `n` on i's snap).
@@ -665,19 +669,8 @@ impl SwarmLaw {
                     });
                     continue;
                 }
-                let nn = r.n;
-                self.rows.push(row(
-                    &[
-                        (4 * iu, nn.x),
-                        (4 * iu + 1, nn.y),
-                        (4 * iu + 2, nn.z),
-                        (4 * ju, -nn.x),
-                        (4 * ju + 1, -nn.y),
-                        (4 * ju + 2, -nn.z),
-                    ],
-                    r.b,
-                    alpha_c,
-                ));
+                self.rows
+                    .push(separation_pair_row(iu, ju, &r.n, r.b, alpha_c));
                 st.keys.push(key);
                 st.pred_on.push(!pushing && !keep);
                 self.pairs.push((i, j));
