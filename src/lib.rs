@@ -16,6 +16,7 @@
 //! * [`link`]: one MAVLink UDP link per vehicle (knows nothing of the law).
 //! * [`service`]: the fixed-rate control loop over all links.
 //! * [`config`]: the validated form of `configs/*.toml`.
+//! * [`show`]: the drone-show transition generator (`swarmctl show`).
 
 pub mod bench;
 pub mod config;
@@ -24,5 +25,6 @@ pub mod leader;
 pub mod link;
 pub mod model;
 pub mod service;
+pub mod show;
 pub mod sim;
 pub mod swarm;

@@ -1,0 +1,350 @@
+//! `swarmctl show`: write a drone-show transition config.
+//!
+//! `n` drones stand on a square grid (`spacing` m, row-major, `ceil(√n)` per row, centred on the
+//! origin) at `height` m. Each has a leader of its own (`kind = "waypoints"`, `hold = 0`) from its
+//! grid point to a slot of the same grid `rise` m higher, rest to rest within `speed` and `accel`.
+//! Slots are assigned
+//! - `random`: a seeded ChaCha8 shuffle, so a seed always gives the same file;
+//! - `optimal`: the least total squared distance (Hungarian method, [`assign::hungarian`]). On a
+//!   grid rising in place that is every drone straight up; it is solved, not assumed.
+//!
+//! The model, gains, `[collision]` (`model = "sphere"`, `d_safe = 1.5`, nothing else) and
+//! `[envelope]` (`thrust_mg = [0.3, 2.0]`, `tilt_max_deg = 35`) are those of
+//! `configs/sitl-swarm-100.toml`; `dt = 0.005` s and `t_end` = the last leader's arrival + 15 s.
+//!
+//! `sitl` adds a `udpout` endpoint per drone and the `[mission]`, `[link]` and `[sitl]` tables of
+//! `sitl-swarm-100`. Above `per_network` drones the fleet is split into MAVLink networks `net0`,
+//! `net1`, ... of `per_network` drones each, sysids 1, 2, ... in each; the drone with sysid `s`
+//! on network `j` listens on port `base_port + 1000 j + s − 1`.
+
+pub mod assign;
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use crate::config::{network_name, LeaderConfig, Trajectory};
+use crate::leader::{Leader, LeaderError};
+
+/// How drones get their slots.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Assign {
+    /// A seeded random permutation.
+    Random,
+    /// The least total squared distance.
+    Optimal,
+}
+
+/// What to generate (the flags of `swarmctl show`).
+#[derive(Debug, Clone)]
+pub struct ShowOptions {
+    pub n: usize,
+    /// Grid spacing (m).
+    pub spacing: f64,
+    /// Height of the start grid (m).
+    pub height: f64,
+    /// Height of the slot grid above the start grid (m).
+    pub rise: f64,
+    /// Leader speed and acceleration limits (m/s, m/s²).
+    pub speed: f64,
+    pub accel: f64,
+    pub seed: u64,
+    pub assign: Assign,
+    /// Add endpoints and the service tables for `swarmctl demo` / `run`.
+    pub sitl: bool,
+    /// Drones per MAVLink network (1..=255).
+    pub per_network: usize,
+    /// First SITL port (network 0, sysid 1).
+    pub base_port: u16,
+    /// Scenario name written into the file.
+    pub name: String,
+}
+
+impl ShowOptions {
+    /// The defaults of `swarmctl show` with `n` drones.
+    pub fn new(n: usize) -> Self {
+        ShowOptions {
+            n,
+            spacing: 3.0,
+            height: 10.0,
+            rise: 10.0,
+            speed: 3.0,
+            accel: 1.5,
+            seed: 0,
+            assign: Assign::Random,
+            sitl: false,
+            per_network: 250,
+            base_port: 15001,
+            name: format!("show{n}"),
+        }
+    }
+}
+
+/// Why a show could not be generated; each names the flag at fault.
+#[derive(Debug, thiserror::Error)]
+pub enum ShowError {
+    #[error("--{flag}: {message}")]
+    Invalid { flag: &'static str, message: String },
+    #[error(transparent)]
+    Leader(#[from] LeaderError),
+    #[error("{file}: cannot write: {source}")]
+    Io {
+        file: PathBuf,
+        source: std::io::Error,
+    },
+}
+
+/// Seconds every drone holds its slot after the last leader arrives.
+pub const SETTLE_S: f64 = 15.0;
+
+/// The gains and model of `configs/sitl-swarm-100.toml`, with its safe-mode sections reduced to
+/// what a new user writes.
+const MODEL_AND_LAW: &str = r#"[model]
+mass = 1.5
+g = 9.81
+inertia = [0.03, 0.03, 0.05]
+max_thrust_n = 36.0
+
+[control]
+rate_hz = 100.0
+alpha = 1.5e-4
+tracking = { omega = [2.0, 2.5], zeta = [1.0, 1.0] }
+collision = { omega = [3.0, 3.5], zeta = [1.0, 1.0] }
+r = [1.5, 1.5, 1.5]
+yaw_damping = 2.0
+
+[collision]
+model = "sphere"
+d_safe = 1.5
+
+[envelope]
+thrust_mg = [0.3, 2.0]
+tilt_max_deg = 35.0
+"#;
+
+/// The service tables of `configs/sitl-swarm-100.toml`.
+const SERVICE: &str = r#"
+[mission]
+takeoff_speed = 1.0
+takeoff_accel = 1.0
+land = true
+
+[link]
+rate_bandwidth = 20.0
+telemetry_hz = 50.0
+heartbeat_timeout_s = 10.0
+
+[sitl]
+telemetry_hz = 50.0
+"#;
+
+fn invalid(flag: &'static str, message: impl Into<String>) -> ShowError {
+    ShowError::Invalid {
+        flag,
+        message: message.into(),
+    }
+}
+
+fn check(o: &ShowOptions) -> Result<(), ShowError> {
+    if o.n == 0 {
+        return Err(invalid("n", "must be at least 1"));
+    }
+    let positive = [
+        ("spacing", o.spacing),
+        ("height", o.height),
+        ("speed", o.speed),
+        ("accel", o.accel),
+    ];
+    for (flag, v) in positive {
+        if !(v.is_finite() && v > 0.0) {
+            return Err(invalid(
+                flag,
+                format!("must be a finite number > 0, got {v}"),
+            ));
+        }
+    }
+    if !(o.rise.is_finite() && o.rise != 0.0 && o.height + o.rise > 0.0) {
+        return Err(invalid(
+            "rise",
+            format!(
+                "must be finite, non-zero and leave the slots above ground, got {}",
+                o.rise
+            ),
+        ));
+    }
+    if !(1..=255).contains(&o.per_network) {
+        return Err(invalid(
+            "per-network",
+            format!(
+                "a MAVLink network holds 1..=255 vehicles, got {}",
+                o.per_network
+            ),
+        ));
+    }
+    let networks = o.n.div_ceil(o.per_network);
+    let last_port = o.base_port as usize + 1000 * (networks - 1) + o.per_network - 1;
+    if o.sitl && last_port > 65535 {
+        return Err(invalid(
+            "base-port",
+            format!(
+                "{networks} networks from port {} need port {last_port} > 65535",
+                o.base_port
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// Grid point `k` of `n` (row-major, `ceil(√n)` per row, centred on the origin) at height `z`.
+pub fn grid_point(k: usize, n: usize, spacing: f64, z: f64) -> [f64; 3] {
+    let side = (1..=n).find(|s| s * s >= n).unwrap_or(1);
+    let half = (side - 1) as f64 / 2.0;
+    let (col, row) = (k % side, k / side);
+    [
+        (col as f64 - half) * spacing,
+        (row as f64 - half) * spacing,
+        z,
+    ]
+}
+
+/// `slot[i]`: the slot drone `i` flies to.
+pub fn assignment(o: &ShowOptions) -> Result<Vec<usize>, ShowError> {
+    match o.assign {
+        Assign::Random => Ok(assign::random(o.n, o.seed)),
+        Assign::Optimal => {
+            let start: Vec<_> = (0..o.n)
+                .map(|k| grid_point(k, o.n, o.spacing, o.height))
+                .collect();
+            let slot: Vec<_> = (0..o.n)
+                .map(|k| grid_point(k, o.n, o.spacing, o.height + o.rise))
+                .collect();
+            let cost = |i: usize, j: usize| -> f64 {
+                (0..3).map(|a| (start[i][a] - slot[j][a]).powi(2)).sum()
+            };
+            assign::hungarian(o.n, cost)
+                .ok_or_else(|| invalid("assign", "a squared distance is not finite"))
+        }
+    }
+}
+
+/// The command line that writes this show to `out`.
+pub fn command_line(o: &ShowOptions, out: &Path) -> String {
+    let assign = match o.assign {
+        Assign::Random => "random",
+        Assign::Optimal => "optimal",
+    };
+    let mut s = format!(
+        "swarmctl show --n {} --spacing {} --height {} --rise {} --speed {} --accel {} --seed {} \
+         --assign {assign}",
+        o.n, o.spacing, o.height, o.rise, o.speed, o.accel, o.seed
+    );
+    if o.sitl {
+        let _ = write!(s, " --sitl --base-port {}", o.base_port);
+    }
+    if o.n > o.per_network {
+        let _ = write!(s, " --per-network {}", o.per_network);
+    }
+    let _ = write!(s, " --out {}", out.display());
+    s
+}
+
+/// The config text of the show; `out` only goes into the header's command line.
+pub fn generate(o: &ShowOptions, out: &Path) -> Result<String, ShowError> {
+    check(o)?;
+    let slot = assignment(o)?;
+    let paths: Vec<[[f64; 3]; 2]> = (0..o.n)
+        .map(|i| {
+            [
+                grid_point(i, o.n, o.spacing, o.height),
+                grid_point(slot[i], o.n, o.spacing, o.height + o.rise),
+            ]
+        })
+        .collect();
+    let mut arrival = 0.0f64;
+    for (i, path) in paths.iter().enumerate() {
+        let leader = LeaderConfig {
+            name: format!("path{}", i + 1),
+            trajectory: Trajectory::Waypoints {
+                points: path.to_vec(),
+                speed: o.speed,
+                accel: o.accel,
+                hold: 0.0,
+            },
+            start_s: 0.0,
+        };
+        arrival = arrival.max(Leader::from_config(&leader)?.end_time());
+    }
+    let networked = o.n > o.per_network;
+    let mut s = String::new();
+    let _ = writeln!(s, "# Drone-show transition, written by");
+    let _ = writeln!(s, "#   {}", command_line(o, out));
+    let _ = writeln!(
+        s,
+        "# {} drones on a {spacing} m grid at {} m fly to a {} slot of the same grid {} m higher;\n\
+         # the last leader arrives at {arrival:.2} s, t_end holds the slots {SETTLE_S} s more.",
+        o.n,
+        o.height,
+        match o.assign {
+            Assign::Random => format!("random (seed {})", o.seed),
+            Assign::Optimal => "least-squared-distance".into(),
+        },
+        o.rise,
+        spacing = o.spacing,
+    );
+    let _ = writeln!(s, "name = \"{}\"\n", o.name);
+    let t_end = ((arrival + SETTLE_S) * 100.0).ceil() / 100.0;
+    let _ = writeln!(s, "[sim]\ndt = 0.005\nt_end = {t_end:?}\n");
+    s.push_str(MODEL_AND_LAW);
+    if o.sitl {
+        s.push_str(SERVICE);
+    }
+    for (i, [from, to]) in paths.iter().enumerate() {
+        let _ = write!(
+            s,
+            "\n[[leader]]\nname = \"path{}\"\ntrajectory = {{ kind = \"waypoints\", points = [{}, {}], \
+             speed = {:?}, accel = {:?}, hold = 0.0 }}\n",
+            i + 1,
+            fmt3(*from),
+            fmt3(*to),
+            o.speed,
+            o.accel
+        );
+    }
+    for (i, [start, _]) in paths.iter().enumerate() {
+        let (net, sysid) = (i / o.per_network, i % o.per_network + 1);
+        let _ = write!(s, "\n[[vehicle]]\nname = \"drone{}\"\n", i + 1);
+        if networked {
+            let _ = writeln!(s, "network = \"{}\"", network_name(net));
+        }
+        let _ = write!(
+            s,
+            "sysid = {sysid}\nposition = {}\nleader = \"path{}\"\n",
+            fmt3(*start),
+            i + 1
+        );
+        if o.sitl {
+            let port = o.base_port as usize + 1000 * net + sysid - 1;
+            let _ = writeln!(s, "endpoint = \"udpout:127.0.0.1:{port}\"");
+        }
+    }
+    Ok(s)
+}
+
+/// Generate the show and write it to `out`.
+pub fn write(o: &ShowOptions, out: &Path) -> Result<(), ShowError> {
+    let text = generate(o, out)?;
+    let io = |source| ShowError::Io {
+        file: out.to_path_buf(),
+        source,
+    };
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(io)?;
+    }
+    std::fs::write(out, text).map_err(io)
+}
+
+fn fmt3(p: [f64; 3]) -> String {
+    format!("[{:?}, {:?}, {:?}]", p[0], p[1], p[2])
+}
+
+#[cfg(test)]
+mod tests;

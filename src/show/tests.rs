@@ -1,0 +1,148 @@
+//! Tests of the show generator.
+
+use std::path::Path;
+
+use super::*;
+use crate::config;
+use crate::sim::Scenario;
+
+fn load(o: &ShowOptions) -> config::Config {
+    let text = generate(o, Path::new("show.toml")).unwrap();
+    config::from_str(&text, Path::new("show.toml")).unwrap()
+}
+
+fn total_squared_distance(o: &ShowOptions, slot: &[usize]) -> f64 {
+    slot.iter()
+        .enumerate()
+        .map(|(i, &j)| {
+            let (p, q) = (
+                grid_point(i, o.n, o.spacing, o.height),
+                grid_point(j, o.n, o.spacing, o.height + o.rise),
+            );
+            (0..3).map(|a| (p[a] - q[a]).powi(2)).sum::<f64>()
+        })
+        .sum()
+}
+
+#[test]
+fn the_generated_show_loads_and_flies_as_written() {
+    let mut o = ShowOptions::new(100);
+    let c = load(&o);
+    assert_eq!((c.vehicles.len(), c.leaders.len()), (100, 100));
+    assert_eq!(c.networks, [config::DEFAULT_NETWORK]);
+    assert_eq!(c.dt, 0.005);
+    // Every drone starts on its leader's first point and tracks a leader of its own.
+    for v in &c.vehicles {
+        let config::Trajectory::Waypoints { points, hold, .. } = &c.leaders[v.leader].trajectory
+        else {
+            panic!("{}: not a waypoint leader", v.name)
+        };
+        assert_eq!((points[0], *hold), (v.position, 0.0), "{}", v.name);
+        assert_eq!(points[1][2], 20.0);
+    }
+    assert_eq!(c.vehicles[0].position, [-13.5, -13.5, 10.0]);
+    let safe = crate::swarm::safe::SafeSettings::from_config(&c).unwrap();
+    assert!(safe.is_some(), "the [collision] table turns safe mode on");
+    Scenario::from_config(&c).unwrap();
+    // t_end is the last arrival plus the settling time.
+    let arrival = c
+        .leaders
+        .iter()
+        .map(|l| Leader::from_config(l).unwrap().end_time())
+        .fold(0.0, f64::max);
+    assert!(
+        (c.t_end - arrival - SETTLE_S).abs() < 0.011,
+        "{} vs {arrival}",
+        c.t_end
+    );
+
+    // SITL form with networks: 600 drones, 250 per network.
+    o.n = 600;
+    o.sitl = true;
+    let c = load(&o);
+    assert_eq!(c.networks, ["net0", "net1", "net2"]);
+    let v = &c.vehicles[251];
+    assert_eq!((v.network.as_str(), v.sysid), ("net1", 2));
+    assert_eq!(v.endpoint.unwrap().to_string(), "udpout:127.0.0.1:16002");
+    assert!(c.raw.mission.is_some() && c.raw.sitl.is_some() && c.raw.link.is_some());
+}
+
+#[test]
+fn a_seed_gives_one_file() {
+    let o = ShowOptions::new(50);
+    let text = generate(&o, Path::new("a.toml")).unwrap();
+    assert_eq!(text, generate(&o, Path::new("a.toml")).unwrap());
+    let other = ShowOptions { seed: 1, ..o };
+    assert_ne!(text, generate(&other, Path::new("a.toml")).unwrap());
+}
+
+#[test]
+fn the_optimal_assignment_is_no_worse_than_any_random_one() {
+    for n in [1, 2, 5, 9, 30] {
+        let o = ShowOptions {
+            assign: Assign::Optimal,
+            ..ShowOptions::new(n)
+        };
+        let best = assignment(&o).unwrap();
+        // On a grid rising in place, straight up is the unique optimum.
+        assert_eq!(best, (0..n).collect::<Vec<_>>());
+        let least = total_squared_distance(&o, &best);
+        for seed in 0..20 {
+            let r = ShowOptions {
+                assign: Assign::Random,
+                seed,
+                ..o.clone()
+            };
+            assert!(least <= total_squared_distance(&o, &assignment(&r).unwrap()));
+        }
+    }
+}
+
+#[test]
+fn bad_flags_are_named() {
+    type Spoil = fn(&mut ShowOptions);
+    let cases: [(&str, Spoil); 5] = [
+        ("--n", |o| o.n = 0),
+        ("--spacing", |o| o.spacing = -1.0),
+        ("--rise", |o| o.rise = 0.0),
+        ("--per-network", |o| o.per_network = 256),
+        ("--base-port", |o| {
+            o.sitl = true;
+            o.n = 20_000;
+        }),
+    ];
+    for (flag, spoil) in cases {
+        let mut o = ShowOptions::new(10);
+        spoil(&mut o);
+        let e = generate(&o, Path::new("x.toml")).unwrap_err().to_string();
+        assert!(e.starts_with(flag), "{flag}: {e}");
+    }
+}
+
+/// The shipped show configs are what the generator writes (regenerate them with the command in
+/// their first lines).
+#[test]
+fn shipped_show_configs_are_up_to_date() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    for (file, sitl) in [
+        ("configs/show100.toml", false),
+        ("configs/show100-sitl.toml", true),
+    ] {
+        let o = ShowOptions {
+            sitl,
+            name: Path::new(file)
+                .file_stem()
+                .unwrap()
+                .to_string_lossy()
+                .into(),
+            ..ShowOptions::new(100)
+        };
+        let want = generate(&o, Path::new(file)).unwrap();
+        let got = std::fs::read_to_string(root.join(file)).unwrap();
+        assert!(
+            got == want,
+            "{file} differs from `{}`",
+            command_line(&o, Path::new(file))
+        );
+    }
+}
