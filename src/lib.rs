@@ -19,7 +19,7 @@
 //! * [`show`]: the drone-show transition generator (`swarmctl show`).
 
 pub mod bench;
-pub mod config;
+pub use swarm_config as config;
 pub mod ggplc;
 pub mod leader;
 pub mod link;

@@ -111,39 +111,8 @@ enum Cmd {
     /// leader of its own to a slot of the same grid `rise` m higher (safe mode, the model and
     /// gains of configs/sitl-swarm-100.toml, t_end = last arrival + 15 s).
     Show {
-        /// Number of drones.
-        #[arg(long, default_value_t = 100)]
-        n: usize,
-        /// Grid spacing (m).
-        #[arg(long, default_value_t = 3.0)]
-        spacing: f64,
-        /// Height of the start grid (m).
-        #[arg(long, default_value_t = 10.0)]
-        height: f64,
-        /// Height of the slot grid above the start grid (m).
-        #[arg(long, default_value_t = 10.0, allow_hyphen_values = true)]
-        rise: f64,
-        /// Leader speed limit (m/s).
-        #[arg(long, default_value_t = 3.0)]
-        speed: f64,
-        /// Leader acceleration limit (m/s²).
-        #[arg(long, default_value_t = 1.5)]
-        accel: f64,
-        /// Seed of the random assignment.
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// random: seeded shuffle; optimal: least total squared distance (Hungarian method).
-        #[arg(long, value_enum, default_value_t = show::Assign::Random)]
-        assign: show::Assign,
-        /// Add udpout endpoints and the [mission], [link] and [sitl] tables (for `demo`/`run`).
-        #[arg(long)]
-        sitl: bool,
-        /// Drones per MAVLink network: above it, networks net0, net1, ... (sysids restart).
-        #[arg(long, default_value_t = 250)]
-        per_network: usize,
-        /// SITL port of network 0's sysid 1; sysid s of network j gets base + 1000 j + s - 1.
-        #[arg(long, default_value_t = 15001)]
-        base_port: u16,
+        #[command(flatten)]
+        opts: show::ShowOptions,
         /// Config file to write (its stem is the scenario name).
         #[arg(long)]
         out: PathBuf,
@@ -353,39 +322,9 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             outln!("outputs in {}", out.display());
             Ok(ExitCode::SUCCESS)
         }
-        Cmd::Show {
-            n,
-            spacing,
-            height,
-            rise,
-            speed,
-            accel,
-            seed,
-            assign,
-            sitl,
-            per_network,
-            base_port,
-            out,
-        } => {
-            let name = out
-                .file_stem()
-                .map_or_else(|| format!("show{n}"), |s| s.to_string_lossy().into_owned());
-            let opts = show::ShowOptions {
-                n,
-                spacing,
-                height,
-                rise,
-                speed,
-                accel,
-                seed,
-                assign,
-                sitl,
-                per_network,
-                base_port,
-                name,
-            };
+        Cmd::Show { opts, out } => {
             show::write(&opts, &out)?;
-            outln!("wrote {} ({n} drones)", out.display());
+            outln!("wrote {} ({} drones)", out.display(), opts.n);
             Ok(ExitCode::SUCCESS)
         }
     }

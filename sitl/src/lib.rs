@@ -23,7 +23,7 @@ pub use runner::{run, run_with_ready, Summary};
 #[derive(Debug, thiserror::Error)]
 pub enum SitlError {
     #[error(transparent)]
-    Config(#[from] swarmctl::config::ConfigError),
+    Config(#[from] swarm_config::ConfigError),
     #[error("{file}: field `{field}`: {message}")]
     Sitl {
         file: PathBuf,

@@ -49,7 +49,7 @@ struct Cli {
 
 fn options(cli: &Cli) -> Result<Options, SitlError> {
     let mut opts = if let Some(path) = &cli.config {
-        let cfg = swarmctl::config::load(path)?;
+        let cfg = swarm_config::load(path)?;
         Options::from_config(&cfg, cli.base_port, cli.any_port, cli.airborne)?
     } else {
         let radius = match cli.spawn.strip_prefix("circle:") {

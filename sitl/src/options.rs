@@ -1,6 +1,6 @@
 //! Run options: the vehicles to emulate and the `[sitl]` table of plant and link options.
 //!
-//! Vehicles come from a swarmctl config file (read with `swarmctl::config::load`, sharing the
+//! Vehicles come from a swarmctl config file (read with `swarm_config::load`, sharing the
 //! config types but not the controller's model code) or from the `--count` command line form.
 //! Config positions are ENU; they are converted to NED here (`x_n = y_e, y_n = x_e, z_n = −z_e`).
 //!
@@ -289,7 +289,7 @@ impl Options {
     /// index). `any_port` binds every vehicle to 127.0.0.1:0;
     /// `airborne` forces the airborne spawn.
     pub fn from_config(
-        cfg: &swarmctl::config::Config,
+        cfg: &swarm_config::Config,
         base_port: u16,
         any_port: bool,
         airborne: bool,
@@ -363,7 +363,7 @@ impl Options {
             "[[leader]]\nname = \"l\"\ntrajectory = {{ kind = \"stationary\", position = [0, 0, 0] }}\n\
              [[vehicle]]\nposition = [0, 0, {altitude}]\n"
         );
-        let cfg = swarmctl::config::from_str(&text, Path::new("<--count>"))?;
+        let cfg = swarm_config::from_str(&text, Path::new("<--count>"))?;
         let ph = cfg.vehicles[0].physical;
         let mut sitl = SitlParams::default();
         if airborne {

@@ -22,8 +22,6 @@
 
 use nalgebra::Matrix4;
 
-use crate::config::Gains;
-
 /// Coefficients (β0, β1, β2, β3) of the order-4 stabilization (eq. 8).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Baumgarte {
@@ -60,14 +58,6 @@ impl Baumgarte {
         let (a2, b2) = quad_of_pair(omega[1], zeta[1]);
         Self {
             beta: product(a1, b1, a2, b2),
-        }
-    }
-
-    /// From validated config gains (either form).
-    pub fn from_gains(g: &Gains) -> Self {
-        match g {
-            Gains::Beta(b) => Self::from_beta(*b),
-            Gains::Pairs { omega, zeta } => Self::from_pairs(*omega, *zeta),
         }
     }
 
@@ -369,19 +359,5 @@ mod tests {
         let b = Baumgarte::from_beta([1.0, 2.0, 3.0, 4.0]);
         let v = b.stabilized([5.0, 6.0, 7.0, 8.0], 1.5);
         assert_eq!(v, -(4.0 * 8.0) - 3.0 * 7.0 - 2.0 * 6.0 - (5.0 - 1.5));
-    }
-
-    #[test]
-    fn from_gains_both_forms() {
-        let g = Gains::Pairs {
-            omega: [2.0, 3.0],
-            zeta: [1.0, 0.5],
-        };
-        assert_eq!(
-            Baumgarte::from_gains(&g),
-            Baumgarte::from_pairs([2.0, 3.0], [1.0, 0.5])
-        );
-        let g = Gains::Beta([1.0, 2.0, 3.0, 4.0]);
-        assert_eq!(Baumgarte::from_gains(&g).beta, [1.0, 2.0, 3.0, 4.0]);
     }
 }

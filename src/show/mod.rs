@@ -34,48 +34,63 @@ pub enum Assign {
     Optimal,
 }
 
-/// What to generate (the flags of `swarmctl show`).
-#[derive(Debug, Clone)]
+/// What to generate: the flags of `swarmctl show` (defaults [`ShowOptions::DEFAULT`]).
+#[derive(Debug, Clone, Copy, PartialEq, clap::Args)]
 pub struct ShowOptions {
+    /// Number of drones.
+    #[arg(long, default_value_t = Self::DEFAULT.n)]
     pub n: usize,
     /// Grid spacing (m).
+    #[arg(long, default_value_t = Self::DEFAULT.spacing)]
     pub spacing: f64,
     /// Height of the start grid (m).
+    #[arg(long, default_value_t = Self::DEFAULT.height)]
     pub height: f64,
     /// Height of the slot grid above the start grid (m).
+    #[arg(long, default_value_t = Self::DEFAULT.rise, allow_hyphen_values = true)]
     pub rise: f64,
-    /// Leader speed and acceleration limits (m/s, m/s²).
+    /// Leader speed limit (m/s).
+    #[arg(long, default_value_t = Self::DEFAULT.speed)]
     pub speed: f64,
+    /// Leader acceleration limit (m/s²).
+    #[arg(long, default_value_t = Self::DEFAULT.accel)]
     pub accel: f64,
+    /// Seed of the random assignment.
+    #[arg(long, default_value_t = Self::DEFAULT.seed)]
     pub seed: u64,
+    /// random: seeded shuffle; optimal: least total squared distance (Hungarian method).
+    #[arg(long, value_enum, default_value_t = Self::DEFAULT.assign)]
     pub assign: Assign,
-    /// Add endpoints and the service tables for `swarmctl demo` / `run`.
+    /// Add udpout endpoints and the [mission], [link] and [sitl] tables (for `demo` / `run`).
+    #[arg(long)]
     pub sitl: bool,
-    /// Drones per MAVLink network (1..=255).
+    /// Drones per MAVLink network (1..=255): above it, networks net0, net1, ... (sysids restart).
+    #[arg(long, default_value_t = Self::DEFAULT.per_network)]
     pub per_network: usize,
-    /// First SITL port (network 0, sysid 1).
+    /// SITL port of network 0's sysid 1; sysid s of network j gets base + 1000 j + s - 1.
+    #[arg(long, default_value_t = Self::DEFAULT.base_port)]
     pub base_port: u16,
-    /// Scenario name written into the file.
-    pub name: String,
 }
 
 impl ShowOptions {
-    /// The defaults of `swarmctl show` with `n` drones.
+    /// The defaults of `swarmctl show`.
+    pub const DEFAULT: ShowOptions = ShowOptions {
+        n: 100,
+        spacing: 3.0,
+        height: 10.0,
+        rise: 10.0,
+        speed: 3.0,
+        accel: 1.5,
+        seed: 0,
+        assign: Assign::Random,
+        sitl: false,
+        per_network: 250,
+        base_port: 15001,
+    };
+
+    /// The defaults with `n` drones.
     pub fn new(n: usize) -> Self {
-        ShowOptions {
-            n,
-            spacing: 3.0,
-            height: 10.0,
-            rise: 10.0,
-            speed: 3.0,
-            accel: 1.5,
-            seed: 0,
-            assign: Assign::Random,
-            sitl: false,
-            per_network: 250,
-            base_port: 15001,
-            name: format!("show{n}"),
-        }
+        ShowOptions { n, ..Self::DEFAULT }
     }
 }
 
@@ -247,7 +262,7 @@ pub fn command_line(o: &ShowOptions, out: &Path) -> String {
     s
 }
 
-/// The config text of the show; `out` only goes into the header's command line.
+/// The config text of the show; `out` goes into the header's command line, its stem is the name.
 pub fn generate(o: &ShowOptions, out: &Path) -> Result<String, ShowError> {
     check(o)?;
     let slot = assignment(o)?;
@@ -290,7 +305,10 @@ pub fn generate(o: &ShowOptions, out: &Path) -> Result<String, ShowError> {
         o.rise,
         spacing = o.spacing,
     );
-    let _ = writeln!(s, "name = \"{}\"\n", o.name);
+    let name = out
+        .file_stem()
+        .map_or_else(|| "show".into(), |s| s.to_string_lossy());
+    let _ = writeln!(s, "name = \"{name}\"\n");
     let t_end = ((arrival + SETTLE_S) * 100.0).ceil() / 100.0;
     let _ = writeln!(s, "[sim]\ndt = 0.005\nt_end = {t_end:?}\n");
     s.push_str(MODEL_AND_LAW);

@@ -91,7 +91,7 @@ fn the_optimal_assignment_is_no_worse_than_any_random_one() {
             let r = ShowOptions {
                 assign: Assign::Random,
                 seed,
-                ..o.clone()
+                ..o
             };
             assert!(least <= total_squared_distance(&o, &assignment(&r).unwrap()));
         }
@@ -130,12 +130,7 @@ fn shipped_show_configs_are_up_to_date() {
     ] {
         let o = ShowOptions {
             sitl,
-            name: Path::new(file)
-                .file_stem()
-                .unwrap()
-                .to_string_lossy()
-                .into(),
-            ..ShowOptions::new(100)
+            ..ShowOptions::DEFAULT
         };
         let want = generate(&o, Path::new(file)).unwrap();
         let got = std::fs::read_to_string(root.join(file)).unwrap();

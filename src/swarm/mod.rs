@@ -24,6 +24,7 @@
 pub mod active_set;
 pub mod collision;
 pub mod envelope;
+mod gains;
 pub mod neighbors;
 pub mod safe;
 pub mod sidestep;
