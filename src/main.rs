@@ -6,7 +6,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 use clap::{Parser, Subcommand};
 
-use swarmctl::{bench, record, service, sim};
+use swarmctl::{bench, record, service, show, sim};
 
 #[derive(Parser)]
 #[command(
@@ -113,6 +113,16 @@ enum Cmd {
         offset: f64,
         /// Output folder.
         #[arg(long, default_value = "runs/sweep")]
+        out: PathBuf,
+    },
+    /// Write a drone-show transition config: N drones on a square grid, each with a waypoint
+    /// leader of its own to a slot of the same grid `rise` m higher (safe mode, the model and
+    /// gains of configs/sitl-swarm-100.toml, t_end = last arrival + 15 s).
+    Show {
+        #[command(flatten)]
+        opts: show::ShowOptions,
+        /// Config file to write (its stem is the scenario name).
+        #[arg(long)]
         out: PathBuf,
     },
 }
@@ -320,6 +330,11 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             sim::sweep::write(&report, &out)?;
             out!("{}", sim::sweep::table(&report.summary));
             outln!("outputs in {}", out.display());
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Show { opts, out } => {
+            show::write(&opts, &out)?;
+            outln!("wrote {} ({} drones)", out.display(), opts.n);
             Ok(ExitCode::SUCCESS)
         }
     }

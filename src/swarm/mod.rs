@@ -25,6 +25,7 @@ pub mod active_set;
 pub mod collision;
 pub mod envelope;
 pub mod feasibility;
+mod gains;
 pub mod neighbors;
 pub mod safe;
 pub mod sidestep;
