@@ -8,11 +8,11 @@ use super::ServiceError;
 use crate::config::{Config, Trajectory, VehicleConfig};
 use crate::leader::{Leader, LeaderState};
 use crate::model::Params;
+use crate::record::Recorder;
 use crate::service::follower::{Follower, FollowerSettings};
 use crate::service::gcs::Waypoint;
 use crate::service::mission::{Phase, Transfer};
 use crate::service::settings::ServiceSettings;
-use crate::record::Recorder;
 use crate::swarm::{LawSettings, StepStats, SwarmLaw};
 
 use super::VehicleOutcome;

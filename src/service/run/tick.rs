@@ -14,11 +14,11 @@ use crate::leader::Leader;
 use crate::link::{MavLandedState, RateSetpoint};
 use crate::model::frames;
 use crate::model::quadrotor::tilt;
+use crate::record::rpy_deg;
+use crate::record::Sample;
 use crate::service::follower::{Measurement, Setpoint};
 use crate::service::gcs::{Request, View};
 use crate::service::mission::Phase;
-use crate::record::Sample;
-use crate::record::rpy_deg;
 use crate::swarm::{Obstacle, SwarmLaw};
 
 /// Everything a tick reads.
