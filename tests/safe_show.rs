@@ -4,70 +4,37 @@
 //! default). What must hold: every pair ≥ 0.99 d_safe after the first second, every drone within
 //! 5 cm of its slot by 1.5 × its leader's arrival + 10 s.
 //!
-//! The CI test flies the N = 100 seed-0 random show (0.63 m closest with the former defaults).
+//! The CI test flies the N = 100 seed-0 random show of `swarmctl show` (`configs/show100.toml`:
+//! 1.31 m closest with the former defaults, for d_safe 1.5 m).
 //! The sweep over seeds, assignments and N is `#[ignore]`d (minutes):
 //! `SHOW_N=100 cargo test --release --test safe_show -- --ignored --nocapture`.
 
 use std::path::Path;
 
 use nalgebra::Vector3;
-use rand::seq::SliceRandom;
-use rand::SeedableRng;
 use swarmctl::config;
-use swarmctl::sim::{Scenario, Simulation};
-use swarmctl::swarm::neighbors;
+use swarmctl::record::closest::ClosestPair;
+use swarmctl::record::Scenario;
+use swarmctl::show::{self, Assign, ShowOptions};
+use swarmctl::sim::Simulation;
 
 const D_SAFE: f64 = 1.5;
 
-/// Slot assignment of a show transition.
-#[derive(Debug, Clone, Copy)]
-enum Assign {
-    /// A seeded random permutation.
-    Random(u64),
-    /// Minimum total squared distance: onto the same grid 10 m higher, every drone's own grid
-    /// point (any other permutation adds horizontal distance).
-    Optimal,
-}
-
-/// The show-transition config (the model and gains of `configs/sitl-swarm-100.toml`).
-fn show_config(n: usize, assign: Assign, speed: f64, accel: f64, t_end: f64) -> String {
-    let side = (n as f64).sqrt().round() as usize;
-    assert_eq!(side * side, n, "a square grid");
-    let c = (side as f64 - 1.0) / 2.0;
-    let pts: Vec<(f64, f64)> = (0..n)
-        .map(|k| ((k / side) as f64 - c, (k % side) as f64 - c))
-        .map(|(x, y)| (3.0 * x, 3.0 * y))
-        .collect();
-    let mut slot: Vec<usize> = (0..n).collect();
-    if let Assign::Random(seed) = assign {
-        slot.shuffle(&mut rand_chacha::ChaCha8Rng::seed_from_u64(seed));
-    }
-    let mut s = format!(
-        "name = \"show{n}\"\n[sim]\ndt = 0.005\nt_end = {t_end}\n\
-         [model]\nmass = 1.5\ng = 9.81\ninertia = [0.03, 0.03, 0.05]\nmax_thrust_n = 36.0\n\
-         [control]\nalpha = 1.5e-4\n\
-         tracking = {{ omega = [2.0, 2.5], zeta = [1.0, 1.0] }}\n\
-         collision = {{ omega = [3.0, 3.5], zeta = [1.0, 1.0] }}\n\
-         r = [1.5, 1.5, 1.5]\nyaw_damping = 2.0\n\
-         [collision]\nmodel = \"sphere\"\nd_safe = {D_SAFE}\n\
-         [envelope]\nthrust_mg = [0.3, 2.0]\ntilt_max_deg = 35.0\n"
-    );
-    for (k, &(x, y)) in pts.iter().enumerate() {
-        let (tx, ty) = pts[slot[k]];
-        s += &format!(
-            "[[leader]]\nname = \"g{k}\"\ntrajectory = {{ kind = \"waypoints\", points = \
-             [[{x}, {y}, 10.0], [{tx}, {ty}, 20.0]], speed = {speed}, accel = {accel}, hold = 0.0 }}\n"
-        );
-    }
-    for (k, &(x, y)) in pts.iter().enumerate() {
-        // MAVLink networks of 250 vehicles (one sysid space each).
-        let net = k / 250;
-        s += &format!(
-            "[[vehicle]]\nname = \"d{k}\"\nnetwork = \"net{net}\"\n\
-             position = [{x}, {y}, 10.0]\nleader = \"g{k}\"\n"
-        );
-    }
-    s
+/// The show-transition config that `swarmctl show` writes (the model and gains of
+/// `configs/sitl-swarm-100.toml`): `seed = None` is the optimal assignment.
+fn show_config(n: usize, seed: Option<u64>, speed: f64, accel: f64) -> String {
+    let o = ShowOptions {
+        speed,
+        accel,
+        seed: seed.unwrap_or(0),
+        assign: if seed.is_some() {
+            Assign::Random
+        } else {
+            Assign::Optimal
+        },
+        ..ShowOptions::new(n)
+    };
+    show::generate(&o, Path::new("show.toml")).expect("show config")
 }
 
 /// What one show flight measured.
@@ -112,16 +79,6 @@ impl ShowReport {
     }
 }
 
-/// Closest pair of `p` if any pair is within `reach` (Chebyshev), else `reach`.
-fn closest(p: &[Vector3<f64>], grid: &mut neighbors::Grid, pairs: &mut Vec<(u32, u32)>) -> f64 {
-    let reach = 2.0 * D_SAFE;
-    grid.pairs_within(p, Vector3::repeat(reach), pairs);
-    pairs
-        .iter()
-        .map(|&(i, j)| (p[i as usize] - p[j as usize]).norm())
-        .fold(reach, f64::min)
-}
-
 /// Fly a show config until 10 s past the last drone's deadline (1.5 × arrival + 10 s).
 fn fly(text: &str) -> ShowReport {
     let cfg = config::from_str(text, Path::new("show.toml")).expect("show config loads");
@@ -141,7 +98,7 @@ fn fly(text: &str) -> ShowReport {
     let steps = sc.steps();
     let dt = sc.dt;
     let mut sim = Simulation::new(sc);
-    let (mut grid, mut pairs) = (neighbors::Grid::new(), Vec::new());
+    let mut closest = ClosestPair::new();
     let mut rep = ShowReport {
         closest_after_1s: f64::INFINITY,
         late: 0,
@@ -165,9 +122,8 @@ fn fly(text: &str) -> ShowReport {
         pos.clear();
         pos.extend(sim.states.iter().map(|s| s.p));
         if t >= 1.0 {
-            rep.closest_after_1s = rep
-                .closest_after_1s
-                .min(closest(&pos, &mut grid, &mut pairs));
+            let d = closest.find(&pos).map_or(f64::INFINITY, |c| c.distance);
+            rep.closest_after_1s = rep.closest_after_1s.min(d);
         }
         for i in 0..pos.len() {
             if !checked[i] && t >= deadline[i] {
@@ -185,7 +141,7 @@ fn fly(text: &str) -> ShowReport {
 
 #[test]
 fn show100_seed0_keeps_separation_and_every_drone_arrives() {
-    let rep = fly(&show_config(100, Assign::Random(0), 3.0, 1.5, 40.0));
+    let rep = fly(&show_config(100, Some(0), 3.0, 1.5));
     println!("N = 100 random seed 0: {}", rep.line());
     assert!(
         rep.closest_after_1s >= 0.99 * D_SAFE,
@@ -198,7 +154,7 @@ fn show100_seed0_keeps_separation_and_every_drone_arrives() {
 #[test]
 fn plans_the_envelope_cannot_brake_are_refused_at_load() {
     let load = |speed: f64, accel: f64| {
-        let text = show_config(100, Assign::Random(1), speed, accel, 1.0);
+        let text = show_config(100, Some(1), speed, accel);
         Scenario::from_config(&config::from_str(&text, Path::new("show.toml")).unwrap())
             .err()
             .map(|e| e.to_string())
@@ -231,12 +187,12 @@ fn show_sweep() {
     let seeds = env("SHOW_SEEDS", 10.0) as u64;
     let (speed, accel) = (env("SHOW_SPEED", 3.0), env("SHOW_ACCEL", 1.5));
     let mut bad = 0;
-    let mut runs: Vec<(String, Assign)> = (0..seeds)
-        .map(|s| (format!("random seed {s}"), Assign::Random(s)))
+    let mut runs: Vec<(String, Option<u64>)> = (0..seeds)
+        .map(|s| (format!("random seed {s}"), Some(s)))
         .collect();
-    runs.push(("optimal".into(), Assign::Optimal));
-    for (name, assign) in runs {
-        let rep = fly(&show_config(n, assign, speed, accel, 40.0));
+    runs.push(("optimal".into(), None));
+    for (name, seed) in runs {
+        let rep = fly(&show_config(n, seed, speed, accel));
         println!("N = {n} {name}: {}", rep.line());
         bad += (rep.closest_after_1s < 0.99 * D_SAFE || rep.late > 0) as usize;
     }
