@@ -2,7 +2,7 @@
 //! swarm snapshots of `benches/snapshots/`, so that changes to the law can be compared:
 //! * group `control_step`: paper mode, N = 80, 1000, 10000 (`n{N}.snap`, written by
 //!   `swarmctl bench --snapshot-dir benches/snapshots`);
-//! * group `control_step_safe`: safe mode (issue 7) at N = 80 (`n80-safe.snap`, written by
+//! * group `control_step_safe`: safe mode at N = 80 (`n80-safe.snap`, written by
 //!   `swarmctl bench --config configs/table1-safe.toml --n 80 --snapshot-dir benches/snapshots`).
 //!   The snapshot records its config file; the safe settings are re-read from it.
 //!

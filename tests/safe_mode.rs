@@ -1,4 +1,4 @@
-//! Safe mode (issue 7): every row formula against finite differences along a simulated flight,
+//! Safe mode: every row formula against finite differences along a simulated flight,
 //! the activation rule, the sidestep's symmetry, priorities, and the safe flights.
 
 use std::path::Path;
@@ -415,7 +415,7 @@ fn swap8_safe_with_offsets_never_deadlocks() {
 
 #[test]
 fn spiral10_safe_over_seeds() {
-    // The issue's 20 seeds.
+    // 20 re-drawn start sets: none may diverge, deadlock or come closer than 1 m.
     let s = &sweep("spiral10-safe.toml", 20, 0.0);
     assert_eq!(s.diverged, 0);
     assert_eq!(s.deadlocks, 0, "every drone at rest in its formation place");
