@@ -61,7 +61,7 @@ pub struct ShowOptions {
     /// random: seeded shuffle; optimal: least total squared distance (Hungarian method).
     #[arg(long, value_enum, default_value_t = Self::DEFAULT.assign)]
     pub assign: Assign,
-    /// Add udpout endpoints and the [mission], [link] and [sitl] tables (for `demo` / `run`).
+    /// Add udpout endpoints and the `[mission]`, `[link]` and `[sitl]` tables (for `demo` / `run`).
     #[arg(long)]
     pub sitl: bool,
     /// Drones per MAVLink network (1..=255): above it, networks net0, net1, ... (sysids restart).

@@ -1,16 +1,16 @@
 //! `swarmctl run`: the fixed-rate control loop over every vehicle link.
 //!
 //! Design (after tokio's mini-redis): one [`LinkHandle`] per vehicle owns its socket and tasks and
-//! publishes the latest ENU/FLU snapshot. The loop's tick ([`Control::tick`], in `tick.rs`) is a
+//! publishes the latest ENU/FLU snapshot. The loop's tick (`Control::tick`, in `tick.rs`) is a
 //! plain function: it reads those snapshots, the command tasks' events and the GCS requests,
-//! runs the law for every vehicle under control and returns [`Action`]s; being synchronous, it
+//! runs the law for every vehicle under control and returns `Action`s; being synchronous, it
 //! cannot wait on a vehicle. The driver here hands each link its newest setpoint (latest wins),
 //! spawns the commands that wait for an ACK (mode, arm, land, disarm) as tasks that report back
 //! over a bounded channel, and queues the GCS messages. The GCS requests (`commands.rs`) and the
 //! phase machine (`phases.rs`) are transitions of the state, unit tested in `tests.rs`.
 //!
 //! Shutdown: the interrupt is a future passed in (Ctrl-C in the binary); it makes the swarm land.
-//! When the flight is over (or on any early return) a [`Shutdown`] broadcast stops every link
+//! When the flight is over (or on any early return) a `Shutdown` broadcast stops every link
 //! task, after the disarm sweeps still running have finished.
 
 mod actions;
