@@ -1,4 +1,4 @@
-//! Safe-mode separation: Euclidean sphere rows with one-sided activation (issue 7).
+//! Safe-mode separation: Euclidean sphere rows with one-sided activation.
 //!
 //! The paper's cuboid trio (eq. 23-26) keeps each *component* of `Δp` away from zero only while
 //! the pair is inside the cuboid in all three axes, which lets two drones pass 0.27 m apart in the
@@ -12,8 +12,9 @@
 //! stabilized with the fourth-order Baumgarte dynamics of eq. 26 (`g⁗ ≥ b̂_g`,
 //! `b̂_g = −β3 g⃛ − β2 g̈ − β1 ġ − β0 (g − d_safe²)`). Divided by `2|Δp|` the row is `+nᵀ` on i's
 //! snap columns and `−nᵀ` on j's (`n = Δp/|Δp|`) with `b = (b̂_g − 8Δv·Δj − 6Δa·Δa)/(2|Δp|)`.
-//! It couples the three axes of the two drones (the per-axis split of DESIGN.md §5 no longer
-//! holds) but keeps eq. 12 sparse and SPD.
+//! It couples the three axes of the two drones (with the paper's cuboid rows, one axis each,
+//! eq. 12 falls apart into per-axis components; with these it does not) but keeps eq. 12
+//! sparse and SPD.
 //!
 //! **Activation (switch on violation).** A pair closer than `d_act` is a *candidate*. Its row is
 //! on when the tracking-only command `s⁰` (what eq. 12 would give with the tracking rows alone)

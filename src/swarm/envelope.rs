@@ -1,6 +1,6 @@
-//! The flight envelope as rows of eq. 12 (issue 7).
+//! The flight envelope as rows of eq. 12.
 //!
-//! With `F = m s − f_ut` (the top rows of eq. 20) the closed-form `B⁻¹` (DESIGN.md §3) gives
+//! With `F = m s − f_ut` (the top rows of eq. 20) the closed-form `B⁻¹` of the quadrotor model gives
 //! `f̈_t = z_B·F`, `τ1 = −Ix (y_B·F)/f_t`, `τ2 = Iy (x_B·F)/f_t`. With eq. 16
 //! (`ṗ = τ1/Ix + (Iy − Iz) q r/Ix`, `q̇ = τ2/Iy + (Iz − Ix) p r/Iy`) every limit below is affine in
 //! drone i's snap `s`, i.e. a row `a·s ≥ b` on its three snap columns:

@@ -11,7 +11,7 @@
 //!
 //! The active set is recomputed from scratch every tick; nothing assumes it is fixed.
 //!
-//! **Safe mode** (issue 7, [`safe`]): with a `[collision] model = "sphere"` or an `[envelope]`
+//! **Safe mode** ([`safe`]): with a `[collision] model = "sphere"` or an `[envelope]`
 //! section ([`safe::SafeSettings::from_config`], handed over by [`SwarmLaw::set_safe`]) the tick
 //! takes another path: Euclidean separation rows with one-sided activation
 //! ([`collision`]), a keep-right [`sidestep`] against deadlock, flight-envelope rows

@@ -1,4 +1,4 @@
-//! Candidate pairs by a uniform grid: O(N) instead of all N²/2 pairs (DESIGN.md §5).
+//! Candidate pairs by a uniform grid: O(N) instead of all N²/2 pairs.
 //!
 //! [`Grid::pairs_within`] reports every pair `(i, j)`, `i < j`, exactly once, with
 //! `|p_i − p_j|_a < reach_a` in all three axes `a` (the cuboid of eq. 23 when `reach = r`). The

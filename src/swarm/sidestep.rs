@@ -1,4 +1,4 @@
-//! Keep-right sidestep against deadlock (issue 7).
+//! Keep-right sidestep against deadlock.
 //!
 //! Stiff separation rows alone deadlock a swap: two drones whose goals lie beyond each other push
 //! head-on until tracking and separation balance. The sidestep shifts each one's *tracking
