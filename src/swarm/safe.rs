@@ -1,5 +1,5 @@
 //! Safe mode: separation that holds, no deadlock, no chatter, and the flight envelope in the same
-//! solve (issue 7). Paper mode (no `[collision]`/`[envelope]`, or `model = "paper-cuboid"` without
+//! solve. Paper mode (no `[collision]`/`[envelope]`, or `model = "paper-cuboid"` without
 //! `[envelope]`) never enters this module, so the paper's figures stay bit for bit.
 //!
 //! One tick of [`SwarmLaw`] in safe mode: **an active-set iteration of eq. 12 solves**, warm
@@ -64,121 +64,24 @@
 // Per-axis loops index several arrays at once.
 #![allow(clippy::needless_range_loop)]
 
-use std::path::PathBuf;
-
 use nalgebra::Vector3;
-use serde::de::DeserializeOwned;
 
-use crate::config::{Config, RawGains};
-use crate::ggplc::{Baumgarte, Row};
+use crate::ggplc::Row;
 use crate::leader::LeaderState;
 use crate::model::quadrotor::f_nc;
 use crate::model::{Kinematics, Params};
 
 use super::collision::{self, CollisionModel, CollisionSettings};
 use super::envelope::{self, EnvKind, EnvRow, EnvelopeSettings};
-use super::{
-    active_set, neighbors, sidestep, LawError, LawSettings, Obstacle, StepStats, SwarmLaw,
-};
+use super::sidestep::{self, SidestepSettings};
+use super::{active_set, neighbors, LawError, LawSettings, Obstacle, StepStats, SwarmLaw};
 
-/// Errors of `[collision]` and `[envelope]`; every one names the file and the field.
-#[derive(Debug, thiserror::Error)]
-pub enum SafeConfigError {
-    #[error("{file}: [{section}]: {message}")]
-    Parse {
-        file: PathBuf,
-        section: String,
-        message: String,
-    },
-    #[error("{file}: field `{field}`: {message}")]
-    Invalid {
-        file: PathBuf,
-        field: String,
-        message: String,
-    },
-}
+mod active_rows;
+mod settings;
 
-/// Deserialize one raw section with its serde type (unknown keys are errors).
-pub(crate) fn section<T: DeserializeOwned>(
-    c: &Config,
-    name: &str,
-    v: &toml::Value,
-) -> Result<T, SafeConfigError> {
-    v.clone()
-        .try_into()
-        .map_err(|e: toml::de::Error| SafeConfigError::Parse {
-            file: c.file.clone(),
-            section: name.into(),
-            message: e.message().trim().to_string(),
-        })
-}
-
-/// Baumgarte gains from a `{ beta = [...] }` or `{ omega = [...], zeta = [...] }` table.
-pub(crate) fn gains_from_raw(
-    c: &Config,
-    field: &str,
-    g: &RawGains,
-) -> Result<Baumgarte, SafeConfigError> {
-    let err = |message: String| SafeConfigError::Invalid {
-        file: c.file.clone(),
-        field: field.into(),
-        message,
-    };
-    let all_pos = |v: &[f64]| v.iter().all(|x| x.is_finite() && *x > 0.0);
-    match (g.beta, g.omega, g.zeta) {
-        (Some(b), None, None) if all_pos(&b) => Ok(Baumgarte::from_beta(b)),
-        (None, Some(w), Some(z)) if all_pos(&w) && all_pos(&z) => {
-            Ok(Baumgarte::from_pairs(w, z))
-        }
-        _ => Err(err(
-            "give positive `beta = [b0, b1, b2, b3]` or positive `omega = [w1, w2]` and `zeta = [z1, z2]`"
-                .into(),
-        )),
-    }
-}
-
-/// Everything safe mode adds to [`LawSettings`].
-#[derive(Debug, Clone, PartialEq)]
-pub struct SafeSettings {
-    pub collision: CollisionSettings,
-    pub envelope: Option<EnvelopeSettings>,
-}
-
-impl SafeSettings {
-    /// `None` means paper mode (see the module docs).
-    pub fn from_config(c: &Config) -> Result<Option<SafeSettings>, SafeConfigError> {
-        let collision = CollisionSettings::from_config(c)?;
-        let envelope = EnvelopeSettings::from_config(c)?;
-        let collision = match (collision, &envelope) {
-            (Some(col), _) if col.model == CollisionModel::Sphere => col,
-            (col, Some(_)) => {
-                // Cuboid rows with an envelope: the paper's rows, the given (or equal) priority.
-                let r_min = c.control.r.iter().copied().fold(f64::INFINITY, f64::min);
-                col.unwrap_or(CollisionSettings {
-                    model: CollisionModel::PaperCuboid,
-                    d_safe: r_min,
-                    d_act: 1.5 * r_min,
-                    braking_time: Some(0.0),
-                    priority: 1.0,
-                    gains: Baumgarte::from_gains(&c.control.collision),
-                    max_snap: collision::DEFAULT_MAX_SNAP,
-                    contact_hysteresis: collision::DEFAULT_CONTACT_HYSTERESIS,
-                    release_pulling: true,
-                    max_solves: collision::DEFAULT_MAX_SOLVES,
-                    sidestep: None,
-                })
-            }
-            (_, None) => return Ok(None),
-        };
-        if let (CollisionModel::Sphere, Some(env)) = (collision.model, &envelope) {
-            super::feasibility::check_plans(c, &collision.gains, collision.d_safe, env)?;
-        }
-        Ok(Some(SafeSettings {
-            collision,
-            envelope,
-        }))
-    }
-}
+use active_rows::{KeyCursor, OffRow};
+pub(crate) use settings::{gains_from_raw, section};
+pub use settings::{SafeConfigError, SafeSettings};
 
 /// Row keys (class in the top bits) for the "was on and pushing" memory and chatter counting.
 const K_SEP: u64 = 1 << 60;
@@ -291,57 +194,6 @@ fn relative_bound(drones: &[Kinematics], x: impl Fn(&Kinematics) -> Vector3<f64>
     d1 + d2
 }
 
-/// Number of elements in exactly one of two sorted lists.
-fn symmetric_difference(a: &[u64], b: &[u64]) -> usize {
-    let (mut i, mut j, mut n) = (0, 0, 0);
-    while i < a.len() && j < b.len() {
-        match a[i].cmp(&b[j]) {
-            std::cmp::Ordering::Equal => {
-                i += 1;
-                j += 1;
-            }
-            std::cmp::Ordering::Less => {
-                n += 1;
-                i += 1;
-            }
-            std::cmp::Ordering::Greater => {
-                n += 1;
-                j += 1;
-            }
-        }
-    }
-    n + (a.len() - i) + (b.len() - j)
-}
-
-/// Membership queries on a sorted key list. The candidate pairs arrive in lexicographic order
-/// (their keys increase), so each query walks forward from the previous one: one linear pass per
-/// tick instead of a binary search per candidate. A query below the previous one (the hash
-/// grid's order for large swarms) falls back to a binary search, so any order gives the same
-/// answers as `binary_search(..).is_ok()`.
-struct KeyCursor<'a> {
-    keys: &'a [u64],
-    /// Number of keys below the previous query.
-    pos: usize,
-}
-
-impl<'a> KeyCursor<'a> {
-    fn new(keys: &'a [u64]) -> Self {
-        KeyCursor { keys, pos: 0 }
-    }
-
-    #[inline]
-    fn contains(&mut self, key: u64) -> bool {
-        if self.pos > 0 && self.keys[self.pos - 1] >= key {
-            self.pos = self.keys.partition_point(|k| *k < key);
-        } else {
-            while self.pos < self.keys.len() && self.keys[self.pos] < key {
-                self.pos += 1;
-            }
-        }
-        self.keys.get(self.pos) == Some(&key)
-    }
-}
-
 /// Buffers and memory of safe mode, kept in the law between ticks.
 #[derive(Debug, Default, Clone)]
 pub(crate) struct SafeState {
@@ -372,46 +224,6 @@ pub(crate) struct SafeState {
     off: Vec<OffRow>,
 }
 
-/// A candidate separation row that is off: `n·(s_i − s_j) ≥ b`.
-#[derive(Debug, Clone, Copy)]
-struct OffRow {
-    i: usize,
-    j: usize,
-    n: Vector3<f64>,
-    b: f64,
-    key: u64,
-}
-
-impl OffRow {
-    /// `b − n·(s_i − s_j)` for the command `ẋ` (> 0: violated).
-    fn shortfall(&self, xdot: &[f64]) -> f64 {
-        self.b - self.n.dot(&(snap_of(xdot, self.i) - snap_of(xdot, self.j)))
-    }
-
-    /// Violated by the command `ẋ` (relative tolerance [`VIOLATION_TOL`]).
-    fn violated(&self, xdot: &[f64]) -> bool {
-        self.shortfall(xdot) > VIOLATION_TOL * (1.0 + self.b.abs())
-    }
-
-    fn row(&self, alpha: f64) -> Row {
-        separation_pair_row(self.i, self.j, &self.n, self.b, alpha)
-    }
-
-    /// The off row of an on separation row (its first three entries are `n` on i's snap).
-    fn of_row(r: &Row, key: u64) -> OffRow {
-        OffRow {
-            i: r.col[0] as usize / 4,
-            j: r.col[3] as usize / 4,
-            n: Vector3::new(r.val[0], r.val[1], r.val[2]),
-            b: r.b_hat,
-            key,
-        }
-    }
-}
-
-/// A row counts as violated when `a·s < b − VIOLATION_TOL (1 + |b|)`.
-const VIOLATION_TOL: f64 = 1e-6;
-
 impl SwarmLaw {
     /// Tell the law which leader every drone tracks (sidestep never acts within a group).
     pub fn set_leader_groups(&mut self, leader_of: &[usize]) {
@@ -428,86 +240,7 @@ impl SwarmLaw {
         &self.safe.pred
     }
 
-    /// The active-set iteration after the first solve: rows that only a predictor switched on
-    /// and that pull (λ > 0) are released, candidate separation rows the command violates are
-    /// switched on, and eq. 12 is solved again, until nothing changes or
-    /// `max_solves` solves ran. Returns (solves, rows released).
-    fn iterate_active_set(
-        &mut self,
-        tracking_rows: usize,
-        alpha_c: f64,
-        col: &CollisionSettings,
-    ) -> Result<(usize, usize), LawError> {
-        let (mut solves, mut released) = (1, 0);
-        while col.release_pulling && solves < col.max_solves {
-            let st = &mut self.safe;
-            let n_off = st.off.len();
-            // Release pulling rows (the separation rows among them become off rows again).
-            let mut w = 0;
-            for k in 0..st.keys.len() {
-                let r = self.rows[tracking_rows + k];
-                if st.pred_on[k] && self.lambda[tracking_rows + k] > 0.0 {
-                    if st.keys[k] >> 60 == K_SEP >> 60 {
-                        // Only the last command may ask for it next tick (as for a row that
-                        // pulled when on).
-                        st.blocked_next.push(st.keys[k]);
-                        st.off.push(OffRow::of_row(&r, st.keys[k]));
-                    }
-                    continue;
-                }
-                self.rows[tracking_rows + w] = r;
-                st.keys[w] = st.keys[k];
-                st.pred_on[w] = st.pred_on[k];
-                w += 1;
-            }
-            let dropped = st.keys.len() - w;
-            released += dropped;
-            self.rows.truncate(tracking_rows + w);
-            st.keys.truncate(w);
-            st.pred_on.truncate(w);
-            // Switch on the off rows (of before this pass) that the command violates.
-            let mut added = 0;
-            let (xdot, rows, keys, pred_on) =
-                (&self.xdot, &mut self.rows, &mut st.keys, &mut st.pred_on);
-            let mut idx = 0;
-            st.off.retain(|o| {
-                idx += 1;
-                if idx > n_off || !o.violated(xdot) {
-                    return true;
-                }
-                rows.push(o.row(alpha_c));
-                keys.push(o.key);
-                pred_on.push(true);
-                added += 1;
-                false
-            });
-            if dropped == 0 && added == 0 {
-                break;
-            }
-            self.solve_kkt()?;
-            solves += 1;
-        }
-        Ok((solves, released))
-    }
-
-    /// After the last solve: the off candidate separation rows the command violates (0 at a
-    /// fixed point), and the largest shortfall `b − n·Δs` of an on separation row (m/s⁴; the
-    /// rows are regularized by `α_c`, so an on row falls short by `α_c |λ|`).
-    fn separation_residuals(&self, tracking_rows: usize) -> (usize, f64) {
-        let st = &self.safe;
-        let off = st.off.iter().filter(|o| o.violated(&self.xdot)).count();
-        let on = st
-            .keys
-            .iter()
-            .enumerate()
-            .filter(|(_, key)| **key >> 60 == K_SEP >> 60)
-            .map(|(k, key)| {
-                OffRow::of_row(&self.rows[tracking_rows + k], *key).shortfall(&self.xdot)
-            })
-            .fold(0.0, f64::max);
-        (off, on)
-    }
-
+    /// One safe-mode tick (module docs, steps 1-7).
     pub(super) fn step_safe(
         &mut self,
         drones: &[Kinematics],
@@ -518,6 +251,73 @@ impl SwarmLaw {
         safe: &SafeSettings,
     ) -> Result<(), LawError> {
         let n = drones.len();
+        self.dynamics_terms(drones, params);
+        let col = &safe.collision;
+        let alpha_c = s.alpha / col.priority;
+        let sphere = col.model == CollisionModel::Sphere;
+
+        // The sidestep never acts within one formation: with a single group it is skipped.
+        let one_group = (1..n).all(|i| same_group(&self.safe.groups, targets, n, 0, i));
+        let sidestep = col.sidestep.as_ref().filter(|_| sphere && !one_group);
+        self.candidate_pairs(drones, s, col, sidestep);
+        self.keep_right_shifts(drones, targets, sidestep);
+        let tracking_rows = self.tracking_rows(drones, targets, s);
+
+        // The last tick's command is a predictor only for the same swarm.
+        let have_prev = self.xdot.len() == 4 * n && self.safe.prev_n == n;
+        let st = &mut self.safe;
+        st.keys.clear();
+        st.pred_on.clear();
+        st.blocked_next.clear();
+        st.off.clear();
+        self.pairs.clear();
+        if sphere {
+            self.separation_rows(drones, targets, col, alpha_c, have_prev);
+        } else {
+            self.cuboid_rows(drones, s, col, alpha_c);
+        }
+        self.obstacle_rows(drones, obstacles, s, col, alpha_c, have_prev);
+        if let Some(env) = &safe.envelope {
+            self.envelope_rows(drones, params, env, s.alpha / env.priority, have_prev);
+        }
+
+        // Eq. 12.
+        self.solve_kkt()?;
+
+        // The active-set iteration (module docs, step 7).
+        let (solves, released_rows) = self.iterate_active_set(tracking_rows, alpha_c, col)?;
+        let (violated_rows, row_shortfall) = self.separation_residuals(tracking_rows);
+        if sphere {
+            self.pairs_from_keys();
+        }
+        let lambda = &self.lambda[tracking_rows..];
+        let set_changes = self
+            .safe
+            .remember(lambda, alpha_c, col.contact_hysteresis, n);
+
+        let [collision_rows, obstacle_rows, thrust_rows, tilt_rows, rate_rows] =
+            class_counts(&self.safe.keys);
+        self.controls_from_lambda(drones, params)?;
+        self.stats = StepStats {
+            tracking_rows,
+            collision_rows,
+            obstacle_rows,
+            active_pairs: self.pairs.len(),
+            envelope_rows: thrust_rows + tilt_rows + rate_rows,
+            thrust_rows,
+            tilt_rows,
+            rate_rows,
+            set_changes,
+            released_rows,
+            solves,
+            violated_rows,
+            row_shortfall,
+        };
+        Ok(())
+    }
+
+    /// Step 1: `M` and `f_nc` (eq. 20/21) as in paper mode; clears the tick's rows.
+    fn dynamics_terms(&mut self, drones: &[Kinematics], params: &[Params]) {
         let st = &mut self.safe;
         self.rows.clear();
         self.pair_rows.clear();
@@ -531,23 +331,20 @@ impl SwarmLaw {
             self.f_nc.extend_from_slice(&[f_ut.x, f_ut.y, f_ut.z, yaw]);
             st.f_ut.push(f_ut);
         }
-        let col = &safe.collision;
-        let alpha_t = s.alpha;
-        let alpha_c = s.alpha / col.priority;
-        let sphere = col.model == CollisionModel::Sphere;
+    }
 
-        // The sidestep never acts within one formation: with a single group it is skipped.
-        let same_group = |i: usize, j: usize| match &st.groups {
-            Some(g) if g.len() == n => g[i] == g[j],
-            _ => targets[i] == targets[j],
-        };
-        let one_group = (1..n).all(|i| same_group(0, i));
-        let sidestep = col.sidestep.as_ref().filter(|_| sphere && !one_group);
-
-        // Candidate pairs (a superset: Chebyshev distance below the reach).
+    /// Step 2: candidate pairs (a superset: Chebyshev distance below the reach), within the
+    /// barrier's reach (and the sidestep's) for spheres, within `r` for the paper's cuboids.
+    fn candidate_pairs(
+        &mut self,
+        drones: &[Kinematics],
+        s: &LawSettings,
+        col: &CollisionSettings,
+        sidestep: Option<&SidestepSettings>,
+    ) {
         self.positions.clear();
         self.positions.extend(drones.iter().map(|d| d.p));
-        let reach = if sphere {
+        let reach = if col.model == CollisionModel::Sphere {
             let side = sidestep.map_or(0.0, |x| x.reach);
             let bound = [
                 closing_speed_bound(drones),
@@ -559,42 +356,62 @@ impl SwarmLaw {
         } else {
             s.r
         };
-        if n <= BRUTE_FORCE_MAX {
+        if drones.len() <= BRUTE_FORCE_MAX {
             self.candidates.clear();
             neighbors::all_pairs(&self.positions, reach, &mut self.candidates);
         } else {
             self.grid
                 .pairs_within(&self.positions, reach, &mut self.candidates);
         }
+    }
 
-        // Keep-right sidestep.
+    /// Step 2, keep-right sidestep: the tracking-target shift of every drone (zero without it).
+    fn keep_right_shifts(
+        &mut self,
+        drones: &[Kinematics],
+        targets: &[LeaderState],
+        sidestep: Option<&SidestepSettings>,
+    ) {
+        let n = drones.len();
+        let st = &mut self.safe;
         st.shift.clear();
         st.shift.resize(n, Vector3::zeros());
-        if let Some(side) = sidestep {
-            for &(i, j) in &self.candidates {
-                let (i, j) = (i as usize, j as usize);
-                if same_group(i, j) {
-                    continue;
-                }
-                let sh = sidestep::pair_shift(
-                    side,
-                    &drones[i].p,
-                    &drones[j].p,
-                    &targets[i].p[0],
-                    &targets[j].p[0],
-                );
-                st.shift[i] += sh;
-                st.shift[j] -= sh;
+        let Some(side) = sidestep else {
+            return;
+        };
+        for &(i, j) in &self.candidates {
+            let (i, j) = (i as usize, j as usize);
+            if same_group(&st.groups, targets, n, i, j) {
+                continue;
             }
-            for x in &mut st.shift {
-                let m = x.norm();
-                if m > side.rho {
-                    *x *= side.rho / m;
-                }
+            let sh = sidestep::pair_shift(
+                side,
+                &drones[i].p,
+                &drones[j].p,
+                &targets[i].p[0],
+                &targets[j].p[0],
+            );
+            st.shift[i] += sh;
+            st.shift[j] -= sh;
+        }
+        for x in &mut st.shift {
+            let m = x.norm();
+            if m > side.rho {
+                *x *= side.rho / m;
             }
         }
+    }
 
-        // Tracking rows (eq. 22, 26) and the tracking-only predictor s⁰ (eq. 12 with them alone).
+    /// Step 3: tracking rows (eq. 22, 26) and the tracking-only predictor s⁰ (eq. 12 with them
+    /// alone). Returns the number of tracking rows (they come first).
+    fn tracking_rows(
+        &mut self,
+        drones: &[Kinematics],
+        targets: &[LeaderState],
+        s: &LawSettings,
+    ) -> usize {
+        let alpha_t = s.alpha;
+        let st = &mut self.safe;
         st.pred.clear();
         for (i, (k, l)) in drones.iter().zip(targets).enumerate() {
             let target = l.p[0] + st.shift[i];
@@ -614,94 +431,117 @@ impl SwarmLaw {
                     .push(row(&[(4 * i + 3, 1.0)], -kr * k.w.z, alpha_t));
             }
         }
-        let tracking_rows = self.rows.len();
-        // The last tick's command is a predictor only for the same swarm.
-        let have_prev = self.xdot.len() == 4 * n && st.prev_n == n;
-        st.keys.clear();
-        st.pred_on.clear();
-        st.blocked_next.clear();
-        st.off.clear();
-        self.pairs.clear();
+        self.rows.len()
+    }
 
-        // Collision rows.
-        if sphere {
-            let mut pushing_c = KeyCursor::new(&st.pushing);
-            let mut was_on_c = KeyCursor::new(&st.active_prev);
-            let mut blocked_c = KeyCursor::new(&st.blocked);
-            let mut weak_c = KeyCursor::new(&st.weak);
-            for &(i, j) in &self.candidates {
-                let (iu, ju) = (i as usize, j as usize);
-                let d = collision::relative(&drones[iu], &drones[ju]);
-                let Some(dist) = col.candidate(&d) else {
-                    continue;
-                };
-                let r = collision::limited_row_at(&d, dist, col.d_safe, &col.gains, col.max_snap);
-                let key = pair_key(K_SEP, iu, ju);
-                let pushing = pushing_c.contains(key);
-                // Two predictors: tracking alone (s⁰) and the last tick's command (what the other
-                // rows made of tracking; s⁰ alone missed pairs that the crowd pushed together).
-                // The last command only for rows that were off: an on row's own (soft equality)
-                // solution violates it again as soon as b grows, latching a pulling row on.
-                let was_on = was_on_c.contains(key);
-                let blocked = blocked_c.contains(key);
-                let last = (have_prev && !was_on)
-                    .then(|| snap_of(&self.xdot, iu) - snap_of(&self.xdot, ju));
-                // Contact hysteresis: two drones of one formation (same leader) end at rest in
-                // contact, where λ hovers around 0; such a row stays on while it pulls weakly.
-                let keep = was_on
-                    && same_group(iu, ju)
-                    && r.dist < col.d_safe * (1.0 + collision::CONTACT_BAND)
-                    && weak_c.contains(key);
-                let on = pushing
-                    || keep
-                    || (!blocked && collision::switch_on(&r, &(st.pred[iu] - st.pred[ju]), false))
-                    || last.is_some_and(|x| collision::switch_on(&r, &x, false));
-                if !on {
-                    if blocked {
-                        st.blocked_next.push(key);
-                    }
-                    st.off.push(OffRow {
-                        i: iu,
-                        j: ju,
-                        n: r.n,
-                        b: r.b,
-                        key,
-                    });
-                    continue;
+    /// Step 4: the sphere separation rows that are on; the other candidates become off rows.
+    fn separation_rows(
+        &mut self,
+        drones: &[Kinematics],
+        targets: &[LeaderState],
+        col: &CollisionSettings,
+        alpha_c: f64,
+        have_prev: bool,
+    ) {
+        let n = drones.len();
+        let st = &mut self.safe;
+        let mut pushing_c = KeyCursor::new(&st.pushing);
+        let mut was_on_c = KeyCursor::new(&st.active_prev);
+        let mut blocked_c = KeyCursor::new(&st.blocked);
+        let mut weak_c = KeyCursor::new(&st.weak);
+        for &(i, j) in &self.candidates {
+            let (iu, ju) = (i as usize, j as usize);
+            let d = collision::relative(&drones[iu], &drones[ju]);
+            let Some(dist) = col.candidate(&d) else {
+                continue;
+            };
+            let r = collision::limited_row_at(&d, dist, col.d_safe, &col.gains, col.max_snap);
+            let key = pair_key(K_SEP, iu, ju);
+            let pushing = pushing_c.contains(key);
+            // Two predictors: tracking alone (s⁰) and the last tick's command (what the other
+            // rows made of tracking; s⁰ alone missed pairs that the crowd pushed together).
+            // The last command only for rows that were off: an on row's own (soft equality)
+            // solution violates it again as soon as b grows, latching a pulling row on.
+            let was_on = was_on_c.contains(key);
+            let blocked = blocked_c.contains(key);
+            let last =
+                (have_prev && !was_on).then(|| snap_of(&self.xdot, iu) - snap_of(&self.xdot, ju));
+            // Contact hysteresis: two drones of one formation (same leader) end at rest in
+            // contact, where λ hovers around 0; such a row stays on while it pulls weakly.
+            let keep = was_on
+                && same_group(&st.groups, targets, n, iu, ju)
+                && r.dist < col.d_safe * (1.0 + collision::CONTACT_BAND)
+                && weak_c.contains(key);
+            let on = pushing
+                || keep
+                || (!blocked && collision::switch_on(&r, &(st.pred[iu] - st.pred[ju]), false))
+                || last.is_some_and(|x| collision::switch_on(&r, &x, false));
+            if !on {
+                if blocked {
+                    st.blocked_next.push(key);
                 }
-                self.rows
-                    .push(separation_pair_row(iu, ju, &r.n, r.b, alpha_c));
-                st.keys.push(key);
-                st.pred_on.push(!pushing && !keep);
-                self.pairs.push((i, j));
+                st.off.push(OffRow {
+                    i: iu,
+                    j: ju,
+                    n: r.n,
+                    b: r.b,
+                    key,
+                });
+                continue;
             }
-        } else {
-            // The paper's cuboid rows (eq. 23-26) at the collision priority.
-            for &(i, j) in &self.candidates {
-                // As in paper mode: the test on the packed positions.
-                let dp = self.positions[i as usize] - self.positions[j as usize];
-                if !active_set::cuboid_active(&dp, &s.r) {
-                    continue;
-                }
-                let (di, dj) = (&drones[i as usize], &drones[j as usize]);
-                self.pairs.push((i, j));
-                let (dv, da, dj3) = (di.v - dj.v, di.a - dj.a, di.j - dj.j);
-                for a in 0..3 {
-                    let c = active_set::branch_target(dp[a], s.r[a]);
-                    let b_hat = col.gains.stabilized([dp[a], dv[a], da[a], dj3[a]], c);
-                    self.rows.push(row(
-                        &[(4 * i as usize + a, 1.0), (4 * j as usize + a, -1.0)],
-                        b_hat,
-                        alpha_c,
-                    ));
-                    st.keys
-                        .push(pair_key(K_CUBOID, i as usize, 4 * j as usize + a));
-                    st.pred_on.push(false);
-                }
+            self.rows
+                .push(separation_pair_row(iu, ju, &r.n, r.b, alpha_c));
+            st.keys.push(key);
+            st.pred_on.push(!pushing && !keep);
+            self.pairs.push((i, j));
+        }
+    }
+
+    /// Step 4 with the paper's cuboid rows (eq. 23-26) at the collision priority.
+    fn cuboid_rows(
+        &mut self,
+        drones: &[Kinematics],
+        s: &LawSettings,
+        col: &CollisionSettings,
+        alpha_c: f64,
+    ) {
+        let st = &mut self.safe;
+        for &(i, j) in &self.candidates {
+            // As in paper mode: the test on the packed positions.
+            let dp = self.positions[i as usize] - self.positions[j as usize];
+            if !active_set::cuboid_active(&dp, &s.r) {
+                continue;
+            }
+            let (di, dj) = (&drones[i as usize], &drones[j as usize]);
+            self.pairs.push((i, j));
+            let (dv, da, dj3) = (di.v - dj.v, di.a - dj.a, di.j - dj.j);
+            for a in 0..3 {
+                let c = active_set::branch_target(dp[a], s.r[a]);
+                let b_hat = col.gains.stabilized([dp[a], dv[a], da[a], dj3[a]], c);
+                self.rows.push(row(
+                    &[(4 * i as usize + a, 1.0), (4 * j as usize + a, -1.0)],
+                    b_hat,
+                    alpha_c,
+                ));
+                st.keys
+                    .push(pair_key(K_CUBOID, i as usize, 4 * j as usize + a));
+                st.pred_on.push(false);
             }
         }
+    }
 
-        // Obstacles (lost vehicles, constant velocity): the same rows on the live drone only.
+    /// Obstacles (lost vehicles, constant velocity): the separation rows on the live drone only.
+    fn obstacle_rows(
+        &mut self,
+        drones: &[Kinematics],
+        obstacles: &[Obstacle],
+        s: &LawSettings,
+        col: &CollisionSettings,
+        alpha_c: f64,
+        have_prev: bool,
+    ) {
+        let sphere = col.model == CollisionModel::Sphere;
+        let st = &mut self.safe;
         for (o_idx, o) in obstacles.iter().enumerate() {
             for (i, k) in drones.iter().enumerate() {
                 let d = [k.p - o.p, k.v - o.v, k.a, k.j];
@@ -735,155 +575,127 @@ impl SwarmLaw {
                 }
             }
         }
-
-        // Envelope rows.
-        if let Some(env) = &safe.envelope {
-            let alpha_e = s.alpha / env.priority;
-            for (i, (k, par)) in drones.iter().zip(params).enumerate() {
-                let f_ut = &st.f_ut[i];
-                // Envelope predictor: the last tick's command (what separation and the envelope
-                // made of tracking). The tracking-only s⁰ asks for far more than the drone will
-                // get once separation rows act: with it, rows switched on wrongly, drove the
-                // drone to its limits and diverged with 0.3 m start offsets.
-                let prev = if have_prev {
-                    snap_of(&self.xdot, i)
-                } else {
-                    st.pred[i]
-                };
-                let key = |kind: EnvKind| K_ENV | ((i as u64) << 8) | kind as u64;
-                // Violation of a row by the predictors (> 0: violated), normalized by |a|.
-                let on = |r: &EnvRow, pushing: &[u64]| {
-                    let v = r.b - r.a.dot(&prev);
-                    (v > 0.0 || pushing.binary_search(&key(r.kind)).is_ok())
-                        .then(|| v / r.a.norm().max(1e-12))
-                };
-                if let Some(t) = env.thrust_mg {
-                    let mg = par.mass * par.g;
-                    for r in envelope::thrust_rows(
-                        k,
-                        par,
-                        f_ut,
-                        [t[0] * mg, t[1] * mg],
-                        env.thrust_gains,
-                    ) {
-                        if on(&r, &st.pushing).is_some() {
-                            self.rows.push(snap_row(i, &r.a, r.b, alpha_e));
-                            st.keys.push(key(r.kind));
-                            st.pred_on
-                                .push(st.pushing.binary_search(&key(r.kind)).is_err());
-                        }
-                    }
-                }
-                st.att.clear();
-                if let Some(tmax) = env.tilt_max {
-                    let tilt = k.axes[2].z.clamp(-1.0, 1.0).acos();
-                    if tilt > tmax - env.tilt_gate {
-                        let r = envelope::tilt_row(k, par, f_ut, tmax, env.tilt_gains);
-                        if on(&r, &st.pushing).is_some() {
-                            // The tilt row ranks first.
-                            st.att.push((r, f64::INFINITY));
-                        }
-                    }
-                }
-                if let Some(w) = env.rate_max {
-                    for r in envelope::rate_rows(k, par, f_ut, w, env.rate_gain) {
-                        if let Some(v) = on(&r, &st.pushing) {
-                            st.att.push((r, v));
-                        }
-                    }
-                }
-                // At most two of tilt/p/q (they all lie in span(x_B, y_B)), and only rows that
-                // are not nearly collinear with one already kept (a tilt in pitch makes the tilt
-                // row parallel to the q rows): in rank order, tilt first, then by violation.
-                st.att.sort_by(|a, b| b.1.total_cmp(&a.1));
-                let mut kept: [Vector3<f64>; 2] = [Vector3::zeros(); 2];
-                let mut n_kept = 0;
-                st.att.retain(|(r, _)| {
-                    let u = r.a / r.a.norm().max(1e-300);
-                    if n_kept == 2
-                        || kept[..n_kept]
-                            .iter()
-                            .any(|k| k.dot(&u).abs() > ATT_COLLINEAR)
-                    {
-                        return false;
-                    }
-                    kept[n_kept] = u;
-                    n_kept += 1;
-                    true
-                });
-                for (r, _) in st.att.iter() {
-                    self.rows.push(snap_row(i, &r.a, r.b, alpha_e));
-                    st.keys.push(key(r.kind));
-                    st.pred_on
-                        .push(st.pushing.binary_search(&key(r.kind)).is_err());
-                }
-            }
-        }
-
-        // Eq. 12.
-        self.solve_kkt()?;
-
-        // The active-set iteration (module docs, step 7).
-        let (solves, released_rows) = self.iterate_active_set(tracking_rows, alpha_c, col)?;
-        let (violated_rows, row_shortfall) = self.separation_residuals(tracking_rows);
-        let st = &mut self.safe;
-        if sphere {
-            // Active pairs from the keys: the iteration appends and removes rows in any order.
-            self.pairs.clear();
-            self.pairs.extend(
-                st.keys
-                    .iter()
-                    .filter(|k| *k >> 60 == K_SEP >> 60)
-                    .map(|k| (((k >> 30) & PAIR_MASK) as u32, (k & PAIR_MASK) as u32)),
-            );
-        }
-
-        // Memory for the next tick: rows that pushed (λ < 0: −Aᵀλ acts along +a), and separation
-        // rows that pulled (blocked from the s⁰ test until the last command asks for them).
-        st.pushing.clear();
-        st.weak.clear();
-        for (key, l) in st.keys.iter().zip(&self.lambda[tracking_rows..]) {
-            if *l < 0.0 {
-                st.pushing.push(*key);
-            } else if *l > 0.0 && key >> 60 == K_SEP >> 60 {
-                st.blocked_next.push(*key);
-                if *l * alpha_c < col.contact_hysteresis {
-                    st.weak.push(*key);
-                }
-            }
-        }
-        st.pushing.sort_unstable();
-        st.weak.sort_unstable();
-        st.blocked_next.sort_unstable();
-        std::mem::swap(&mut st.blocked, &mut st.blocked_next);
-        st.blocked_next.clear();
-        st.active.clear();
-        st.active.extend_from_slice(&st.keys);
-        st.active.sort_unstable();
-        let set_changes = symmetric_difference(&st.active, &st.active_prev);
-        std::mem::swap(&mut st.active, &mut st.active_prev);
-        st.prev_n = n;
-
-        let [collision_rows, obstacle_rows, thrust_rows, tilt_rows, rate_rows] =
-            class_counts(&st.keys);
-        self.controls_from_lambda(drones, params)?;
-        self.stats = StepStats {
-            tracking_rows,
-            collision_rows,
-            obstacle_rows,
-            active_pairs: self.pairs.len(),
-            envelope_rows: thrust_rows + tilt_rows + rate_rows,
-            thrust_rows,
-            tilt_rows,
-            rate_rows,
-            set_changes,
-            released_rows,
-            solves,
-            violated_rows,
-            row_shortfall,
-        };
-        Ok(())
     }
+
+    /// Step 5: envelope rows, switched on when the last tick's command violates them (or they
+    /// pushed last tick); at most two attitude rows per drone ([`keep_attitude_rows`]).
+    fn envelope_rows(
+        &mut self,
+        drones: &[Kinematics],
+        params: &[Params],
+        env: &EnvelopeSettings,
+        alpha_e: f64,
+        have_prev: bool,
+    ) {
+        let st = &mut self.safe;
+        for (i, (k, par)) in drones.iter().zip(params).enumerate() {
+            let f_ut = &st.f_ut[i];
+            // Envelope predictor: the last tick's command (what separation and the envelope
+            // made of tracking). The tracking-only s⁰ asks for far more than the drone will
+            // get once separation rows act: with it, rows switched on wrongly, drove the
+            // drone to its limits and diverged with 0.3 m start offsets.
+            let prev = if have_prev {
+                snap_of(&self.xdot, i)
+            } else {
+                st.pred[i]
+            };
+            let key = |kind: EnvKind| K_ENV | ((i as u64) << 8) | kind as u64;
+            // Violation of a row by the predictors (> 0: violated), normalized by |a|.
+            let on = |r: &EnvRow, pushing: &[u64]| {
+                let v = r.b - r.a.dot(&prev);
+                (v > 0.0 || pushing.binary_search(&key(r.kind)).is_ok())
+                    .then(|| v / r.a.norm().max(1e-12))
+            };
+            if let Some(t) = env.thrust_mg {
+                let mg = par.mass * par.g;
+                for r in
+                    envelope::thrust_rows(k, par, f_ut, [t[0] * mg, t[1] * mg], env.thrust_gains)
+                {
+                    if on(&r, &st.pushing).is_some() {
+                        self.rows.push(snap_row(i, &r.a, r.b, alpha_e));
+                        st.keys.push(key(r.kind));
+                        st.pred_on
+                            .push(st.pushing.binary_search(&key(r.kind)).is_err());
+                    }
+                }
+            }
+            st.att.clear();
+            if let Some(tmax) = env.tilt_max {
+                let tilt = k.axes[2].z.clamp(-1.0, 1.0).acos();
+                if tilt > tmax - env.tilt_gate {
+                    let r = envelope::tilt_row(k, par, f_ut, tmax, env.tilt_gains);
+                    if on(&r, &st.pushing).is_some() {
+                        // The tilt row ranks first.
+                        st.att.push((r, f64::INFINITY));
+                    }
+                }
+            }
+            if let Some(w) = env.rate_max {
+                for r in envelope::rate_rows(k, par, f_ut, w, env.rate_gain) {
+                    if let Some(v) = on(&r, &st.pushing) {
+                        st.att.push((r, v));
+                    }
+                }
+            }
+            keep_attitude_rows(&mut st.att);
+            for (r, _) in st.att.iter() {
+                self.rows.push(snap_row(i, &r.a, r.b, alpha_e));
+                st.keys.push(key(r.kind));
+                st.pred_on
+                    .push(st.pushing.binary_search(&key(r.kind)).is_err());
+            }
+        }
+    }
+
+    /// The active pairs from the separation keys (the iteration appends and removes rows in any
+    /// order).
+    fn pairs_from_keys(&mut self) {
+        self.pairs.clear();
+        self.pairs.extend(
+            self.safe
+                .keys
+                .iter()
+                .filter(|k| *k >> 60 == K_SEP >> 60)
+                .map(|k| (((k >> 30) & PAIR_MASK) as u32, (k & PAIR_MASK) as u32)),
+        );
+    }
+}
+
+/// Whether drones i and j fly in one formation: the same leader if the driver told us (for this
+/// swarm of `n`), else equal targets.
+fn same_group(
+    groups: &Option<Vec<usize>>,
+    targets: &[LeaderState],
+    n: usize,
+    i: usize,
+    j: usize,
+) -> bool {
+    match groups {
+        Some(g) if g.len() == n => g[i] == g[j],
+        _ => targets[i] == targets[j],
+    }
+}
+
+/// At most two of tilt/p/q (they all lie in span(x_B, y_B)), and only rows that are not nearly
+/// collinear with one already kept (a tilt in pitch makes the tilt row parallel to the q rows):
+/// in rank order, tilt first, then by violation.
+fn keep_attitude_rows(att: &mut Vec<(EnvRow, f64)>) {
+    att.sort_by(|a, b| b.1.total_cmp(&a.1));
+    let mut kept: [Vector3<f64>; 2] = [Vector3::zeros(); 2];
+    let mut n_kept = 0;
+    att.retain(|(r, _)| {
+        let u = r.a / r.a.norm().max(1e-300);
+        if n_kept == 2
+            || kept[..n_kept]
+                .iter()
+                .any(|k| k.dot(&u).abs() > ATT_COLLINEAR)
+        {
+            return false;
+        }
+        kept[n_kept] = u;
+        n_kept += 1;
+        true
+    });
 }
 
 #[cfg(test)]
@@ -935,33 +747,5 @@ mod tests {
             assert!(bound < 2.0 * v_max, "n = {n}");
         }
         assert_eq!(closing_speed_bound(&[at_rest()]), 0.0);
-    }
-
-    #[test]
-    fn symmetric_difference_counts() {
-        assert_eq!(symmetric_difference(&[1, 2, 3], &[2, 3, 4, 5]), 3);
-        assert_eq!(symmetric_difference(&[], &[7]), 1);
-        assert_eq!(symmetric_difference(&[1, 9], &[1, 9]), 0);
-    }
-
-    #[test]
-    fn key_cursor_answers_as_binary_search_in_any_order() {
-        use rand::{Rng, SeedableRng};
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
-        let mut keys: Vec<u64> = (0..300).map(|_| rng.gen_range(0..1000)).collect();
-        keys.sort_unstable();
-        keys.dedup();
-        // Increasing queries (the candidate order), then random ones (the grid's order).
-        let mut queries: Vec<u64> = (0..1000).collect();
-        queries.extend((0..2000).map(|_| rng.gen_range(0..1100)));
-        let mut c = KeyCursor::new(&keys);
-        let mut hits = 0;
-        for q in queries {
-            let want = keys.binary_search(&q).is_ok();
-            assert_eq!(c.contains(q), want, "query {q}");
-            hits += want as usize;
-        }
-        assert!(hits > 300);
-        assert!(!KeyCursor::new(&[]).contains(3));
     }
 }

@@ -1,0 +1,257 @@
+//! The safe-mode active set: the candidate separation rows that are off, the iteration that
+//! releases pulling rows and switches violated off rows on (module docs of [`super`], step 7),
+//! and the memory of which rows pushed, pulled or were on, carried to the next tick.
+
+use nalgebra::Vector3;
+
+use crate::ggplc::Row;
+
+use super::{separation_pair_row, snap_of, SafeState, K_SEP};
+use crate::swarm::collision::CollisionSettings;
+use crate::swarm::{LawError, SwarmLaw};
+
+/// Number of elements in exactly one of two sorted lists.
+fn symmetric_difference(a: &[u64], b: &[u64]) -> usize {
+    let (mut i, mut j, mut n) = (0, 0, 0);
+    while i < a.len() && j < b.len() {
+        match a[i].cmp(&b[j]) {
+            std::cmp::Ordering::Equal => {
+                i += 1;
+                j += 1;
+            }
+            std::cmp::Ordering::Less => {
+                n += 1;
+                i += 1;
+            }
+            std::cmp::Ordering::Greater => {
+                n += 1;
+                j += 1;
+            }
+        }
+    }
+    n + (a.len() - i) + (b.len() - j)
+}
+
+/// Membership queries on a sorted key list. The candidate pairs arrive in lexicographic order
+/// (their keys increase), so each query walks forward from the previous one: one linear pass per
+/// tick instead of a binary search per candidate. A query below the previous one (the hash
+/// grid's order for large swarms) falls back to a binary search, so any order gives the same
+/// answers as `binary_search(..).is_ok()`.
+pub(super) struct KeyCursor<'a> {
+    keys: &'a [u64],
+    /// Number of keys below the previous query.
+    pos: usize,
+}
+
+impl<'a> KeyCursor<'a> {
+    pub(super) fn new(keys: &'a [u64]) -> Self {
+        KeyCursor { keys, pos: 0 }
+    }
+
+    #[inline]
+    pub(super) fn contains(&mut self, key: u64) -> bool {
+        if self.pos > 0 && self.keys[self.pos - 1] >= key {
+            self.pos = self.keys.partition_point(|k| *k < key);
+        } else {
+            while self.pos < self.keys.len() && self.keys[self.pos] < key {
+                self.pos += 1;
+            }
+        }
+        self.keys.get(self.pos) == Some(&key)
+    }
+}
+
+/// A candidate separation row that is off: `n·(s_i − s_j) ≥ b`.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct OffRow {
+    pub(super) i: usize,
+    pub(super) j: usize,
+    pub(super) n: Vector3<f64>,
+    pub(super) b: f64,
+    pub(super) key: u64,
+}
+
+impl OffRow {
+    /// `b − n·(s_i − s_j)` for the command `ẋ` (> 0: violated).
+    fn shortfall(&self, xdot: &[f64]) -> f64 {
+        self.b - self.n.dot(&(snap_of(xdot, self.i) - snap_of(xdot, self.j)))
+    }
+
+    /// Violated by the command `ẋ` (relative tolerance [`VIOLATION_TOL`]).
+    fn violated(&self, xdot: &[f64]) -> bool {
+        self.shortfall(xdot) > VIOLATION_TOL * (1.0 + self.b.abs())
+    }
+
+    fn row(&self, alpha: f64) -> Row {
+        separation_pair_row(self.i, self.j, &self.n, self.b, alpha)
+    }
+
+    /// The off row of an on separation row (its first three entries are `n` on i's snap).
+    fn of_row(r: &Row, key: u64) -> OffRow {
+        OffRow {
+            i: r.col[0] as usize / 4,
+            j: r.col[3] as usize / 4,
+            n: Vector3::new(r.val[0], r.val[1], r.val[2]),
+            b: r.b_hat,
+            key,
+        }
+    }
+}
+
+/// A row counts as violated when `a·s < b − VIOLATION_TOL (1 + |b|)`.
+const VIOLATION_TOL: f64 = 1e-6;
+
+impl SwarmLaw {
+    /// The active-set iteration after the first solve: rows that only a predictor switched on
+    /// and that pull (λ > 0) are released, candidate separation rows the command violates are
+    /// switched on, and eq. 12 is solved again, until nothing changes or
+    /// `max_solves` solves ran. Returns (solves, rows released).
+    pub(super) fn iterate_active_set(
+        &mut self,
+        tracking_rows: usize,
+        alpha_c: f64,
+        col: &CollisionSettings,
+    ) -> Result<(usize, usize), LawError> {
+        let (mut solves, mut released) = (1, 0);
+        while col.release_pulling && solves < col.max_solves {
+            let st = &mut self.safe;
+            let n_off = st.off.len();
+            // Release pulling rows (the separation rows among them become off rows again).
+            let mut w = 0;
+            for k in 0..st.keys.len() {
+                let r = self.rows[tracking_rows + k];
+                if st.pred_on[k] && self.lambda[tracking_rows + k] > 0.0 {
+                    if st.keys[k] >> 60 == K_SEP >> 60 {
+                        // Only the last command may ask for it next tick (as for a row that
+                        // pulled when on).
+                        st.blocked_next.push(st.keys[k]);
+                        st.off.push(OffRow::of_row(&r, st.keys[k]));
+                    }
+                    continue;
+                }
+                self.rows[tracking_rows + w] = r;
+                st.keys[w] = st.keys[k];
+                st.pred_on[w] = st.pred_on[k];
+                w += 1;
+            }
+            let dropped = st.keys.len() - w;
+            released += dropped;
+            self.rows.truncate(tracking_rows + w);
+            st.keys.truncate(w);
+            st.pred_on.truncate(w);
+            // Switch on the off rows (of before this pass) that the command violates.
+            let mut added = 0;
+            let (xdot, rows, keys, pred_on) =
+                (&self.xdot, &mut self.rows, &mut st.keys, &mut st.pred_on);
+            let mut idx = 0;
+            st.off.retain(|o| {
+                idx += 1;
+                if idx > n_off || !o.violated(xdot) {
+                    return true;
+                }
+                rows.push(o.row(alpha_c));
+                keys.push(o.key);
+                pred_on.push(true);
+                added += 1;
+                false
+            });
+            if dropped == 0 && added == 0 {
+                break;
+            }
+            self.solve_kkt()?;
+            solves += 1;
+        }
+        Ok((solves, released))
+    }
+
+    /// After the last solve: the off candidate separation rows the command violates (0 at a
+    /// fixed point), and the largest shortfall `b − n·Δs` of an on separation row (m/s⁴; the
+    /// rows are regularized by `α_c`, so an on row falls short by `α_c |λ|`).
+    pub(super) fn separation_residuals(&self, tracking_rows: usize) -> (usize, f64) {
+        let st = &self.safe;
+        let off = st.off.iter().filter(|o| o.violated(&self.xdot)).count();
+        let on = st
+            .keys
+            .iter()
+            .enumerate()
+            .filter(|(_, key)| **key >> 60 == K_SEP >> 60)
+            .map(|(k, key)| {
+                OffRow::of_row(&self.rows[tracking_rows + k], *key).shortfall(&self.xdot)
+            })
+            .fold(0.0, f64::max);
+        (off, on)
+    }
+}
+
+impl SafeState {
+    /// Memory for the next tick, from the multipliers `lambda` of this tick's non-tracking rows
+    /// (parallel to `keys`): rows that pushed (λ < 0: −Aᵀλ acts along +a), and separation rows
+    /// that pulled (blocked from the s⁰ test until the last command asks for them; the weak ones,
+    /// `α_c λ < contact_hysteresis`, for the contact hysteresis). Returns the number of rows
+    /// that switched on or off since the last tick.
+    pub(super) fn remember(
+        &mut self,
+        lambda: &[f64],
+        alpha_c: f64,
+        contact_hysteresis: f64,
+        n: usize,
+    ) -> usize {
+        self.pushing.clear();
+        self.weak.clear();
+        for (key, l) in self.keys.iter().zip(lambda) {
+            if *l < 0.0 {
+                self.pushing.push(*key);
+            } else if *l > 0.0 && key >> 60 == K_SEP >> 60 {
+                self.blocked_next.push(*key);
+                if *l * alpha_c < contact_hysteresis {
+                    self.weak.push(*key);
+                }
+            }
+        }
+        self.pushing.sort_unstable();
+        self.weak.sort_unstable();
+        self.blocked_next.sort_unstable();
+        std::mem::swap(&mut self.blocked, &mut self.blocked_next);
+        self.blocked_next.clear();
+        self.active.clear();
+        self.active.extend_from_slice(&self.keys);
+        self.active.sort_unstable();
+        let set_changes = symmetric_difference(&self.active, &self.active_prev);
+        std::mem::swap(&mut self.active, &mut self.active_prev);
+        self.prev_n = n;
+        set_changes
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn symmetric_difference_counts() {
+        assert_eq!(symmetric_difference(&[1, 2, 3], &[2, 3, 4, 5]), 3);
+        assert_eq!(symmetric_difference(&[], &[7]), 1);
+        assert_eq!(symmetric_difference(&[1, 9], &[1, 9]), 0);
+    }
+
+    #[test]
+    fn key_cursor_answers_as_binary_search_in_any_order() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let mut keys: Vec<u64> = (0..300).map(|_| rng.gen_range(0..1000)).collect();
+        keys.sort_unstable();
+        keys.dedup();
+        // Increasing queries (the candidate order), then random ones (the grid's order).
+        let mut queries: Vec<u64> = (0..1000).collect();
+        queries.extend((0..2000).map(|_| rng.gen_range(0..1100)));
+        let mut c = KeyCursor::new(&keys);
+        let mut hits = 0;
+        for q in queries {
+            let want = keys.binary_search(&q).is_ok();
+            assert_eq!(c.contains(q), want, "query {q}");
+            hits += want as usize;
+        }
+        assert!(hits > 300);
+        assert!(!KeyCursor::new(&[]).contains(3));
+    }
+}
