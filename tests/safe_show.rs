@@ -14,7 +14,8 @@ use nalgebra::Vector3;
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use swarmctl::config;
-use swarmctl::sim::{Scenario, Simulation};
+use swarmctl::record::Scenario;
+use swarmctl::sim::Simulation;
 use swarmctl::swarm::neighbors;
 
 const D_SAFE: f64 = 1.5;
