@@ -41,16 +41,6 @@ const TEXT_EXT: [&str; 8] = ["md", "rs", "toml", "sh", "py", "txt", "waypoints",
 /// A path-like token whose last component ends in one of these names a repository file.
 const SOURCE_EXT: [&str; 6] = ["rs", "toml", "md", "sh", "py", "png"];
 
-/// Files of other branches that still carry a forbidden mention in a comment, each cleaned by
-/// the branch that owns the file. An entry whose file no longer has a mention must go (the test
-/// says so), so that the list only shrinks.
-const NOT_YET_CLEANED: [&str; 4] = [
-    "src/swarm/collision.rs",
-    "src/swarm/envelope.rs",
-    "src/swarm/neighbors.rs",
-    "src/service/follower.rs",
-];
-
 fn repo_root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
@@ -462,19 +452,11 @@ fn check_repo(root: &Path) -> Vec<String> {
         if file.as_path() == me {
             continue;
         }
-        let pending = NOT_YET_CLEANED.iter().any(|p| Path::new(p) == file);
-        let found = FORBIDDEN.iter().any(|f| text.contains(f));
-        match (found, pending) {
-            (true, false) => problems.push(format!(
+        if FORBIDDEN.iter().any(|f| text.contains(f)) {
+            problems.push(format!(
                 "{}: mentions one of {FORBIDDEN:?}, which the repository's users do not have",
                 file.display()
-            )),
-            (false, true) => problems.push(format!(
-                "{}: clean now: remove it from NOT_YET_CLEANED in {}",
-                file.display(),
-                me.display()
-            )),
-            _ => {}
+            ));
         }
     }
     problems
