@@ -4,7 +4,7 @@ use std::path::Path;
 
 use super::*;
 use crate::config;
-use crate::sim::Scenario;
+use crate::record::Scenario;
 
 fn load(o: &ShowOptions) -> config::Config {
     let text = generate(o, Path::new("show.toml")).unwrap();

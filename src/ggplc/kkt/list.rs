@@ -6,6 +6,7 @@ use std::cmp::Reverse;
 use std::collections::BinaryHeap;
 
 use super::components::Analysis;
+use super::factor_index::FactorIndex;
 use super::{KktError, Row, NONE};
 
 /// Workspace and stored factors of the list LDLᵀ.
@@ -27,7 +28,7 @@ pub(super) struct ListLdl {
     /// Stored factors, the same way: per component its first step in `s_order`/`s_piv` and its
     /// first entry in `s_start` (`NONE`: not stored); `s_start` holds per component `nc + 1`
     /// absolute offsets into `s_idx`/`s_val`.
-    pub(super) stored: Vec<(u32, u32)>,
+    pub(super) stored: FactorIndex,
     pub(super) s_order: Vec<u32>,
     pub(super) s_piv: Vec<f64>,
     pub(super) s_start: Vec<u32>,
@@ -38,8 +39,7 @@ pub(super) struct ListLdl {
 impl ListLdl {
     /// Forgets every stored factor; room for `ncomp` components.
     pub(super) fn reset(&mut self, ncomp: usize) {
-        self.stored.clear();
-        self.stored.resize(ncomp, (NONE, NONE));
+        self.stored.reset(ncomp);
         self.s_order.clear();
         self.s_piv.clear();
         self.s_start.clear();
@@ -49,12 +49,12 @@ impl ListLdl {
 
     /// Whether component `comp` has a stored factor.
     pub(super) fn has(&self, comp: usize) -> bool {
-        self.stored[comp].0 != NONE
+        self.stored.has(comp)
     }
 
     /// Solves component `comp` (`nc` columns) with its stored factor, in place.
     pub(super) fn solve_stored(&self, comp: usize, nc: usize, rhs: &mut [f64]) {
-        let (step, start) = self.stored[comp];
+        let (step, start) = self.stored.get(comp);
         let (step, start) = (step as usize, start as usize);
         ldl_solve_lists(
             &self.s_order[step..step + nc],
@@ -205,7 +205,8 @@ impl ListLdl {
     /// now and, while the structure stays the same, in later calls
     /// ([`KktSettings::reuse_factors`](super::KktSettings::reuse_factors); Table I set-up at N = 160: two thirds of the ticks).
     pub(super) fn pack(&mut self, comp: usize) {
-        self.stored[comp] = (self.s_order.len() as u32, self.s_start.len() as u32);
+        self.stored
+            .set(comp, self.s_order.len(), self.s_start.len());
         self.s_order.extend_from_slice(&self.order);
         self.s_piv.extend_from_slice(&self.piv);
         let base = self.s_idx.len() as u32;

@@ -114,6 +114,7 @@ mod compact;
 mod components;
 mod dense;
 mod dispatch;
+mod factor_index;
 mod list;
 mod ordering;
 mod precond;

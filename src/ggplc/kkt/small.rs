@@ -4,8 +4,9 @@
 //! for reuse by later calls.
 
 use super::components::Analysis;
+use super::factor_index::FactorIndex;
 use super::ordering::{Mask, MinDegree, MASK_BITS};
-use super::{KktError, Row, NONE};
+use super::{KktError, Row};
 
 /// Workspace and packed factors of the bitmask LDLᵀ.
 #[derive(Clone, Debug, Default)]
@@ -24,7 +25,7 @@ pub(super) struct SmallLdl {
     /// Packed factors: per component its first step and first entry in the step arrays
     /// (`NONE`: not packed); per step the pivot's local column, `D`, and the end of its `L`
     /// entries (local row, value) in `entry_idx`/`entry_val`.
-    pub(super) packed: Vec<(u32, u32)>,
+    pub(super) packed: FactorIndex,
     pub(super) step_k: Vec<u8>,
     pub(super) step_piv: Vec<f64>,
     pub(super) step_end: Vec<u32>,
@@ -35,8 +36,7 @@ pub(super) struct SmallLdl {
 impl SmallLdl {
     /// Forgets every packed factor; room for `ncomp` components.
     pub(super) fn reset(&mut self, ncomp: usize) {
-        self.packed.clear();
-        self.packed.resize(ncomp, (NONE, NONE));
+        self.packed.reset(ncomp);
         self.step_k.clear();
         self.step_piv.clear();
         self.step_end.clear();
@@ -46,7 +46,7 @@ impl SmallLdl {
 
     /// Whether component `comp` has a packed factor.
     pub(super) fn has(&self, comp: usize) -> bool {
-        self.packed[comp].0 != NONE
+        self.packed.has(comp)
     }
 
     /// Solves small component `comp` (`nc` columns) with its packed factor for the
@@ -54,7 +54,7 @@ impl SmallLdl {
     pub(super) fn solve_stored(&self, comp: usize, nc: usize, rhs: &mut [f64]) {
         let k = rhs.len() / nc;
         debug_assert!((1..=4).contains(&k) && k * nc == rhs.len());
-        let (step, entry) = self.packed[comp];
+        let (step, entry) = self.packed.get(comp);
         let steps = step as usize..step as usize + nc;
         let solve = match k {
             1 => ldl_solve_packed::<1>,
@@ -185,7 +185,8 @@ impl SmallLdl {
     /// the `L` entries in increasing local row, for [`ldl_solve_packed`] now and, while the
     /// structure stays the same, for later calls ([`KktSettings::reuse_factors`](super::KktSettings::reuse_factors)).
     pub(super) fn pack(&mut self, comp: usize, nc: usize) {
-        self.packed[comp] = (self.step_k.len() as u32, self.entry_idx.len() as u32);
+        self.packed
+            .set(comp, self.step_k.len(), self.entry_idx.len());
         for s in 0..nc {
             let k = self.order[s] as usize;
             self.step_k.push(k as u8);
@@ -263,7 +264,6 @@ fn ldl_solve_packed<const K: usize>(
 
 #[cfg(test)]
 mod tests {
-    use super::*;
     use crate::ggplc::kkt::test_support::*;
     use crate::ggplc::kkt::*;
     use rand::{Rng, SeedableRng};
@@ -278,7 +278,7 @@ mod tests {
         fast(&mut solver, &s);
         // The largest packed component's factor.
         let comp = (0..solver.small.packed.len())
-            .filter(|&c| solver.small.packed[c].0 != NONE)
+            .filter(|&c| solver.small.has(c))
             .max_by_key(|&c| solver.an.col_start[c + 1] - solver.an.col_start[c])
             .unwrap();
         let nc = (solver.an.col_start[comp + 1] - solver.an.col_start[comp]) as usize;
