@@ -358,9 +358,8 @@ fn print_outcomes(r: &service::run::RunReport) -> anyhow::Result<()> {
     );
     for o in &r.outcomes {
         outln!(
-            "  {:<10} sysid {:>3}: landed {}, disarmed {}{}{}",
-            o.name,
-            o.sysid,
+            "  {}: landed {}, disarmed {}{}{}",
+            o.label(),
             o.landed,
             o.disarmed,
             if o.was_lost { ", LINK LOST" } else { "" },
