@@ -193,25 +193,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             t_end,
             no_plots,
             record_hz,
-        } => {
-            let mut cfg = swarmctl::config::load(&config)?;
-            if let Some(t) = t_end {
-                cfg.t_end = t;
-            }
-            let scenario = record::Scenario::from_config(&cfg)?;
-            let record_every = match record_hz {
-                Some(hz) => record::stream::record_every_for_hz(hz, scenario.dt)?,
-                None => record::stream::default_record_every(scenario.n(), scenario.dt),
-            };
-            let stream = record::stream::StreamOptions {
-                record_every,
-                plots: !no_plots,
-            };
-            let summary = sim::fly(scenario, &out, stream, sim::RunOptions { progress: true })?;
-            outln!("{}", record::output::human(&summary));
-            outln!("outputs in {}", out.display());
-            Ok(ExitCode::SUCCESS)
-        }
+        } => sim_cmd(&config, &out, t_end, no_plots, record_hz),
         Cmd::Bench {
             n,
             t_end,
@@ -235,24 +217,11 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 outln!("{}", serde_json::to_string(&row)?);
                 return Ok(ExitCode::SUCCESS);
             }
-            let exe = std::env::current_exe().context("locating the swarmctl binary")?;
-            let (mut rows, mut sources) = (Vec::new(), Vec::new());
-            let mut first: Option<swarmctl::config::Config> = None;
-            for file in config {
-                let cfg = swarmctl::config::load(&file)?;
-                sources.push((file.clone(), bench::mode_label(&cfg)?));
-                opts.config = file;
-                rows.extend(bench::run_all(&exe, &opts, |r| {
-                    eprintln!(
-                        "  N = {:>5}: control {:.2} µs mean, step {:.1} µs, {:.1} MB",
-                        r.n, r.control_us_mean, r.step_us_mean, r.peak_rss_mb
-                    )
-                })?);
-                first.get_or_insert(cfg);
-            }
-            let Some(cfg) = first else {
-                anyhow::bail!("--config: no config given");
-            };
+            let BenchRun {
+                rows,
+                sources,
+                first: cfg,
+            } = bench_configs(&mut opts, config)?;
             if json {
                 outln!("{}", serde_json::to_string(&bench::BenchReport { rows })?);
             } else {
@@ -338,6 +307,71 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
     }
+}
+
+/// `swarmctl sim`: fly the ideal plant, streaming the tables to `out`.
+fn sim_cmd(
+    config: &std::path::Path,
+    out: &std::path::Path,
+    t_end: Option<f64>,
+    no_plots: bool,
+    record_hz: Option<f64>,
+) -> anyhow::Result<ExitCode> {
+    let mut cfg = swarmctl::config::load(config)?;
+    if let Some(t) = t_end {
+        cfg.t_end = t;
+    }
+    let scenario = record::Scenario::from_config(&cfg)?;
+    let record_every = match record_hz {
+        Some(hz) => record::stream::record_every_for_hz(hz, scenario.dt)?,
+        None => record::stream::default_record_every(scenario.n(), scenario.dt),
+    };
+    let stream = record::stream::StreamOptions {
+        record_every,
+        plots: !no_plots,
+    };
+    let summary = sim::fly(scenario, out, stream, sim::RunOptions { progress: true })?;
+    outln!("{}", record::output::human(&summary));
+    outln!("outputs in {}", out.display());
+    Ok(ExitCode::SUCCESS)
+}
+
+/// What `swarmctl bench` flew: every config's rows, the configs' sources and modes for the
+/// table, and the first config (its `t_end` and `dt` head the table).
+struct BenchRun {
+    rows: Vec<bench::BenchRow>,
+    sources: Vec<(PathBuf, String)>,
+    first: swarmctl::config::Config,
+}
+
+/// `swarmctl bench` over its configs, each size in a child process.
+fn bench_configs(
+    opts: &mut bench::BenchOptions,
+    configs: Vec<PathBuf>,
+) -> anyhow::Result<BenchRun> {
+    let exe = std::env::current_exe().context("locating the swarmctl binary")?;
+    let (mut rows, mut sources) = (Vec::new(), Vec::new());
+    let mut first: Option<swarmctl::config::Config> = None;
+    for file in configs {
+        let cfg = swarmctl::config::load(&file)?;
+        sources.push((file.clone(), bench::mode_label(&cfg)?));
+        opts.config = file;
+        rows.extend(bench::run_all(&exe, opts, |r| {
+            eprintln!(
+                "  N = {:>5}: control {:.2} µs mean, step {:.1} µs, {:.1} MB",
+                r.n, r.control_us_mean, r.step_us_mean, r.peak_rss_mb
+            )
+        })?);
+        first.get_or_insert(cfg);
+    }
+    let Some(cfg) = first else {
+        anyhow::bail!("--config: no config given");
+    };
+    Ok(BenchRun {
+        rows,
+        sources,
+        first: cfg,
+    })
 }
 
 /// Resolves on Ctrl-C (SIGINT); never if the handler cannot be installed.
