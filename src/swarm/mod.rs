@@ -219,28 +219,24 @@ impl SwarmLaw {
         self.pair_list
             .pairs_within(&self.positions, s.r, &mut self.candidates);
         self.pairs.clear();
-        for &(i, j) in &self.candidates {
-            // The test reads the packed positions (24 bytes a drone, not the 208 of its
-            // kinematics): most candidates are not active.
-            let dp = self.positions[i as usize] - self.positions[j as usize];
-            if !active_set::cuboid_active(&dp, &s.r) {
-                continue;
-            }
-            let (di, dj) = (&drones[i as usize], &drones[j as usize]);
-            self.pairs.push((i, j));
-            let (dv, da, dj3) = (di.v - dj.v, di.a - dj.a, di.j - dj.j);
-            for a in 0..3 {
-                let c = active_set::branch_target(dp[a], s.r[a]);
-                let b_hat = s.collision.stabilized([dp[a], dv[a], da[a], dj3[a]], c);
-                self.pair_rows.push(Row::pair(
+        let pair_rows = &mut self.pair_rows;
+        active_set::cuboid_rows(
+            &self.candidates,
+            &self.positions,
+            drones,
+            &s.r,
+            &s.collision,
+            &mut self.pairs,
+            |i, j, a, b_hat| {
+                pair_rows.push(Row::pair(
                     4 * i + a as u32,
                     4 * j + a as u32,
                     1.0,
                     b_hat,
                     s.alpha,
-                ));
-            }
-        }
+                ))
+            },
+        );
         let collision_rows = self.pair_rows.len() - tracking_rows;
         // Obstacles: the same rows with only the live drone's column (obstacle snap and jerk
         // taken as zero, acceleration as zero: it is propagated at constant velocity).

@@ -505,29 +505,21 @@ impl SwarmLaw {
         col: &CollisionSettings,
         alpha_c: f64,
     ) {
-        let st = &mut self.safe;
-        for &(i, j) in &self.candidates {
-            // As in paper mode: the test on the packed positions.
-            let dp = self.positions[i as usize] - self.positions[j as usize];
-            if !active_set::cuboid_active(&dp, &s.r) {
-                continue;
-            }
-            let (di, dj) = (&drones[i as usize], &drones[j as usize]);
-            self.pairs.push((i, j));
-            let (dv, da, dj3) = (di.v - dj.v, di.a - dj.a, di.j - dj.j);
-            for a in 0..3 {
-                let c = active_set::branch_target(dp[a], s.r[a]);
-                let b_hat = col.gains.stabilized([dp[a], dv[a], da[a], dj3[a]], c);
-                self.rows.push(row(
-                    &[(4 * i as usize + a, 1.0), (4 * j as usize + a, -1.0)],
-                    b_hat,
-                    alpha_c,
-                ));
-                st.keys
-                    .push(pair_key(K_CUBOID, i as usize, 4 * j as usize + a));
+        let (st, rows) = (&mut self.safe, &mut self.rows);
+        active_set::cuboid_rows(
+            &self.candidates,
+            &self.positions,
+            drones,
+            &s.r,
+            &col.gains,
+            &mut self.pairs,
+            |i, j, a, b_hat| {
+                let (i, j) = (i as usize, j as usize);
+                rows.push(row(&[(4 * i + a, 1.0), (4 * j + a, -1.0)], b_hat, alpha_c));
+                st.keys.push(pair_key(K_CUBOID, i, 4 * j + a));
                 st.pred_on.push(false);
-            }
-        }
+            },
+        );
     }
 
     /// Obstacles (lost vehicles, constant velocity): the separation rows on the live drone only.
