@@ -595,6 +595,31 @@ async fn lost_commands_are_retransmitted_with_confirmation() {
     }
 }
 
+/// PX4 answers OFFBOARD with TEMPORARILY_REJECTED until it has seen a second of setpoints; a
+/// loaded host can make it say so once or twice, so the request is retried like arming.
+#[tokio::test]
+async fn offboard_retries_temporarily_rejected_then_accepts() {
+    let (rig, mut fake) = rig_with_fake(fast_settings()).await;
+    let tr = Some(MavResult::MAV_RESULT_TEMPORARILY_REJECTED);
+    fake.script(
+        MavCmd::MAV_CMD_DO_SET_MODE,
+        &[tr, tr, Some(MavResult::MAV_RESULT_ACCEPTED)],
+    );
+    rig.link
+        .set_mode(Px4Mode::OFFBOARD)
+        .await
+        .expect("OFFBOARD on the third attempt");
+    let cmds = fake.drain_commands(Duration::from_millis(200)).await;
+    assert_eq!(cmds.len(), 3);
+    assert!(cmds
+        .iter()
+        .all(|c| c.command == MavCmd::MAV_CMD_DO_SET_MODE && c.confirmation == 0));
+    // Another mode is not retried: its refusal is final.
+    fake.script(MavCmd::MAV_CMD_DO_SET_MODE, &[tr]);
+    let err = rig.link.set_mode(Px4Mode::POSCTL).await.unwrap_err();
+    assert!(err.to_string().contains("after 1 attempt(s)"), "{err}");
+}
+
 #[tokio::test]
 async fn arm_retries_temporarily_rejected_then_accepts() {
     let (rig, mut fake) = rig_with_fake(fast_settings()).await;

@@ -17,6 +17,18 @@ use super::error::LinkError;
 use super::px4::{self, Px4Mode};
 use super::LinkHandle;
 
+/// How [`LinkHandle::accepted_with_backoff`] words a refusal.
+struct Refusals<'a> {
+    /// The log's name for the request ("arming").
+    action: &'a str,
+    /// Still TEMPORARILY_REJECTED after the last attempt.
+    still_busy: &'a str,
+    /// DENIED.
+    denied: &'a str,
+    /// Any other result.
+    other: &'a str,
+}
+
 impl LinkHandle {
     /// Send a COMMAND_LONG and wait for its COMMAND_ACK, retransmitting as described in the
     /// module docs. Returns the vehicle's result, whatever it is; only a missing ACK (or a closed
@@ -121,58 +133,52 @@ impl LinkHandle {
     /// exponential back-off (`arm_backoff` doubling up to `arm_backoff_max`, `arm_attempts`
     /// times); DENIED and any other refusal give up at once.
     pub async fn arm(&self) -> Result<(), LinkError> {
-        let cmd = MavCmd::MAV_CMD_COMPONENT_ARM_DISARM;
+        let hints = Refusals {
+            action: "arming",
+            still_busy: "arming still temporarily rejected, giving up: the vehicle is not ready \
+                         (pre-arm checks pending, estimator not converged?)",
+            denied: "arming denied: the vehicle refuses to arm in its current state (a \
+                     pre-arm check failed or a failsafe holds); not retrying",
+            other: "arming refused; not retrying",
+        };
+        self.accepted_with_backoff(
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            &hints,
+        )
+        .await
+    }
+
+    /// [`Self::command_long`] until ACCEPTED: TEMPORARILY_REJECTED ("not now") is retried with
+    /// the arming back-off (`arm_backoff` doubling up to `arm_backoff_max`, `arm_attempts`
+    /// times); any other refusal gives up at once. `hints` word the errors.
+    async fn accepted_with_backoff(
+        &self,
+        cmd: MavCmd,
+        params: [f32; 7],
+        hints: &Refusals<'_>,
+    ) -> Result<(), LinkError> {
         let s = self.settings().clone();
         let attempts = s.arm_attempts.max(1);
         let mut backoff = s.arm_backoff;
-        for attempt in 1..=attempts {
-            let result = self
-                .command_long(cmd, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
-                .await?;
-            match result {
+        let mut attempt = 1;
+        loop {
+            let result = self.command_long(cmd, params).await?;
+            let hint = match result {
                 MavResult::MAV_RESULT_ACCEPTED => return Ok(()),
                 MavResult::MAV_RESULT_TEMPORARILY_REJECTED if attempt < attempts => {
-                    tracing::info!(link = %self.id(), attempt, ?backoff, "arming temporarily rejected, retrying");
+                    tracing::info!(link = %self.id(), attempt, ?backoff, "{} temporarily rejected, retrying", hints.action);
                     tokio::time::sleep(backoff).await;
                     backoff = (backoff * 2).min(s.arm_backoff_max);
+                    attempt += 1;
+                    continue;
                 }
-                MavResult::MAV_RESULT_TEMPORARILY_REJECTED => {
-                    return Err(self.rejected(
-                        cmd,
-                        result,
-                        attempt,
-                        "arming still temporarily rejected, giving up: the vehicle is not ready \
-                         (pre-arm checks pending, estimator not converged?)"
-                            .into(),
-                    ))
-                }
-                MavResult::MAV_RESULT_DENIED => {
-                    return Err(self.rejected(
-                        cmd,
-                        result,
-                        attempt,
-                        "arming denied: the vehicle refuses to arm in its current state (a \
-                         pre-arm check failed or a failsafe holds); not retrying"
-                            .into(),
-                    ))
-                }
-                other => {
-                    return Err(self.rejected(
-                        cmd,
-                        other,
-                        attempt,
-                        "arming refused; not retrying".into(),
-                    ))
-                }
-            }
+                MavResult::MAV_RESULT_TEMPORARILY_REJECTED => hints.still_busy,
+                MavResult::MAV_RESULT_DENIED => hints.denied,
+                _ => hints.other,
+            };
+            return Err(self.rejected(cmd, result, attempt, hint.to_string()));
         }
-        // The loop returns on its last attempt.
-        Err(self.rejected(
-            cmd,
-            MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
-            attempts,
-            "arming not accepted".into(),
-        ))
     }
 
     /// Disarm; `force` adds PX4's magic 21196 in param2 (disarms even in flight).
@@ -193,28 +199,26 @@ impl LinkHandle {
     /// Switch to a PX4 custom mode with MAV_CMD_DO_SET_MODE (param1 = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
     /// param2 = main mode, param3 = sub mode); see [`px4::main_mode`] and [`px4::auto_sub_mode`].
     pub async fn set_px4_mode(&self, main: u8, sub: u8) -> Result<(), LinkError> {
-        let mode = Px4Mode { main, sub };
-        let hint = if main == px4::main_mode::OFFBOARD {
-            "OFFBOARD refused: PX4 accepts it only while setpoints have been streaming at > 2 Hz \
-             for the last second"
-                .to_string()
-        } else {
-            format!("mode {mode} refused")
+        let cmd = MavCmd::MAV_CMD_DO_SET_MODE;
+        let flag = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits() as f32;
+        let params = [flag, main as f32, sub as f32, 0.0, 0.0, 0.0, 0.0];
+        if main != px4::main_mode::OFFBOARD {
+            let mode = Px4Mode { main, sub };
+            return self
+                .command_accepted(cmd, params, &format!("mode {mode} refused"))
+                .await;
+        }
+        // PX4 answers TEMPORARILY_REJECTED until it has seen the setpoint stream for a whole
+        // second; a loaded host or a lossy radio can delay that, so OFFBOARD is retried as
+        // arming is.
+        let hints = Refusals {
+            action: "OFFBOARD",
+            still_busy: "OFFBOARD still temporarily rejected, giving up: PX4 accepts it only \
+                         while setpoints have been streaming at > 2 Hz for the last second",
+            denied: "OFFBOARD refused (denied); not retrying",
+            other: "OFFBOARD refused; not retrying",
         };
-        self.command_accepted(
-            MavCmd::MAV_CMD_DO_SET_MODE,
-            [
-                MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits() as f32,
-                main as f32,
-                sub as f32,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-            ],
-            &hint,
-        )
-        .await
+        self.accepted_with_backoff(cmd, params, &hints).await
     }
 
     /// [`Self::set_px4_mode`] for a [`Px4Mode`].

@@ -99,9 +99,9 @@ pub struct LinkSettings {
     pub command_attempts: u32,
     /// Wait for COMMAND_ACK before retransmitting. Default 250 ms.
     pub command_retry_interval: Duration,
-    /// Arming attempts while the vehicle answers TEMPORARILY_REJECTED. Default 6.
+    /// Arming (and OFFBOARD) attempts while the vehicle answers TEMPORARILY_REJECTED. Default 6.
     pub arm_attempts: u32,
-    /// First back-off between arming attempts, doubled each time up to `arm_backoff_max`.
+    /// First back-off between arming (and OFFBOARD) attempts, doubled each time up to `arm_backoff_max`.
     /// Default 250 ms.
     pub arm_backoff: Duration,
     /// Default 2 s.
