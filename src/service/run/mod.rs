@@ -100,6 +100,8 @@ pub struct VehicleOutcome {
     pub disarmed: bool,
     pub was_lost: bool,
     pub lost_at_end: bool,
+    /// Left OFFBOARD in flight (pilot or failsafe) and was released to its autopilot.
+    pub left_offboard: bool,
     pub events: Vec<String>,
 }
 
@@ -132,7 +134,7 @@ impl RunReport {
             && self
                 .outcomes
                 .iter()
-                .all(|o| !o.was_lost && o.landed && o.disarmed)
+                .all(|o| !o.was_lost && !o.left_offboard && o.landed && o.disarmed)
     }
 }
 

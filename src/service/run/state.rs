@@ -43,6 +43,8 @@ pub(super) struct Vehicle {
     pub target_now: Option<LeaderState>,
     /// When its approach trajectory ended (run clock).
     pub approach_done_at: Option<f64>,
+    /// The tick that last made it [`Status::Controlled`] (brought up, or its link back).
+    pub controlled_at: Option<tokio::time::Instant>,
 }
 
 impl Vehicle {
@@ -239,10 +241,12 @@ fn vehicle_of(v: &VehicleConfig, settings: &ServiceSettings) -> Vehicle {
             disarmed: false,
             was_lost: false,
             lost_at_end: false,
+            left_offboard: false,
             events: vec![],
         },
         target_now: None,
         approach_done_at: None,
+        controlled_at: None,
     }
 }
 

@@ -543,3 +543,68 @@ fn an_interrupt_before_take_off_disarms_and_ends() {
         .iter()
         .any(|a| matches!(a, Action::AbortBringUp)));
 }
+
+fn tick_at(
+    c: &mut Control,
+    t: f64,
+    now: Instant,
+    tel: &[Telemetry],
+    ev: Vec<Event>,
+) -> Vec<Action> {
+    let input = TickInput {
+        t,
+        now,
+        telemetry: tel,
+        events: ev,
+        requests: Vec::new(),
+        interrupt: false,
+    };
+    assert!(matches!(c.tick(input), Flow::Continue));
+    actions(c)
+}
+
+/// A vehicle whose autopilot leaves OFFBOARD in flight (pilot, offboard-loss failsafe) is
+/// released: no more setpoints, no NAV_LAND, an obstacle to the others, and the run is not a
+/// success. A heartbeat that still shows the old mode just after the bring-up is not taken as
+/// leaving.
+#[test]
+fn a_vehicle_that_leaves_offboard_is_released_not_fought() {
+    let mut c = control("swap8-sitl.toml");
+    flying(&mut c, Phase::Mission { t0: 0.0 });
+    c.vehicles[3].status = Status::Streaming;
+    c.brought_up -= 1;
+    let t0 = Instant::now();
+    let hb = |main: u8, at: Instant| HeartbeatInfo {
+        px4_main_mode: main,
+        offboard: main == 6,
+        ..heartbeat(true, at)
+    };
+    let mut tel = telemetry(&c, t0, false);
+    for x in tel.iter_mut() {
+        x.snap.heartbeat = Some(hb(6, t0));
+    }
+    tel[3].snap.heartbeat = Some(hb(3, t0));
+    tick_at(&mut c, 1.0, t0, &tel, vec![Event::BroughtUp(3, Ok(()))]);
+    assert_eq!(c.vehicles[3].status, Status::Controlled);
+
+    let soon = t0 + std::time::Duration::from_millis(500);
+    tel[3].snap.heartbeat = Some(hb(3, soon));
+    let a = tick_at(&mut c, 1.5, soon, &tel, vec![]);
+    assert_eq!(c.vehicles[3].status, Status::Controlled, "{a:?}");
+    assert!(a.iter().any(|a| matches!(a, Action::Setpoint(3, _))));
+
+    let later = t0 + std::time::Duration::from_secs(2);
+    tel[3].snap.heartbeat = Some(hb(3, later));
+    let a = tick_at(&mut c, 3.0, later, &tel, vec![]);
+    assert_eq!(c.vehicles[3].status, Status::Landing);
+    assert!(c.vehicles[3].outcome.left_offboard);
+    assert!(
+        texts(&a).iter().any(|t| t.contains("left OFFBOARD")),
+        "{a:?}"
+    );
+    assert!(!a
+        .iter()
+        .any(|a| matches!(a, Action::Setpoint(3, _) | Action::Land(3))));
+    assert!(a.iter().any(|a| matches!(a, Action::Setpoint(0, _))));
+    assert_eq!(c.vehicles[0].status, Status::Controlled);
+}

@@ -2,6 +2,8 @@
 //! requests, returning (in [`Control::out`]) the actions to send. It cannot wait on a vehicle:
 //! it is not async.
 
+use std::time::Duration;
+
 use mavlink::dialects::common::MavSeverity;
 use nalgebra::Vector3;
 use tokio::time::Instant;
@@ -11,7 +13,7 @@ use super::actions::{Action, Event, Telemetry};
 use super::state::{Buffers, Control, Flow, Status};
 use super::ServiceError;
 use crate::leader::Leader;
-use crate::link::{MavLandedState, RateSetpoint};
+use crate::link::{HeartbeatInfo, MavLandedState, Px4Mode, RateSetpoint};
 use crate::model::frames;
 use crate::model::quadrotor::tilt;
 use crate::record::rpy_deg;
@@ -35,6 +37,20 @@ pub(super) struct TickInput<'a> {
     pub interrupt: bool,
 }
 
+/// How long after a vehicle is brought up (or back) its HEARTBEAT may still show the mode it
+/// had before: PX4 sends it at 1 Hz from its own view of the vehicle status.
+const MODE_SETTLE: Duration = Duration::from_millis(1500);
+
+/// A controlled vehicle whose HEARTBEAT, sent well after it was brought up at `since`, says it
+/// is no longer armed in OFFBOARD: the pilot took over, or a failsafe (offboard loss, low
+/// battery, geofence) switched its mode. Offboard control must then stop commanding it.
+fn left_offboard(hb: Option<HeartbeatInfo>, since: Option<Instant>) -> bool {
+    match (hb, since) {
+        (Some(h), Some(since)) => h.received > since + MODE_SETTLE && !(h.offboard && h.armed),
+        _ => false,
+    }
+}
+
 impl Control {
     /// One tick. The actions to execute are in `self.out` afterwards.
     pub(super) fn tick(&mut self, input: TickInput<'_>) -> Flow {
@@ -48,7 +64,7 @@ impl Control {
     fn tick_inner(&mut self, input: TickInput<'_>) -> Result<bool, ServiceError> {
         let t = input.t;
         for ev in input.events {
-            self.on_event(ev)?;
+            self.on_event(ev, input.now)?;
         }
         for req in input.requests {
             self.on_request(req, t)?;
@@ -56,7 +72,7 @@ impl Control {
         if input.interrupt && !self.interrupted {
             self.on_interrupt(t);
         }
-        self.link_health(input.telemetry, t);
+        self.link_health(input.telemetry, input.now, t);
         self.advance_phase(t)?;
         if self.phase == Phase::Done {
             return Ok(true);
@@ -70,11 +86,12 @@ impl Control {
         Ok(false)
     }
 
-    fn on_event(&mut self, ev: Event) -> Result<(), ServiceError> {
+    fn on_event(&mut self, ev: Event, now: Instant) -> Result<(), ServiceError> {
         match ev {
             Event::BroughtUp(i, Ok(())) => {
                 self.brought_up += 1;
                 self.vehicles[i].status = Status::Controlled;
+                self.vehicles[i].controlled_at = Some(now);
                 info!(vehicle = %self.vehicles[i].cfg.name, "OFFBOARD and armed");
             }
             Event::BroughtUp(i, Err(e)) => {
@@ -116,8 +133,9 @@ impl Control {
         self.landing_since = Some(t);
     }
 
-    /// Latest positions, link loss and recovery, landed and armed states.
-    fn link_health(&mut self, telemetry: &[Telemetry], t: f64) {
+    /// Latest positions, link loss and recovery, a vehicle that left OFFBOARD, landed and armed
+    /// states.
+    fn link_health(&mut self, telemetry: &[Telemetry], now: Instant, t: f64) {
         let in_flight = matches!(
             self.phase,
             Phase::Takeoff { .. } | Phase::Mission { .. } | Phase::Approach { .. }
@@ -138,10 +156,26 @@ impl Control {
                     v.outcome.events.push(format!("t = {t:.1} s: link back"));
                     v.status = if offboard && in_flight {
                         v.follower.reset();
+                        v.controlled_at = Some(now);
                         Status::Controlled
                     } else {
                         Status::Landing
                     };
+                }
+                Status::Controlled if left_offboard(s.heartbeat, v.controlled_at) => {
+                    let mode = s.heartbeat.map(|h| Px4Mode {
+                        main: h.px4_main_mode,
+                        sub: h.px4_sub_mode,
+                    });
+                    let mode = mode.map_or("?".into(), |m| m.to_string());
+                    warn!(vehicle = %v.cfg.name, network = %v.cfg.network, %mode, "left OFFBOARD: the autopilot flies it now (pilot or failsafe); no longer commanded, kept clear of as an obstacle");
+                    let text = format!("{}: left OFFBOARD ({mode}), released", v.label());
+                    self.out.say(MavSeverity::MAV_SEVERITY_CRITICAL, text);
+                    v.outcome.left_offboard = true;
+                    v.outcome
+                        .events
+                        .push(format!("t = {t:.1} s: left OFFBOARD ({mode})"));
+                    v.status = Status::Landing;
                 }
                 Status::Streaming | Status::Controlled if tel.lost => {
                     warn!(vehicle = %v.cfg.name, network = %v.cfg.network, sysid = v.cfg.sysid, "link lost: kept clear of as an obstacle");
