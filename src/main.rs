@@ -160,6 +160,10 @@ fn main() -> ExitCode {
         {
             ExitCode::SUCCESS
         }
+        Err(e) if interrupted(&e) => {
+            eprintln!("swarmctl: {}", report(&e));
+            ExitCode::from(1)
+        }
         Err(e) => {
             eprintln!("swarmctl: error: {}", report(&e));
             ExitCode::from(2)
@@ -237,13 +241,14 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             let cfg = swarmctl::config::load(&config)?;
             std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
             let rt = tokio::runtime::Runtime::new()?;
+            let signals = install_signals(&rt)?;
             let report = rt.block_on(service::run::run(
                 &cfg,
                 service::run::RunOptions {
                     tlog: Some(out.join("flight.tlog")),
                     ..Default::default()
                 },
-                ctrl_c(),
+                signals.landing(),
             ))?;
             if !report.recorder.samples.is_empty() {
                 let s = report.recorder.summary(&report.leader_of);
@@ -266,7 +271,14 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             let cfg = swarmctl::config::load(&config)?;
             let bin = sitl.unwrap_or_else(service::demo::default_sitl_bin);
             let rt = tokio::runtime::Runtime::new()?;
-            let report = rt.block_on(service::demo::demo(cfg, &out, &bin, &sitl_args, ctrl_c()))?;
+            let signals = install_signals(&rt)?;
+            let report = rt.block_on(service::demo::demo(
+                cfg,
+                &out,
+                &bin,
+                &sitl_args,
+                signals.landing(),
+            ))?;
             out!("{}", service::demo::human(&report.summary));
             outln!("outputs in {} (summary.json, timeseries.csv, *.png, truth.csv, truth_summary.json, flight.tlog)", out.display());
             Ok(if report.summary.success {
@@ -374,11 +386,24 @@ fn bench_configs(
     })
 }
 
-/// Resolves on Ctrl-C (SIGINT); never if the handler cannot be installed.
-async fn ctrl_c() {
-    if tokio::signal::ctrl_c().await.is_err() {
-        std::future::pending::<()>().await;
-    }
+/// SIGINT, SIGTERM and SIGHUP land the swarm; a second one exits at once ([`service::signals`]).
+fn install_signals(rt: &tokio::runtime::Runtime) -> anyhow::Result<service::signals::Signals> {
+    let _in_runtime = rt.enter();
+    service::signals::Signals::install().context("installing the signal handlers")
+}
+
+/// A start-up ended by an operator signal: the mission did not complete (exit 1), no error.
+fn interrupted(e: &anyhow::Error) -> bool {
+    use service::{demo::DemoError, run::ServiceError};
+    e.chain().any(|c| {
+        matches!(
+            c.downcast_ref::<ServiceError>(),
+            Some(ServiceError::Interrupted)
+        ) || matches!(
+            c.downcast_ref::<DemoError>(),
+            Some(DemoError::Service(ServiceError::Interrupted))
+        )
+    })
 }
 
 fn print_outcomes(r: &service::run::RunReport) -> anyhow::Result<()> {

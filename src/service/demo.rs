@@ -13,7 +13,7 @@ use tokio::io::{AsyncBufReadExt, BufReader};
 use tokio::process::{Child, Command};
 
 use super::run::{run, RunOptions, RunReport, ServiceError};
-use super::truth;
+use super::{signals, truth};
 use crate::config::{Config, Endpoint};
 
 #[derive(Debug, thiserror::Error)]
@@ -45,8 +45,18 @@ pub fn default_sitl_bin() -> PathBuf {
 }
 
 /// A running swarm-sitl child with its vehicles' addresses.
+///
+/// The child never outlives swarmctl:
+/// * dropping this (any return or unwinding panic) kills it (`kill_on_drop`);
+/// * a second operator signal, which exits at once, SIGKILLs it first ([`signals`]);
+/// * on Linux it also gets SIGKILL from the kernel when swarmctl dies in any way, even by SIGKILL
+///   or an aborting panic (`PR_SET_PDEATHSIG`), and it runs in a process group of its own, so a
+///   Ctrl-C typed in the terminal reaches only swarmctl, which lands the swarm before it stops
+///   the SITL. Elsewhere the child stays in swarmctl's process group (a terminal Ctrl-C reaches
+///   both) and a SIGKILL of swarmctl leaves it running.
 pub struct SitlProcess {
     child: Child,
+    _guard: Option<signals::ChildGuard>,
     /// Each vehicle's (sysid, address), in the order of the config (sysids repeat across
     /// networks).
     pub addrs: Vec<(u8, SocketAddr)>,
@@ -73,10 +83,12 @@ impl SitlProcess {
             .stdout(Stdio::piped())
             .stderr(Stdio::from(log_file))
             .kill_on_drop(true);
+        tie_to_parent(&mut cmd);
         let mut child = cmd.spawn().map_err(|source| DemoError::Spawn {
             bin: bin.to_path_buf(),
             source,
         })?;
+        let guard = child.id().map(signals::watch_child);
         let stdout = child
             .stdout
             .take()
@@ -120,7 +132,11 @@ impl SitlProcess {
         }
         // Keep draining stdout so the child never blocks on a full pipe.
         tokio::spawn(async move { while let Ok(Some(_)) = lines.next_line().await {} });
-        Ok(SitlProcess { child, addrs })
+        Ok(SitlProcess {
+            child,
+            addrs,
+            _guard: guard,
+        })
     }
 
     /// Point every vehicle of `cfg` at the SITL's port for it (the SITL reports them in config
@@ -157,6 +173,33 @@ impl SitlProcess {
         self.child.id()
     }
 }
+
+/// Linux: the child gets SIGKILL when the thread that spawned it ends (the whole process ending
+/// included), and leads a process group of its own. The spawning thread is the one polling
+/// [`SitlProcess::start`]: `swarmctl demo` polls it on the main thread, which lives as long as
+/// the process.
+#[cfg(target_os = "linux")]
+fn tie_to_parent(cmd: &mut Command) {
+    let parent = std::process::id();
+    cmd.process_group(0);
+    // SAFETY: the closure runs in the forked child before exec and calls only async-signal-safe
+    // system calls (prctl, getppid); it allocates nothing.
+    unsafe {
+        cmd.pre_exec(move || {
+            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            // The parent may have died between fork and prctl: then nobody would send the signal.
+            if u32::try_from(libc::getppid()).ok() != Some(parent) {
+                return Err(std::io::Error::from_raw_os_error(libc::ESRCH));
+            }
+            Ok(())
+        });
+    }
+}
+
+#[cfg(not(target_os = "linux"))]
+fn tie_to_parent(_cmd: &mut Command) {}
 
 /// The demo's verdict, from the telemetry and from the SITL's ground truth.
 #[derive(Debug, Clone, Serialize)]

@@ -6,4 +6,5 @@ pub mod gcs;
 pub mod mission;
 pub mod run;
 pub mod settings;
+pub mod signals;
 pub mod truth;

@@ -9,7 +9,8 @@
 //! over a bounded channel, and queues the GCS messages. The GCS requests (`commands.rs`) and the
 //! phase machine (`phases.rs`) are transitions of the state, unit tested in `tests.rs`.
 //!
-//! Shutdown: the interrupt is a future passed in (Ctrl-C in the binary); it makes the swarm land.
+//! Shutdown: the interrupt is a future passed in (SIGINT, SIGTERM or SIGHUP in the binary, see
+//! [`super::signals`]); it makes the swarm land.
 //! When the flight is over (or on any early return) a `Shutdown` broadcast stops every link
 //! task, after the disarm sweeps still running have finished.
 
@@ -58,6 +59,8 @@ pub enum ServiceError {
         sysid: u8,
         timeout: Duration,
     },
+    #[error("interrupted during start-up, before anything was armed")]
+    Interrupted,
     #[error("bring-up failed, the swarm did not take off: {0}")]
     BringUp(String),
     #[error("leader `{0}`: {1}")]
@@ -168,12 +171,15 @@ fn percentile(v: &mut [f64], q: f64) -> f64 {
     v[((v.len() - 1) as f64 * q).round() as usize]
 }
 
-/// Fly the configured swarm. `interrupt` resolving (Ctrl-C) lands every flying vehicle.
+/// Fly the configured swarm. `interrupt` resolving (an operator signal in the binary) lands
+/// every flying vehicle; before the links are up it ends the start-up with
+/// [`ServiceError::Interrupted`] (nothing is armed by then).
 pub async fn run(
     cfg: &Config,
     opts: RunOptions,
-    interrupt: impl Future<Output = ()> + Send + 'static,
+    interrupt: impl Future<Output = ()> + Send,
 ) -> Result<RunReport, ServiceError> {
+    tokio::pin!(interrupt);
     let settings = ServiceSettings::from_config(cfg)?;
     let tlogs = match &opts.tlog {
         Some(p) => open_tlogs(cfg, p)?,
@@ -194,7 +200,10 @@ pub async fn run(
         true => Some(spawn_gcs(cfg, &settings, &links, tap_rx)?),
         false => None,
     };
-    let first_p = bring_links_up(cfg, &links, &settings).await?;
+    let first_p = tokio::select! {
+        r = bring_links_up(cfg, &links, &settings) => r?,
+        _ = &mut interrupt => return Err(ServiceError::Interrupted),
+    };
     let mut ctl = Control::new(cfg, settings, opts.record_hz, &first_p)?;
     drive(&mut ctl, &links, &mut gcs_link, interrupt).await?;
 
@@ -349,7 +358,7 @@ async fn drive(
     ctl: &mut Control,
     links: &[LinkHandle],
     gcs_link: &mut Option<GcsLink>,
-    interrupt: impl Future<Output = ()> + Send + 'static,
+    interrupt: impl Future<Output = ()>,
 ) -> Result<(), ServiceError> {
     let (ev_tx, mut ev_rx) = mpsc::channel::<Event>(4 * links.len() + 4);
     let mut sweeps: Vec<JoinHandle<()>> = Vec::new();
