@@ -11,10 +11,15 @@ import pathlib
 import queue
 import signal
 import subprocess
+import sys
 import threading
 import time
 
+import pytest
 from conftest import BIN as SITL_BIN, ROOT
+
+# The checks read /proc, and the SIGKILL case relies on PR_SET_PDEATHSIG.
+pytestmark = pytest.mark.skipif(sys.platform != "linux", reason="Linux only (/proc)")
 
 SWARMCTL = os.environ.get("SWARMCTL_BIN", str(ROOT / "target" / "release" / "swarmctl"))
 CONFIG = ROOT / "configs" / "swap8-sitl.toml"
@@ -160,3 +165,36 @@ def test_a_second_sigterm_while_landing_exits_at_once_and_kills_the_sitl(tmp_pat
     assert "second signal" in log, log
     assert_no_sitl_left(demo, pids)
     assert not (demo.out / "summary.json").exists()
+
+
+def test_sighup_during_start_up_ends_it_with_rc_1_and_stops_the_sitl(tmp_path):
+    demo = Demo(tmp_path / "demo")
+    try:
+        demo.wait_log("first autopilot heartbeat", 20)
+        pids = demo.sitl_pids()
+        assert len(pids) == 1, pids
+        demo.proc.send_signal(signal.SIGHUP)
+        rc = demo.proc.wait(timeout=30)
+    finally:
+        demo.kill()
+    log = "".join(demo.log)
+    assert rc == 1, log
+    assert "SIGHUP" in log, log
+    # Either the start-up was cut short, or (had the links come up first) the loop aborted the
+    # bring-up; both are "interrupted", neither is a flight.
+    assert "interrupted" in log, log
+    assert_no_sitl_left(demo, pids)
+
+
+def test_sigkill_of_swarmctl_takes_the_sitl_with_it(tmp_path):
+    """Linux only: PR_SET_PDEATHSIG; elsewhere a SIGKILLed swarmctl leaves its child running."""
+    demo = Demo(tmp_path / "demo")
+    try:
+        demo.wait_log("take-off", 40)
+        pids = demo.sitl_pids()
+        assert len(pids) == 1, pids
+        demo.proc.kill()
+        assert demo.proc.wait(timeout=10) == -signal.SIGKILL
+    finally:
+        demo.kill()
+    assert_no_sitl_left(demo, pids)
