@@ -90,6 +90,9 @@ pub struct Link {
     pub own_compid: u8,
     /// Wait this long for each vehicle's first heartbeat (s). Default 5.
     pub heartbeat_timeout_s: f64,
+    /// Total limit of one start-up step (heartbeat, first state, OFFBOARD, arm; also NAV_LAND)
+    /// for a vehicle that missed its window but still sends valid frames (s). Default 20.
+    pub startup_timeout_s: f64,
     /// Position/attitude telemetry rate requested from every vehicle (Hz). Default 100.
     pub telemetry_hz: f64,
     /// Bandwidth of the vehicles' rate loop (rad/s) for the setpoint lead; 0 = rate feed-forward.
@@ -109,6 +112,7 @@ impl Default for Link {
             own_sysid: 250,
             own_compid: 190,
             heartbeat_timeout_s: 5.0,
+            startup_timeout_s: 20.0,
             telemetry_hz: 100.0,
             rate_bandwidth: 25.0,
             motor_tau_s: 0.02,
@@ -121,6 +125,10 @@ impl Default for Link {
 impl Link {
     pub fn heartbeat_timeout(&self) -> Duration {
         Duration::from_secs_f64(self.heartbeat_timeout_s)
+    }
+
+    pub fn startup_timeout(&self) -> Duration {
+        Duration::from_secs_f64(self.startup_timeout_s)
     }
 }
 
@@ -249,6 +257,17 @@ impl ServiceSettings {
         pos("mission.land_timeout_s", s.mission.land_timeout_s)?;
         pos("safety.link_loss_timeout_s", s.safety.link_loss_timeout_s)?;
         pos("link.heartbeat_timeout_s", s.link.heartbeat_timeout_s)?;
+        if !(s.link.startup_timeout_s.is_finite()
+            && s.link.startup_timeout_s >= s.link.heartbeat_timeout_s)
+        {
+            return Err(bad(
+                "link.startup_timeout_s",
+                format!(
+                    "must be >= link.heartbeat_timeout_s ({}), got {}",
+                    s.link.heartbeat_timeout_s, s.link.startup_timeout_s
+                ),
+            ));
+        }
         pos("link.telemetry_hz", s.link.telemetry_hz)?;
         pos("gcs.speed", s.gcs.speed)?;
         pos("gcs.accel", s.gcs.accel)?;

@@ -17,6 +17,7 @@
 mod actions;
 mod commands;
 mod phases;
+mod startup;
 mod state;
 #[cfg(test)]
 mod tests;
@@ -26,13 +27,13 @@ use std::future::Future;
 use std::path::PathBuf;
 use std::time::Duration;
 
-use nalgebra::Vector3;
 use tokio::sync::{mpsc, watch};
 use tokio::task::JoinHandle;
 use tokio::time::{Instant, MissedTickBehavior};
-use tracing::{info, warn};
+use tracing::warn;
 
 use actions::{Action, Event, From, Telemetry};
+use startup::{patiently, Patience, Retry};
 use state::{Control, Flow, Status};
 use tick::TickInput;
 
@@ -201,7 +202,7 @@ pub async fn run(
         false => None,
     };
     let first_p = tokio::select! {
-        r = bring_links_up(cfg, &links, &settings) => r?,
+        r = startup::bring_links_up(cfg, &links, &settings) => r?,
         _ = &mut interrupt => return Err(ServiceError::Interrupted),
     };
     let mut ctl = Control::new(cfg, settings, opts.record_hz, &first_p)?;
@@ -302,56 +303,6 @@ fn spawn_gcs(
     })?)
 }
 
-/// Heartbeats (all at once: any silent vehicle stops the start-up before anything is armed),
-/// telemetry rates, then every vehicle's first position and attitude, which it returns.
-async fn bring_links_up(
-    cfg: &Config,
-    links: &[LinkHandle],
-    settings: &ServiceSettings,
-) -> Result<Vec<Option<Vector3<f64>>>, ServiceError> {
-    let hb_timeout = settings.link.heartbeat_timeout();
-    let waits = links.iter().map(|l| {
-        let l = l.clone();
-        async move { l.wait_heartbeat(hb_timeout).await }
-    });
-    let results = futures_join_all(waits).await;
-    let failures: Vec<LinkError> = results.into_iter().filter_map(|r| r.err()).collect();
-    if !failures.is_empty() {
-        return Err(ServiceError::NoHeartbeat(failures));
-    }
-    for (l, v) in links.iter().zip(&cfg.vehicles) {
-        info!(vehicle = %l.target().name, network = %v.network, sysid = l.target().sysid, "heartbeat received");
-    }
-    // Telemetry rates (an autopilot that refuses keeps its defaults: warn only).
-    let reqs = links.iter().map(|l| {
-        let l = l.clone();
-        async move { l.request_telemetry().await }
-    });
-    for (l, r) in links.iter().zip(futures_join_all(reqs).await) {
-        if let Err(e) = r {
-            warn!(vehicle = %l.target().name, "telemetry rate request: {e}");
-        }
-    }
-    let tel_timeout = hb_timeout;
-    for (l, v) in links.iter().zip(&cfg.vehicles) {
-        let mut rx = l.subscribe();
-        let ok = tokio::time::timeout(
-            tel_timeout,
-            rx.wait_for(|s| s.position.is_some() && s.attitude.is_some()),
-        )
-        .await;
-        if !matches!(ok, Ok(Ok(_))) {
-            return Err(ServiceError::NoTelemetry {
-                vehicle: l.target().name.clone(),
-                network: v.network.clone(),
-                sysid: l.target().sysid,
-                timeout: tel_timeout,
-            });
-        }
-    }
-    Ok(links.iter().map(|l| l.snapshot().position).collect())
-}
-
 /// The loop: tick at the control rate, execute each tick's actions, until the flight is over.
 /// The disarm sweeps still running are awaited before it returns.
 async fn drive(
@@ -369,6 +320,7 @@ async fn drive(
     let mut ticker = tokio::time::interval(Duration::from_secs_f64(dt));
     ticker.set_missed_tick_behavior(MissedTickBehavior::Skip);
     let mut expected_tick = start;
+    let patience = Patience::from_settings(&ctl.settings);
     let flow = loop {
         tokio::select! {
             _ = ticker.tick() => {}
@@ -400,7 +352,7 @@ async fn drive(
         };
         let flow = ctl.tick(input);
         for a in ctl.out.take() {
-            execute(a, links, gcs_link.as_ref(), &ev_tx, &mut sweeps);
+            execute(a, links, gcs_link.as_ref(), &ev_tx, &mut sweeps, patience);
         }
         if !matches!(flow, Flow::Continue) {
             break flow;
@@ -422,6 +374,7 @@ fn execute(
     gcs_link: Option<&GcsLink>,
     ev_tx: &mpsc::Sender<Event>,
     sweeps: &mut Vec<JoinHandle<()>>,
+    patience: Patience,
 ) {
     match a {
         Action::Setpoint(i, sp) => {
@@ -433,8 +386,10 @@ fn execute(
             let (l, tx) = (links[i].clone(), ev_tx.clone());
             tokio::spawn(async move {
                 let r = async {
-                    l.set_mode(Px4Mode::OFFBOARD).await?;
-                    l.arm().await
+                    let p = patience;
+                    let offboard = || l.set_mode(Px4Mode::OFFBOARD);
+                    patiently(&l, p, "OFFBOARD", Retry::AlsoTemporarilyRejected, offboard).await?;
+                    patiently(&l, p, "arm", Retry::LostAck, || l.arm()).await
                 }
                 .await;
                 let _ = tx.send(Event::BroughtUp(i, r)).await;
@@ -443,7 +398,7 @@ fn execute(
         Action::Land(i) => {
             let (l, tx) = (links[i].clone(), ev_tx.clone());
             tokio::spawn(async move {
-                let r = l.land().await;
+                let r = patiently(&l, patience, "NAV_LAND", Retry::LostAck, || l.land()).await;
                 let _ = tx.send(Event::LandSent(i, r)).await;
             });
         }
