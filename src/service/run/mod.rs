@@ -9,13 +9,15 @@
 //! over a bounded channel, and queues the GCS messages. The GCS requests (`commands.rs`) and the
 //! phase machine (`phases.rs`) are transitions of the state, unit tested in `tests.rs`.
 //!
-//! Shutdown: the interrupt is a future passed in (Ctrl-C in the binary); it makes the swarm land.
+//! Shutdown: the interrupt is a future passed in (SIGINT, SIGTERM or SIGHUP in the binary, see
+//! [`super::signals`]); it makes the swarm land.
 //! When the flight is over (or on any early return) a `Shutdown` broadcast stops every link
 //! task, after the disarm sweeps still running have finished.
 
 mod actions;
 mod commands;
 mod phases;
+mod startup;
 mod state;
 #[cfg(test)]
 mod tests;
@@ -25,13 +27,13 @@ use std::future::Future;
 use std::path::PathBuf;
 use std::time::Duration;
 
-use nalgebra::Vector3;
 use tokio::sync::{mpsc, watch};
 use tokio::task::JoinHandle;
 use tokio::time::{Instant, MissedTickBehavior};
-use tracing::{info, warn};
+use tracing::warn;
 
 use actions::{Action, Event, From, Telemetry};
+use startup::{patiently, Patience, Retry};
 use state::{Control, Flow, Status};
 use tick::TickInput;
 
@@ -58,6 +60,8 @@ pub enum ServiceError {
         sysid: u8,
         timeout: Duration,
     },
+    #[error("interrupted during start-up, before anything was armed")]
+    Interrupted,
     #[error("bring-up failed, the swarm did not take off: {0}")]
     BringUp(String),
     #[error("leader `{0}`: {1}")]
@@ -170,12 +174,15 @@ fn percentile(v: &mut [f64], q: f64) -> f64 {
     v[((v.len() - 1) as f64 * q).round() as usize]
 }
 
-/// Fly the configured swarm. `interrupt` resolving (Ctrl-C) lands every flying vehicle.
+/// Fly the configured swarm. `interrupt` resolving (an operator signal in the binary) lands
+/// every flying vehicle; before the links are up it ends the start-up with
+/// [`ServiceError::Interrupted`] (nothing is armed by then).
 pub async fn run(
     cfg: &Config,
     opts: RunOptions,
-    interrupt: impl Future<Output = ()> + Send + 'static,
+    interrupt: impl Future<Output = ()> + Send,
 ) -> Result<RunReport, ServiceError> {
+    tokio::pin!(interrupt);
     let settings = ServiceSettings::from_config(cfg)?;
     let tlogs = match &opts.tlog {
         Some(p) => open_tlogs(cfg, p)?,
@@ -196,7 +203,10 @@ pub async fn run(
         true => Some(spawn_gcs(cfg, &settings, &links, tap_rx)?),
         false => None,
     };
-    let first_p = bring_links_up(cfg, &links, &settings).await?;
+    let first_p = tokio::select! {
+        r = startup::bring_links_up(cfg, &links, &settings) => r?,
+        _ = &mut interrupt => return Err(ServiceError::Interrupted),
+    };
     let mut ctl = Control::new(cfg, settings, opts.record_hz, &first_p)?;
     drive(&mut ctl, &links, &mut gcs_link, interrupt).await?;
 
@@ -295,63 +305,13 @@ fn spawn_gcs(
     })?)
 }
 
-/// Heartbeats (all at once: any silent vehicle stops the start-up before anything is armed),
-/// telemetry rates, then every vehicle's first position and attitude, which it returns.
-async fn bring_links_up(
-    cfg: &Config,
-    links: &[LinkHandle],
-    settings: &ServiceSettings,
-) -> Result<Vec<Option<Vector3<f64>>>, ServiceError> {
-    let hb_timeout = settings.link.heartbeat_timeout();
-    let waits = links.iter().map(|l| {
-        let l = l.clone();
-        async move { l.wait_heartbeat(hb_timeout).await }
-    });
-    let results = futures_join_all(waits).await;
-    let failures: Vec<LinkError> = results.into_iter().filter_map(|r| r.err()).collect();
-    if !failures.is_empty() {
-        return Err(ServiceError::NoHeartbeat(failures));
-    }
-    for (l, v) in links.iter().zip(&cfg.vehicles) {
-        info!(vehicle = %l.target().name, network = %v.network, sysid = l.target().sysid, "heartbeat received");
-    }
-    // Telemetry rates (an autopilot that refuses keeps its defaults: warn only).
-    let reqs = links.iter().map(|l| {
-        let l = l.clone();
-        async move { l.request_telemetry().await }
-    });
-    for (l, r) in links.iter().zip(futures_join_all(reqs).await) {
-        if let Err(e) = r {
-            warn!(vehicle = %l.target().name, "telemetry rate request: {e}");
-        }
-    }
-    let tel_timeout = hb_timeout;
-    for (l, v) in links.iter().zip(&cfg.vehicles) {
-        let mut rx = l.subscribe();
-        let ok = tokio::time::timeout(
-            tel_timeout,
-            rx.wait_for(|s| s.position.is_some() && s.attitude.is_some()),
-        )
-        .await;
-        if !matches!(ok, Ok(Ok(_))) {
-            return Err(ServiceError::NoTelemetry {
-                vehicle: l.target().name.clone(),
-                network: v.network.clone(),
-                sysid: l.target().sysid,
-                timeout: tel_timeout,
-            });
-        }
-    }
-    Ok(links.iter().map(|l| l.snapshot().position).collect())
-}
-
 /// The loop: tick at the control rate, execute each tick's actions, until the flight is over.
 /// The disarm sweeps still running are awaited before it returns.
 async fn drive(
     ctl: &mut Control,
     links: &[LinkHandle],
     gcs_link: &mut Option<GcsLink>,
-    interrupt: impl Future<Output = ()> + Send + 'static,
+    interrupt: impl Future<Output = ()>,
 ) -> Result<(), ServiceError> {
     let (ev_tx, mut ev_rx) = mpsc::channel::<Event>(4 * links.len() + 4);
     let mut sweeps: Vec<JoinHandle<()>> = Vec::new();
@@ -362,6 +322,7 @@ async fn drive(
     let mut ticker = tokio::time::interval(Duration::from_secs_f64(dt));
     ticker.set_missed_tick_behavior(MissedTickBehavior::Skip);
     let mut expected_tick = start;
+    let patience = Patience::from_settings(&ctl.settings);
     let flow = loop {
         tokio::select! {
             _ = ticker.tick() => {}
@@ -393,7 +354,7 @@ async fn drive(
         };
         let flow = ctl.tick(input);
         for a in ctl.out.take() {
-            execute(a, links, gcs_link.as_ref(), &ev_tx, &mut sweeps);
+            execute(a, links, gcs_link.as_ref(), &ev_tx, &mut sweeps, patience);
         }
         if !matches!(flow, Flow::Continue) {
             break flow;
@@ -415,6 +376,7 @@ fn execute(
     gcs_link: Option<&GcsLink>,
     ev_tx: &mpsc::Sender<Event>,
     sweeps: &mut Vec<JoinHandle<()>>,
+    patience: Patience,
 ) {
     match a {
         Action::Setpoint(i, sp) => {
@@ -426,8 +388,10 @@ fn execute(
             let (l, tx) = (links[i].clone(), ev_tx.clone());
             tokio::spawn(async move {
                 let r = async {
-                    l.set_mode(Px4Mode::OFFBOARD).await?;
-                    l.arm().await
+                    let p = patience;
+                    let offboard = || l.set_mode(Px4Mode::OFFBOARD);
+                    patiently(&l, p, "OFFBOARD", Retry::AlsoTemporarilyRejected, offboard).await?;
+                    patiently(&l, p, "arm", Retry::LostAck, || l.arm()).await
                 }
                 .await;
                 let _ = tx.send(Event::BroughtUp(i, r)).await;
@@ -436,7 +400,7 @@ fn execute(
         Action::Land(i) => {
             let (l, tx) = (links[i].clone(), ev_tx.clone());
             tokio::spawn(async move {
-                let r = l.land().await;
+                let r = patiently(&l, patience, "NAV_LAND", Retry::LostAck, || l.land()).await;
                 let _ = tx.send(Event::LandSent(i, r)).await;
             });
         }
