@@ -108,8 +108,10 @@ enum Cmd {
         /// Number of runs (seeds 0..N-1).
         #[arg(long, default_value_t = 20)]
         seeds: usize,
-        /// Uniform start offset per axis, in [-M, M] metres.
-        #[arg(long, default_value_t = 0.0)]
+        /// Uniform start offset per axis, in [-M, M] metres (seeded by the run's number). With
+        /// 0 the runs differ only where the config draws random starts ([swarm] random_cube);
+        /// otherwise they are all the same flight.
+        #[arg(long, default_value_t = 0.3)]
         offset: f64,
         /// Output folder.
         #[arg(long, default_value = "runs/sweep")]
@@ -290,16 +292,29 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             let cfg = swarmctl::config::load(&config)?;
             // Validate once up front so a bad config fails before N runs do.
             record::Scenario::from_config(&cfg)?;
+            let safety = service::settings::safety_of(&cfg)?;
+            if offset == 0.0 && cfg.raw.swarm.is_none() && seeds > 1 {
+                eprintln!(
+                    "sweep: warning: --offset 0 and no [swarm] random_cube in {}: all {seeds} \
+                     runs are the same flight",
+                    config.display()
+                );
+            }
             eprintln!(
                 "sweep: {seeds} runs of {} on {} threads",
                 cfg.name,
                 rayon::current_num_threads()
             );
-            let report = sim::sweep::sweep(&cfg, sim::sweep::SweepOptions { seeds, offset });
+            let opts = sim::sweep::SweepOptions {
+                seeds,
+                offset,
+                safety_distance_m: safety.safety_distance_m,
+            };
+            let report = sim::sweep::sweep(&cfg, opts);
             sim::sweep::write(&report, &out)?;
             out!("{}", sim::sweep::table(&report.summary));
             outln!("outputs in {}", out.display());
-            Ok(ExitCode::SUCCESS)
+            Ok(verdict_code(report.summary.verdict.passed()))
         }
         Cmd::Show { opts, out } => {
             show::write(&opts, &out)?;
@@ -330,10 +345,26 @@ fn sim_cmd(
         record_every,
         plots: !no_plots,
     };
-    let summary = sim::fly(scenario, out, stream, sim::RunOptions { progress: true })?;
+    let safety = service::settings::safety_of(&cfg)?;
+    let limits = record::Limits::new(&cfg, &scenario, safety.safety_distance_m);
+    let opts = sim::RunOptions { progress: true };
+    let summary = sim::fly(scenario, out, stream, opts, Some(limits))?;
     outln!("{}", record::output::human(&summary));
+    let passed = summary.verdict.as_ref().is_none_or(|v| v.passed());
+    if let Some(v) = &summary.verdict {
+        outln!("{}", v.human());
+    }
     outln!("outputs in {}", out.display());
-    Ok(ExitCode::SUCCESS)
+    Ok(verdict_code(passed))
+}
+
+/// Exit code of a judged flight: 0 on pass, 1 on fail.
+fn verdict_code(passed: bool) -> ExitCode {
+    if passed {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    }
 }
 
 /// What `swarmctl bench` flew: every config's rows, the configs' sources and modes for the

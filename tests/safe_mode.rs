@@ -369,7 +369,14 @@ fn load(file: &str) -> config::Config {
 /// `swarmctl sweep <file> --seeds <seeds> --offset <offset>` on a shipped config: its table is
 /// printed, its summary returned.
 fn sweep(file: &str, seeds: usize, offset: f64) -> sim::sweep::SweepSummary {
-    let report = sim::sweep::sweep(&load(file), sim::sweep::SweepOptions { seeds, offset });
+    let report = sim::sweep::sweep(
+        &load(file),
+        sim::sweep::SweepOptions {
+            seeds,
+            offset,
+            safety_distance_m: None,
+        },
+    );
     print!("{}", sim::sweep::table(&report.summary));
     report.summary
 }
@@ -438,7 +445,7 @@ fn spiral10_safe_over_seeds() {
 fn near_coincident_starts_do_not_diverge() {
     let cfg = load("spiral10-safe.toml");
     for seed in [34, 78] {
-        let r = sim::sweep::run_one(&cfg, seed, 0.0);
+        let r = sim::sweep::run_one(&cfg, seed, 0.0, None);
         println!("{r:?}");
         assert!(r.error.is_none(), "seed {seed}: {:?}", r.error);
         assert!(r.settled, "seed {seed}");
@@ -477,7 +484,7 @@ fn near_coincident_starts_do_not_diverge() {
 fn swap_crowd_seeds_hold_separation_and_tilt() {
     let cfg = load("swap8-safe.toml");
     for seed in [41, 83] {
-        let r = sim::sweep::run_one(&cfg, seed, 0.3);
+        let r = sim::sweep::run_one(&cfg, seed, 0.3, None);
         println!("{r:?}");
         assert!(r.error.is_none(), "seed {seed}: {:?}", r.error);
         assert!(r.settled, "seed {seed}");

@@ -18,6 +18,9 @@
 //! each network holds at most 255 vehicles. A 1,000-vehicle fleet is four networks of 250, each
 //! with its own endpoint range (or router) and sysids 1..=250 (`networks.rs`).
 //!
+//! **Pre-flight checks** (`preflight.rs`): listed start points closer than the flight's
+//! separation limit are refused at load, naming both vehicles.
+//!
 //! The `[sitl]` table belongs to the `swarm-sitl` crate: it is carried here as a raw TOML value and
 //! parsed (and validated) there, so one file serves both programs.
 
@@ -31,6 +34,7 @@ use serde::Serialize;
 
 mod endpoint;
 mod networks;
+pub mod preflight;
 mod raw;
 pub use endpoint::Endpoint;
 use networks::SysidSpaces;
@@ -292,6 +296,8 @@ fn validate(raw: RawConfig, file: &Path) -> Result<Config, ConfigError> {
             },
         )?);
     }
+
+    preflight::check_starts(&cx, &raw, control.r, &vehicles)?;
 
     Ok(Config {
         file: file.to_path_buf(),

@@ -1,7 +1,7 @@
 //! Streaming a flight to disk in bounded memory.
 //!
 //! [`Streamer`] takes every tick's [`Sample`]: each one goes into the online summary
-//! ([`SummaryAcc`]) and the plot trace (the plotted drones only), and every `record_every`-th one
+//! ([`SummaryAcc`]), the verdict if asked ([`VerdictAcc`]) and the plot trace (the plotted drones only), and every `record_every`-th one
 //! (plus the last) is written to the tables at once; nothing grows with the number of ticks but
 //! the plot trace of at most [`PLOT_DRONES`](super::output::PLOT_DRONES) drones.
 //!
@@ -17,6 +17,7 @@ use super::output::{self, io, DroneIds, OutputError, PlotTrace, WIDE_MAX};
 use super::recorder::Sample;
 use super::scenario::Scenario;
 use super::summary::{Summary, SummaryAcc, SummaryHead};
+use super::verdict::{Limits, VerdictAcc};
 
 /// Budget of the default record rate: drone rows per simulated second.
 pub const ROWS_PER_SIM_SECOND: f64 = 100_000.0;
@@ -75,6 +76,7 @@ fn create(path: PathBuf, header: &str) -> Result<(BufWriter<File>, PathBuf), Out
 pub struct Streamer {
     dir: PathBuf,
     acc: SummaryAcc,
+    verdict: Option<VerdictAcc>,
     trace: Option<PlotTrace>,
     tables: Tables,
     names: Vec<String>,
@@ -122,6 +124,7 @@ impl Streamer {
         Ok(Streamer {
             dir: dir.to_path_buf(),
             acc: SummaryAcc::new(head),
+            verdict: None,
             trace,
             tables,
             names: sc.names.clone(),
@@ -134,9 +137,26 @@ impl Streamer {
         })
     }
 
-    /// Take one tick: into the summary and the plot trace, and into the tables if it is due.
+    /// Judge the flight against `limits` too: the summary gets a verdict.
+    pub fn with_verdict(mut self, limits: Limits) -> Self {
+        self.verdict = Some(VerdictAcc::new(limits));
+        self
+    }
+
+    /// The flight stopped at `t` on a non-finite state of drone `drone` (a verdict reason).
+    pub fn halt(&mut self, t: f64, drone: usize) {
+        if let Some(v) = &mut self.verdict {
+            v.halt(t, drone);
+        }
+    }
+
+    /// Take one tick: into the summary, the verdict and the plot trace, and into the tables if
+    /// it is due.
     pub fn tick(&mut self, s: &Sample) -> Result<(), OutputError> {
         self.acc.add(s);
+        if let Some(v) = &mut self.verdict {
+            v.add(s);
+        }
         if let Some(tr) = &mut self.trace {
             tr.push(s);
         }
@@ -190,7 +210,8 @@ impl Streamer {
                 swarm.flush().map_err(|e| io(e, &swarm_path))?;
             }
         }
-        let summary = self.acc.finish(last, leader_of);
+        let mut summary = self.acc.finish(last, leader_of);
+        summary.verdict = self.verdict.map(VerdictAcc::finish);
         output::write_summary(&summary, &self.dir.join("summary.json"))?;
         if let Some(tr) = &self.trace {
             output::write_plots(tr, &self.dir)?;

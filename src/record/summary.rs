@@ -9,6 +9,7 @@ use nalgebra::Vector3;
 use serde::Serialize;
 
 use super::recorder::Sample;
+use super::verdict::Verdict;
 use crate::swarm::StepStats;
 
 /// The fixed keys of `summary.json`, plus a few more.
@@ -59,6 +60,9 @@ pub struct Summary {
     pub min_thrust_margin_mg: Option<f64>,
     pub min_tilt_margin_deg: Option<f64>,
     pub min_rate_margin_rad_s: Option<f64>,
+    /// Pass or fail, and why ([`super::verdict`]); absent where the flight was not judged.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub verdict: Option<Verdict>,
 }
 
 /// Row counts per priority class.
@@ -286,6 +290,7 @@ impl SummaryAcc {
             min_thrust_margin_mg: self.margin[0],
             min_tilt_margin_deg: self.margin[1],
             min_rate_margin_rad_s: self.margin[2],
+            verdict: None,
         }
     }
 }

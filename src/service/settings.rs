@@ -1,7 +1,10 @@
 //! The service's sections of a config: `[mission]`, `[safety]`, `[link]`, `[gcs]`.
 //!
 //! They are carried raw by [`crate::config::RawConfig`] and validated here, with the same rules:
-//! unknown keys are errors, and every error names the file and the field.
+//! unknown keys are errors, and every error names the file and the field. The pre-flight checks
+//! of endpoints and geofence are [`preflight`]'s.
+
+pub mod preflight;
 
 use std::path::Path;
 use std::time::Duration;
@@ -219,6 +222,38 @@ fn section<T: for<'de> Deserialize<'de> + Default>(
     }
 }
 
+/// `[safety]` of `c` alone, validated: what `swarmctl sim` and `sweep` judge a flight by (they
+/// need no endpoints, unlike [`ServiceSettings::from_config`]).
+pub fn safety_of(c: &Config) -> Result<Safety, ConfigError> {
+    let bad = |field: &str, message: String| ConfigError::Invalid {
+        file: c.file.clone(),
+        field: field.into(),
+        message,
+    };
+    let s: Safety = section(&c.file, "safety", &c.raw.safety)?;
+    if !(s.link_loss_timeout_s.is_finite() && s.link_loss_timeout_s > 0.0) {
+        return Err(bad(
+            "safety.link_loss_timeout_s",
+            format!("must be > 0, got {}", s.link_loss_timeout_s),
+        ));
+    }
+    if let Some(d) = s.safety_distance_m.filter(|d| !(d.is_finite() && *d > 0.0)) {
+        return Err(bad(
+            "safety.safety_distance_m",
+            format!("must be > 0, got {d}"),
+        ));
+    }
+    if let (Some(lo), Some(hi)) = (s.geofence_min, s.geofence_max) {
+        if (0..3).any(|a| lo[a] >= hi[a]) {
+            return Err(bad(
+                "safety.geofence_min",
+                format!("{lo:?} is not below geofence_max {hi:?}"),
+            ));
+        }
+    }
+    Ok(s)
+}
+
 impl ServiceSettings {
     pub fn from_config(c: &Config) -> Result<Self, ConfigError> {
         let bad = |field: &str, message: String| ConfigError::Invalid {
@@ -231,7 +266,7 @@ impl ServiceSettings {
             crate::config::Endpoint::parse(&gcs.endpoint).map_err(|m| bad("gcs.endpoint", m))?;
         let s = ServiceSettings {
             mission: section(&c.file, "mission", &c.raw.mission)?,
-            safety: section(&c.file, "safety", &c.raw.safety)?,
+            safety: safety_of(c)?,
             link: section(&c.file, "link", &c.raw.link)?,
             gcs,
             gcs_endpoint,
@@ -247,7 +282,6 @@ impl ServiceSettings {
         pos("mission.takeoff_accel", s.mission.takeoff_accel)?;
         pos("mission.start_tolerance_m", s.mission.start_tolerance_m)?;
         pos("mission.land_timeout_s", s.mission.land_timeout_s)?;
-        pos("safety.link_loss_timeout_s", s.safety.link_loss_timeout_s)?;
         pos("link.heartbeat_timeout_s", s.link.heartbeat_timeout_s)?;
         pos("link.telemetry_hz", s.link.telemetry_hz)?;
         pos("gcs.speed", s.gcs.speed)?;
@@ -281,19 +315,15 @@ impl ServiceSettings {
                 format!("{} is also vehicle `{}`'s sysid", s.link.own_sysid, v.name),
             ));
         }
-        if let (Some(lo), Some(hi)) = (s.safety.geofence_min, s.safety.geofence_max) {
-            if (0..3).any(|a| lo[a] >= hi[a]) {
-                return Err(bad(
-                    "safety.geofence_min",
-                    format!("{lo:?} is not below geofence_max {hi:?}"),
-                ));
-            }
-        }
         if let Some(v) = c.vehicles.iter().find(|v| v.endpoint.is_none()) {
             return Err(bad(
                 &format!("vehicle[{}] ({}).endpoint", v.index, v.name),
                 "`swarmctl run` needs an endpoint for every vehicle".into(),
             ));
+        }
+        preflight::check_endpoints(c)?;
+        if let (Some(lo), Some(hi)) = (s.safety.geofence_min, s.safety.geofence_max) {
+            preflight::check_geofence(c, lo, hi)?;
         }
         Ok(s)
     }

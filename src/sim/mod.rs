@@ -20,7 +20,7 @@ use crate::model::{Input, Kinematics, State};
 use crate::record::closest::ClosestPair;
 use crate::record::output::OutputError;
 use crate::record::stream::{StreamOptions, Streamer};
-use crate::record::{rpy_deg, Recorder, Sample, Scenario, ScenarioError, Summary};
+use crate::record::{rpy_deg, Limits, Recorder, Sample, Scenario, ScenarioError, Summary};
 use crate::swarm::envelope;
 use crate::swarm::{LawError, StepStats, SwarmLaw};
 
@@ -248,13 +248,21 @@ pub struct RunOptions {
     pub progress: bool,
 }
 
+/// Where a flight stopped early: the time and drone of a non-finite state.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Halt {
+    pub t: f64,
+    pub drone: usize,
+}
+
 /// Fly `scenario` to its end, handing every tick's sample (the initial state through the final
-/// one, with the command that would follow) to `tick`.
+/// one, with the command that would follow) to `tick`. A non-finite state stops the flight: the
+/// last sample handed over is the last finite one, and the [`Halt`] says where.
 fn fly_with(
     scenario: Scenario,
     opts: RunOptions,
     mut tick: impl FnMut(&Sample) -> Result<(), SimError>,
-) -> Result<Sample, SimError> {
+) -> Result<(Sample, Option<Halt>), SimError> {
     let steps = scenario.steps();
     let mut sim = Simulation::new(scenario);
     let mut closest = ClosestPair::new();
@@ -265,7 +273,14 @@ fn fly_with(
         let stats = sim.control()?;
         sim.fill_sample(&mut sample, stats, &mut closest);
         tick(&sample)?;
-        sim.integrate()?;
+        match sim.integrate() {
+            Ok(()) => {}
+            Err(SimError::Diverged { t, drone }) => {
+                let t = t + sim.scenario.dt;
+                return Ok((sample, Some(Halt { t, drone })));
+            }
+            Err(e) => return Err(e),
+        }
         if opts.progress {
             let el = wall.elapsed().as_secs_f64();
             if el > 3.0 && el - last_print > 2.0 {
@@ -282,30 +297,49 @@ fn fly_with(
     let stats = sim.control()?;
     sim.fill_sample(&mut sample, stats, &mut closest);
     tick(&sample)?;
-    Ok(sample)
+    Ok((sample, None))
 }
 
-/// Run a scenario to its end, keeping every sample in memory.
+/// Run a scenario to its end, keeping every sample in memory; a non-finite state is
+/// [`SimError::Diverged`] (at the time of the step that produced it).
 pub fn run(scenario: Scenario, opts: RunOptions) -> Result<Recorder, SimError> {
     let mut rec = Recorder::new(&scenario);
-    fly_with(scenario, opts, |s| {
+    let (_, halt) = fly_with(scenario, opts, |s| {
         rec.samples.push(s.clone());
         Ok(())
     })?;
-    Ok(rec)
+    match halt {
+        Some(Halt { t, drone }) => Err(SimError::Diverged { t, drone }),
+        None => Ok(rec),
+    }
 }
 
 /// Run a scenario to its end, streaming its tables into `dir` (created if needed) and
 /// summarising every tick online; writes `summary.json` (and the plots if asked) at the end.
+///
+/// With `limits` the summary carries the flight's verdict ([`crate::record::verdict`]), and a
+/// non-finite state ends the flight early as a verdict reason (the summary covers the ticks
+/// before it); without, a non-finite state is [`SimError::Diverged`].
 pub fn fly(
     scenario: Scenario,
     dir: &Path,
     stream: StreamOptions,
     opts: RunOptions,
+    limits: Option<Limits>,
 ) -> Result<Summary, SimError> {
     let leader_of = scenario.leader_of.clone();
     let mut out = Streamer::create(&scenario, dir, stream)?;
-    let last = fly_with(scenario, opts, |s| Ok(out.tick(s)?))?;
+    let judged = limits.is_some();
+    if let Some(l) = limits {
+        out = out.with_verdict(l);
+    }
+    let (last, halt) = fly_with(scenario, opts, |s| Ok(out.tick(s)?))?;
+    if let Some(Halt { t, drone }) = halt {
+        if !judged {
+            return Err(SimError::Diverged { t, drone });
+        }
+        out.halt(t, drone);
+    }
     Ok(out.finish(&last, &leader_of)?)
 }
 

@@ -25,7 +25,8 @@ use serde::Serialize;
 
 use super::{run, RunOptions, SimError};
 use crate::config::{random_cube, Config};
-use crate::record::{plot, Recorder, Sample, Scenario};
+use crate::record::verdict::{self, Check, Reason, VerdictAcc};
+use crate::record::{plot, Limits, Recorder, Sample, Scenario, Verdict};
 
 /// Tolerance of "settled" (m).
 pub const SETTLE_TOL_M: f64 = 0.05;
@@ -47,6 +48,8 @@ pub struct SweepRun {
     pub chatter: usize,
     /// The simulator's error if the run diverged.
     pub error: Option<String>,
+    /// Pass or fail, and why ([`crate::record::verdict`]).
+    pub verdict: Verdict,
 }
 
 /// Order statistics of one figure over the runs that have it.
@@ -88,6 +91,7 @@ pub struct SweepSummary {
     pub seeds: usize,
     pub offset_m: f64,
     pub random_starts: bool,
+    /// Runs that stopped on an error or whose verdict is a divergence or a non-finite state.
     pub diverged: usize,
     /// Runs that did not settle (and did not diverge).
     pub deadlocks: usize,
@@ -101,6 +105,11 @@ pub struct SweepSummary {
     pub max_thrust_mg: Option<Distribution>,
     pub max_rate_rad_s: Option<Distribution>,
     pub chatter: Option<Distribution>,
+    /// Seeds whose verdict is "fail".
+    pub failed_seeds: Vec<u64>,
+    /// "fail" if any run failed; per check, the worst reason over the runs (its message starts
+    /// with the seed).
+    pub verdict: Verdict,
 }
 
 /// `sweep.json`.
@@ -180,9 +189,29 @@ pub fn settle_time(rec: &Recorder, leader_of: &[usize]) -> (Option<f64>, bool) {
     (t, ok && t.is_some())
 }
 
-/// Fly one seeded run and measure it.
-pub fn run_one(cfg: &Config, seed: u64, offset: f64) -> SweepRun {
-    let failed = |e: String| SweepRun {
+/// The verdict of a run that stopped on `e`: a non-finite state names its drone, any other error
+/// fails the run as it is.
+fn error_verdict(e: &SimError, names: &[String]) -> Verdict {
+    if let SimError::Diverged { t, drone } = e {
+        let mut acc = VerdictAcc::new(Limits::unjudged(names.to_vec()));
+        acc.halt(*t, *drone);
+        return acc.finish();
+    }
+    Verdict::from_reasons(vec![Reason {
+        check: Check::Error,
+        who: String::new(),
+        t_s: f64::NAN,
+        first_t_s: f64::NAN,
+        value: f64::NAN,
+        limit: f64::NAN,
+        unit: String::new(),
+        message: e.to_string(),
+    }])
+}
+
+/// Fly one seeded run and measure it; `safety_distance_m` is `[safety] safety_distance_m`.
+pub fn run_one(cfg: &Config, seed: u64, offset: f64, safety_distance_m: Option<f64>) -> SweepRun {
+    let failed = |e: SimError, names: &[String]| SweepRun {
         seed,
         closest_m: None,
         closest_after_1s_m: None,
@@ -193,16 +222,19 @@ pub fn run_one(cfg: &Config, seed: u64, offset: f64) -> SweepRun {
         max_thrust_mg: f64::NAN,
         max_rate_rad_s: f64::NAN,
         chatter: 0,
-        error: Some(e),
+        error: Some(e.to_string()),
+        verdict: error_verdict(&e, names),
     };
     let sc = match scenario_for_seed(cfg, seed, offset) {
         Ok(s) => s,
-        Err(e) => return failed(e.to_string()),
+        Err(e) => return failed(e, &[]),
     };
     let leader_of = sc.leader_of.clone();
+    let limits = Limits::new(cfg, &sc, safety_distance_m);
+    let names = sc.names.clone();
     let rec = match run(sc, RunOptions::default()) {
         Ok(r) => r,
-        Err(e) => return failed(e.to_string()),
+        Err(e) => return failed(e, &names),
     };
     let s = rec.summary(&leader_of);
     let (settle, settled) = settle_time(&rec, &leader_of);
@@ -218,6 +250,7 @@ pub fn run_one(cfg: &Config, seed: u64, offset: f64) -> SweepRun {
         max_rate_rad_s: s.max_roll_pitch_rate_rad_s,
         chatter: s.active_set_changes_last_5s,
         error: None,
+        verdict: verdict::of_samples(limits, &rec.samples),
     }
 }
 
@@ -227,13 +260,39 @@ pub struct SweepOptions {
     pub seeds: usize,
     /// Half-width of the uniform start offset per axis (m).
     pub offset: f64,
+    /// `[safety] safety_distance_m` of the config, which the verdict judges separation by.
+    pub safety_distance_m: Option<f64>,
+}
+
+/// The overall verdict: per check, the worst reason over the runs, its message led by the seed.
+fn overall(runs: &[SweepRun]) -> Verdict {
+    let mut worst: Vec<(Check, &SweepRun, &Reason)> = Vec::new();
+    for r in runs {
+        for x in &r.verdict.reasons {
+            match worst.iter_mut().find(|w| w.0 == x.check) {
+                Some(w) if verdict::worse(x, w.2) => *w = (x.check, r, x),
+                Some(_) => {}
+                None => worst.push((x.check, r, x)),
+            }
+        }
+    }
+    Verdict::from_reasons(
+        worst
+            .into_iter()
+            .map(|(_, r, x)| {
+                let mut x = x.clone();
+                x.message = format!("seed {}: {}", r.seed, x.message);
+                x
+            })
+            .collect(),
+    )
 }
 
 /// Run the sweep in parallel (rayon's global pool: all cores).
 pub fn sweep(cfg: &Config, opts: SweepOptions) -> SweepReport {
     let runs: Vec<SweepRun> = (0..opts.seeds as u64)
         .into_par_iter()
-        .map(|seed| run_one(cfg, seed, opts.offset))
+        .map(|seed| run_one(cfg, seed, opts.offset, opts.safety_distance_m))
         .collect();
     let summary = summarize(cfg, &runs, opts);
     SweepReport { runs, summary }
@@ -247,7 +306,12 @@ pub fn summarize(cfg: &Config, runs: &[SweepRun], opts: SweepOptions) -> SweepSu
         seeds: runs.len(),
         offset_m: opts.offset,
         random_starts: cfg.raw.swarm.is_some(),
-        diverged: runs.len() - ok.len(),
+        diverged: runs
+            .iter()
+            .filter(|r| {
+                r.error.is_some() || r.verdict.reasons.iter().any(|x| x.check.is_divergence())
+            })
+            .count(),
         deadlocks: ok.iter().filter(|r| !r.settled).count(),
         chatter_runs: ok.iter().filter(|r| r.chatter > 0).count(),
         closest_m: d(&|r| r.closest_m),
@@ -258,6 +322,12 @@ pub fn summarize(cfg: &Config, runs: &[SweepRun], opts: SweepOptions) -> SweepSu
         max_thrust_mg: d(&|r| Some(r.max_thrust_mg)),
         max_rate_rad_s: d(&|r| Some(r.max_rate_rad_s)),
         chatter: d(&|r| Some(r.chatter as f64)),
+        failed_seeds: runs
+            .iter()
+            .filter(|r| !r.verdict.passed())
+            .map(|r| r.seed)
+            .collect(),
+        verdict: overall(runs),
     }
 }
 
@@ -281,6 +351,17 @@ pub fn table(s: &SweepSummary) -> String {
         out,
         "diverged {}   deadlocks (not settled within 5 cm) {}   runs with active-set changes in the last 5 s {}",
         s.diverged, s.deadlocks, s.chatter_runs
+    );
+    let _ = writeln!(
+        out,
+        "failed runs {} of {}{}",
+        s.failed_seeds.len(),
+        s.seeds,
+        if s.failed_seeds.is_empty() {
+            String::new()
+        } else {
+            format!(" (seeds {:?})", s.failed_seeds)
+        }
     );
     let _ = writeln!(
         out,
@@ -311,6 +392,7 @@ pub fn table(s: &SweepSummary) -> String {
             }
         }
     }
+    let _ = writeln!(out, "{}", s.verdict.human());
     out
 }
 

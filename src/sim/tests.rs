@@ -98,7 +98,7 @@ fn streamed_summary_equals_the_all_samples_one() {
             record_every: 7,
             plots: false,
         };
-        let streamed = fly(sc, &dir, stream, RunOptions::default()).unwrap();
+        let streamed = fly(sc, &dir, stream, RunOptions::default(), None).unwrap();
         assert_eq!(json(&streamed), json(&all), "{file}");
         let on_disk: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap())
@@ -129,7 +129,7 @@ fn large_swarms_get_the_long_tables() {
         record_every: 4,
         plots: true,
     };
-    let s = fly(sc, &dir, stream, RunOptions::default()).unwrap();
+    let s = fly(sc, &dir, stream, RunOptions::default(), None).unwrap();
     assert!(s.min_pair_distance_m.is_some_and(|d| d > 0.0), "{s:?}");
     assert!(!dir.join("timeseries.csv").exists());
     let drones = std::fs::read_to_string(dir.join("drones.csv")).unwrap();
@@ -167,4 +167,29 @@ fn default_record_rate_keeps_the_row_budget() {
     assert_eq!(record_every_for_hz(1e6, 0.01).unwrap(), 1);
     assert!(record_every_for_hz(0.0, 0.01).is_err());
     assert!(record_every_for_hz(f64::NAN, 0.01).is_err());
+}
+
+#[test]
+fn streamed_verdict_equals_the_all_samples_one_and_lands_in_summary_json() {
+    let cfg = crate::config::load(root().join("configs/swap8.toml")).unwrap();
+    let sc = scenario("configs/swap8.toml", 4.0);
+    let limits = crate::record::Limits::new(&cfg, &sc, None);
+    let rec = run(sc.clone(), RunOptions::default()).unwrap();
+    let all = crate::record::verdict::of_samples(limits.clone(), &rec.samples);
+    assert_eq!(
+        all.result, "fail",
+        "the paper swap passes inside its cuboid"
+    );
+    let dir = out_dir("verdict");
+    let stream = StreamOptions {
+        record_every: 10,
+        plots: false,
+    };
+    let s = fly(sc, &dir, stream, RunOptions::default(), Some(limits)).unwrap();
+    assert_eq!(s.verdict.as_ref(), Some(&all));
+    let on_disk: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(on_disk["verdict"]["result"], "fail");
+    assert_eq!(on_disk["verdict"]["reasons"][0]["check"], "separation");
+    let _ = std::fs::remove_dir_all(&dir);
 }
