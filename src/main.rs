@@ -21,7 +21,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Cmd {
-    /// Fly a scenario in the ideal in-process simulator and write summary, time series and plots.
+    /// Fly a scenario in the ideal in-process simulator and write summary, time series and plots;
+    /// ends with a verdict (pass/fail and why) and exits 1 when the flight fails it.
     Sim {
         /// Scenario file (configs/*.toml).
         config: PathBuf,
@@ -101,7 +102,7 @@ enum Cmd {
     },
     /// Monte Carlo validation of a flight: N seeded runs with random start offsets (and random
     /// starts where the config asks for them), in parallel; prints the distributions and writes
-    /// sweep.json and histograms.
+    /// sweep.json and histograms. Every run gets a verdict; exits 1 when any run fails.
     Sweep {
         /// Scenario file (configs/*.toml).
         config: PathBuf,

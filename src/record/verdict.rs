@@ -408,7 +408,9 @@ impl VerdictAcc {
     }
 
     fn thrust(&mut self, x: &Sample) {
-        for (i, &f) in x.thrust.iter().enumerate() {
+        let n = x.thrust.len().min(self.lim.max_thrust_n.len());
+        for i in 0..n {
+            let f = x.thrust[i];
             let max = self.lim.max_thrust_n[i] * (1.0 + THRUST_TOLERANCE);
             if f > max || !f.is_finite() {
                 let who = self.lim.names[i].clone();
@@ -421,32 +423,30 @@ impl VerdictAcc {
                 let r = reason(Check::ThrustBeyondLimit, who, x.t, f, max, "N", message);
                 self.note(f / max, r);
             }
-            let [lo, hi] = self.lim.thrust_band_n[i];
-            let at_limit = f <= lo * (1.0 + THRUST_TOLERANCE) || f >= hi * (1.0 - THRUST_TOLERANCE);
-            if !at_limit {
-                self.saturated_since[i] = None;
-                continue;
-            }
-            let since = *self.saturated_since[i].get_or_insert(x.t);
-            let held = x.t - since;
-            if held > SATURATION_TIME_S {
-                let who = self.lim.names[i].clone();
-                let message = format!(
-                    "{who} thrust {f:.3} N held at a limit of [{lo:.3}, {hi:.3}] N for \
-                     {held:.3} s from t = {since:.3} s, limit {SATURATION_TIME_S} s"
-                );
-                let mut r = reason(
-                    Check::ThrustSaturated,
-                    who,
-                    x.t,
-                    held,
-                    SATURATION_TIME_S,
-                    "s",
-                    message,
-                );
-                r.first_t_s = since;
-                self.note(held, r);
-            }
+            self.saturation(i, f, x.t);
+        }
+    }
+
+    /// Drone `i`'s thrust `f` at `t` against its band: how long it has been held at a limit.
+    fn saturation(&mut self, i: usize, f: f64, t: f64) {
+        let [lo, hi] = self.lim.thrust_band_n[i];
+        let at_limit = f <= lo * (1.0 + THRUST_TOLERANCE) || f >= hi * (1.0 - THRUST_TOLERANCE);
+        if !at_limit {
+            self.saturated_since[i] = None;
+            return;
+        }
+        let since = *self.saturated_since[i].get_or_insert(t);
+        let held = t - since;
+        if held > SATURATION_TIME_S {
+            let who = self.lim.names[i].clone();
+            let message = format!(
+                "{who} thrust {f:.3} N held at a limit of [{lo:.3}, {hi:.3}] N for {held:.3} s \
+                 from t = {since:.3} s, limit {SATURATION_TIME_S} s"
+            );
+            let check = Check::ThrustSaturated;
+            let mut r = reason(check, who, t, held, SATURATION_TIME_S, "s", message);
+            r.first_t_s = since;
+            self.note(held, r);
         }
     }
 
