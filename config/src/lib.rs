@@ -32,7 +32,9 @@ use serde::Serialize;
 mod endpoint;
 mod networks;
 mod raw;
+mod signing_key;
 pub use endpoint::Endpoint;
+pub use signing_key::{KeyError, SigningKey};
 use networks::SysidSpaces;
 pub use networks::{network_name, DEFAULT_NETWORK};
 pub use raw::{
