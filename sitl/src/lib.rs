@@ -7,11 +7,13 @@
 //! - [`runner`]: sockets and the real-time loop: one physics thread steps every vehicle at
 //!   `physics_hz`, per-vehicle tokio tasks receive datagrams into inboxes; shutdown is a future
 //!   broadcast to every task;
-//! - [`options`]: vehicles from a swarmctl config or from `--count`, and the `[sitl]` table.
+//! - [`options`]: vehicles from a swarmctl config or from `--count`, and the `[sitl]` table;
+//! - [`signing`]: MAVLink 2 signing required by every vehicle (`[sitl] signing_key_file`).
 
 pub mod options;
 pub mod plant;
 pub mod runner;
+pub mod signing;
 pub mod vehicle;
 
 use std::path::PathBuf;
@@ -43,6 +45,8 @@ pub enum SitlError {
         file: PathBuf,
         source: std::io::Error,
     },
+    #[error(transparent)]
+    Key(#[from] swarm_config::KeyError),
     #[error("I/O: {0}")]
     Io(#[from] std::io::Error),
     #[error("physics thread panicked")]

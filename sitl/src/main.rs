@@ -45,6 +45,9 @@ struct Cli {
     /// Print a STATS line (physics rate, CPU) to stderr every this many seconds.
     #[arg(long)]
     stats: Option<f64>,
+    /// Require MAVLink 2 signing with the key in this file (overrides `[sitl] signing_key_file`).
+    #[arg(long)]
+    signing_key_file: Option<PathBuf>,
 }
 
 fn options(cli: &Cli) -> Result<Options, SitlError> {
@@ -74,6 +77,9 @@ fn options(cli: &Cli) -> Result<Options, SitlError> {
         )?
     };
     opts.truth = cli.truth.clone();
+    if let Some(f) = &cli.signing_key_file {
+        opts.signing_key = Some(swarm_config::SigningKey::load(f)?);
+    }
     if let Some(s) = cli.stats {
         if !(s.is_finite() && s > 0.0) {
             return Err(SitlError::Args("--stats must be > 0".into()));
@@ -127,8 +133,9 @@ fn main() -> ExitCode {
     match rt.block_on(swarm_sitl::run(opts, shutdown_signal())) {
         Ok(s) => {
             let bad: u64 = s.counters.iter().map(|(_, c)| c.bad_total()).sum();
+            let refused: u64 = s.counters.iter().map(|(_, c)| c.signing_refused()).sum();
             eprintln!(
-                "swarm-sitl: done: {} vehicles, sim {:.2} s in wall {:.2} s, physics {:.1} Hz, cpu {:.2} s ({:.1}%), slipped {:.3} s, bad input {}",
+                "swarm-sitl: done: {} vehicles, sim {:.2} s in wall {:.2} s, physics {:.1} Hz, cpu {:.2} s ({:.1}%), slipped {:.3} s, bad input {}, refused by signing {}",
                 s.vehicles,
                 s.sim_time_s,
                 s.wall_s,
@@ -136,7 +143,8 @@ fn main() -> ExitCode {
                 s.cpu_s,
                 100.0 * s.cpu_s / s.wall_s.max(1e-9),
                 s.slipped_s,
-                bad
+                bad,
+                refused
             );
             ExitCode::SUCCESS
         }

@@ -30,6 +30,7 @@
 //! | `loss_rate` | 0 | packet drop probability, both directions |
 //! | `seed` | 1 | seed of every random process |
 //! | `send_to_base_port` | none | vehicle k also sends to 127.0.0.1:(port + k) from start |
+//! | `signing_key_file` | none | require MAVLink 2 signing with this key (relative to the config file) |
 
 use std::net::{Ipv4Addr, SocketAddr, SocketAddrV4};
 use std::path::{Path, PathBuf};
@@ -98,6 +99,8 @@ pub struct SitlParams {
     pub loss_rate: f64,
     pub seed: u64,
     pub send_to_base_port: Option<u16>,
+    /// Every vehicle signs what it sends and accepts only correctly signed, fresh frames.
+    pub signing_key_file: Option<PathBuf>,
 }
 
 impl Default for SitlParams {
@@ -129,6 +132,7 @@ impl Default for SitlParams {
             loss_rate: 0.0,
             seed: 1,
             send_to_base_port: None,
+            signing_key_file: None,
         }
     }
 }
@@ -270,6 +274,9 @@ pub struct Options {
     pub truth: Option<PathBuf>,
     /// Print a STATS line to stderr every this many seconds.
     pub stats_every_s: Option<f64>,
+    /// The key of `[sitl] signing_key_file` (or `--signing-key-file`): every vehicle requires
+    /// signing. None: unsigned, like PX4 by default.
+    pub signing_key: Option<swarm_config::SigningKey>,
 }
 
 /// ENU (config) → NED vector.
@@ -323,11 +330,19 @@ impl Options {
                 },
             });
         }
+        let signing_key = match &sitl.signing_key_file {
+            Some(f) => {
+                let dir = cfg.file.parent().unwrap_or(Path::new(""));
+                Some(swarm_config::SigningKey::load(&dir.join(f))?)
+            }
+            None => None,
+        };
         Ok(Options {
             vehicles,
             sitl,
             truth: None,
             stats_every_s: None,
+            signing_key,
         })
     }
 
@@ -393,6 +408,7 @@ impl Options {
             sitl,
             truth: None,
             stats_every_s: None,
+            signing_key: None,
         })
     }
 }

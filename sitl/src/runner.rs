@@ -9,6 +9,8 @@
 //!   elapsed (rust-mavlink's `MavlinkReader` on the datagram bytes), steps the vehicle, and sends
 //!   the due telemetry (`mavlink::write_v2_msg`) to the configured `send_to` address and to the
 //!   last peer that sent a valid frame, through the emulated send loss and latency.
+//! - With a signing key every vehicle signs what it sends and decodes only frames that pass its
+//!   [`VehicleSigning::check`] (the others are counted in its [`Counters`] and never handled).
 //! - Shutdown is a future: when it completes, a broadcast stops every receive task and an atomic
 //!   flag stops the physics thread, which flushes the truth CSV and returns a [`Summary`].
 
@@ -23,13 +25,13 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
 use mavlink::dialects::common::MavMessage;
-use mavlink::error::MessageReadError;
-use mavlink::{MavHeader, MavlinkReader};
+use mavlink::{MavHeader, MavlinkReader, Message};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tokio::sync::broadcast;
 
 use crate::options::Options;
+use crate::signing::{VehicleSigning, Verdict};
 use crate::vehicle::{Counters, Vehicle};
 use crate::SitlError;
 
@@ -161,7 +163,13 @@ pub async fn run_with_ready(
         .map(|(k, spec)| Vehicle::new(spec, &opts.sitl, k))
         .collect();
     let send_to: Vec<Option<SocketAddr>> = opts.vehicles.iter().map(|v| v.send_to).collect();
+    let signing = opts
+        .vehicles
+        .iter()
+        .map(|_| opts.signing_key.as_ref().map(VehicleSigning::new))
+        .collect();
     let loop_state = SimLoop {
+        signing,
         vehicles,
         socks: std_socks,
         send_to,
@@ -223,24 +231,48 @@ async fn recv_task(
     }
 }
 
-/// Decode every frame of one datagram. Returns the messages and the number of parse errors.
-pub fn decode_datagram(bytes: &[u8]) -> (Vec<MavMessage>, u64) {
+/// Decode every frame of one datagram that `signing` (if any) accepts. Returns the messages; parse
+/// errors and frames refused by signing are added to `counters`.
+pub fn decode_datagram(
+    bytes: &[u8],
+    signing: Option<&VehicleSigning>,
+    counters: &mut Counters,
+) -> Vec<MavMessage> {
     let mut reader = MavlinkReader::new(bytes);
     let mut out = Vec::new();
-    let mut errors = 0;
     // A datagram of at most 64 KiB holds at most ~6000 minimal frames; the bound is a guard.
     for _ in 0..8192 {
-        match reader.read_any_message::<MavMessage>() {
-            Ok((_, m)) => out.push(m),
-            Err(MessageReadError::Parse(_)) => errors += 1,
-            Err(_) => break,
+        let Ok(raw) = reader.read_any_raw_message::<MavMessage>() else {
+            break;
+        };
+        let verdict = signing.map_or(Verdict::Accepted, |s| s.check(&raw));
+        match verdict {
+            Verdict::Accepted => {}
+            Verdict::Unsigned => {
+                counters.unsigned += 1;
+                continue;
+            }
+            Verdict::BadSignature => {
+                counters.bad_signature += 1;
+                continue;
+            }
+            Verdict::Replayed => {
+                counters.replayed += 1;
+                continue;
+            }
+        }
+        match MavMessage::parse(raw.version(), raw.message_id(), raw.payload()) {
+            Ok(m) => out.push(m),
+            Err(_) => counters.parse_errors += 1,
         }
     }
-    (out, errors)
+    out
 }
 
 struct SimLoop {
     vehicles: Vec<Vehicle>,
+    /// Per vehicle: its signing state (`[sitl] signing_key_file`), or None.
+    signing: Vec<Option<VehicleSigning>>,
     socks: Vec<std::net::UdpSocket>,
     send_to: Vec<Option<SocketAddr>>,
     inboxes: Vec<Arc<Mutex<Inbox>>>,
@@ -276,8 +308,13 @@ impl SimLoop {
             };
             tx.seqs[k] = tx.seqs[k].wrapping_add(1);
             tx.buf.clear();
-            if mavlink::write_v2_msg(&mut tx.buf, header, &m).is_err() {
-                continue;
+            match &self.signing[k] {
+                Some(s) => s.write(&mut tx.buf, header, &m),
+                None => {
+                    if mavlink::write_v2_msg(&mut tx.buf, header, &m).is_err() {
+                        continue;
+                    }
+                }
             }
             if self.latency_s > 0.0 {
                 tx.queue.push_back((t + self.latency_s, k, tx.buf.clone()));
@@ -422,11 +459,14 @@ impl SimLoop {
                 }
             };
             let Some((_, peer, bytes)) = item else { break };
-            let (msgs, errors) = decode_datagram(&bytes);
             let v = &mut self.vehicles[k];
-            v.counters.parse_errors += errors;
+            let refused_before = v.counters.signing_refused();
+            let msgs = decode_datagram(&bytes, self.signing[k].as_ref(), &mut v.counters);
             if msgs.is_empty() {
-                v.counters.bad_datagrams += 1;
+                // A datagram refused by signing is counted there, not as bad.
+                if v.counters.signing_refused() == refused_before {
+                    v.counters.bad_datagrams += 1;
+                }
                 continue;
             }
             tx.peers[k] = Some(peer);

@@ -126,12 +126,23 @@ pub struct Counters {
     pub commands: u64,
     /// Datagrams dropped by the emulated packet loss or a full inbox.
     pub dropped_rx: u64,
+    /// With signing: unsigned frames refused.
+    pub unsigned: u64,
+    /// With signing: frames signed with another key (or corrupted) refused.
+    pub bad_signature: u64,
+    /// With signing: correctly signed frames with an old timestamp (re-sent) refused.
+    pub replayed: u64,
 }
 
 impl Counters {
     /// Everything that was bad input.
     pub fn bad_total(&self) -> u64 {
         self.bad_datagrams + self.parse_errors + self.wrong_target + self.bad_values
+    }
+
+    /// Frames refused by signing.
+    pub fn signing_refused(&self) -> u64 {
+        self.unsigned + self.bad_signature + self.replayed
     }
 }
 

@@ -5,6 +5,8 @@ use std::time::Duration;
 
 use mavlink::dialects::common::{MavCmd, MavResult};
 
+use super::signing::SigningStats;
+
 use crate::config::Endpoint;
 
 /// Which link: vehicle name, system id and endpoint. Displays as
@@ -51,6 +53,22 @@ pub enum LinkError {
         bad: u64,
     },
 
+    /// No accepted HEARTBEAT, but the vehicle did send frames that signing refused: the keys or
+    /// the signing settings of the two ends do not match.
+    #[error(
+        "{link}: no correctly signed HEARTBEAT within {timeout:?}: {} unsigned, {} wrongly \
+         signed and {} replayed frames refused — {hint}",
+        stats.unsigned,
+        stats.bad_signature,
+        stats.replayed
+    )]
+    SigningRefused {
+        link: LinkId,
+        timeout: Duration,
+        stats: SigningStats,
+        hint: &'static str,
+    },
+
     /// A COMMAND_LONG was never acknowledged.
     #[error(
         "{link}: no COMMAND_ACK for {command:?} after {attempts} transmissions over {waited:?}"
@@ -91,11 +109,47 @@ impl LinkError {
         match self {
             LinkError::Socket { link, .. }
             | LinkError::NoHeartbeat { link, .. }
+            | LinkError::SigningRefused { link, .. }
             | LinkError::CommandTimeout { link, .. }
             | LinkError::CommandRejected { link, .. }
             | LinkError::InvalidSetpoint { link, .. }
             | LinkError::InvalidArgument { link, .. }
             | LinkError::Closed { link } => link,
+        }
+    }
+}
+
+impl LinkError {
+    /// The error of a heartbeat wait that timed out: [`LinkError::SigningRefused`] if signing
+    /// refused frames from the vehicle (the likely cause), else [`LinkError::NoHeartbeat`].
+    pub(crate) fn no_heartbeat(
+        link: LinkId,
+        timeout: Duration,
+        (packets, bad): (u64, u64),
+        signing: Option<SigningStats>,
+    ) -> LinkError {
+        let Some(stats) = signing.filter(|s| s.total() > 0) else {
+            return LinkError::NoHeartbeat {
+                link,
+                timeout,
+                packets,
+                bad,
+            };
+        };
+        let hint = if stats.bad_signature >= stats.unsigned.max(stats.replayed) {
+            "the vehicle signs with another key: check `[link] signing_key_file` against the \
+             vehicle's key"
+        } else if stats.unsigned >= stats.replayed {
+            "the vehicle does not sign: give it the key (swarm-sitl `[sitl] signing_key_file`, \
+             the autopilot's MAVLink signing) or remove `[link] signing_key_file`"
+        } else {
+            "the vehicle's signing timestamps are older than ones already seen: check its clock"
+        };
+        LinkError::SigningRefused {
+            link,
+            timeout,
+            stats,
+            hint,
         }
     }
 }

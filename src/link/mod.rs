@@ -44,6 +44,7 @@
 mod command;
 pub mod error;
 pub mod px4;
+pub mod signing;
 pub mod tlog;
 mod wire;
 
@@ -69,8 +70,8 @@ pub use mavlink::dialects::common::{MavCmd, MavLandedState, MavResult};
 pub use px4::Px4Mode;
 pub use tlog::Tlog;
 
-pub(crate) use wire::local_bind_for;
-use wire::{split_datagram, Shared};
+pub(crate) use wire::{local_bind_for, split_datagram};
+use wire::Shared;
 
 /// Tunables of a link. Every field has a documented default ([`LinkSettings::default`]).
 #[derive(Debug, Clone)]
@@ -110,6 +111,9 @@ pub struct LinkSettings {
     /// (bounded; a full tap drops frames rather than slowing the link). The GCS forwarder uses it
     /// to relay telemetry byte for byte, as mavlink-router does. Default none.
     pub tap: Option<tokio::sync::mpsc::Sender<Vec<u8>>>,
+    /// MAVLink 2 signing key (`[link] signing_key_file`): sign every frame sent and accept only
+    /// correctly signed, fresh frames ([`signing`]). Default none (unsigned).
+    pub signing: Option<signing::SigningKey>,
 }
 
 impl Default for LinkSettings {
@@ -129,6 +133,7 @@ impl Default for LinkSettings {
             arm_backoff: Duration::from_millis(250),
             arm_backoff_max: Duration::from_secs(2),
             tap: None,
+            signing: None,
         }
     }
 }
@@ -400,7 +405,7 @@ async fn receiver_task(
         let now = Instant::now();
         frames.clear();
         let mut ignored = 0u64;
-        let bad = split_datagram(&buf[..n], |f| {
+        let bad = split_datagram(&buf[..n], shared.signing.as_ref(), |f| {
             if let Some(tlog) = &shared.tlog {
                 tlog.record(f.bytes);
             }
@@ -613,6 +618,11 @@ impl LinkHandle {
         }
     }
 
+    /// Frames refused by signing (`None`: the link does not sign).
+    pub fn signing_stats(&self) -> Option<signing::SigningStats> {
+        self.inner.shared.signing.as_ref().map(|s| s.stats())
+    }
+
     /// No valid packet from the vehicle for longer than `link_loss_timeout` at `now` (counted
     /// from the link's start before the first packet).
     pub fn is_lost(&self, now: Instant) -> bool {
@@ -686,12 +696,12 @@ impl LinkHandle {
             }),
             Err(_) => {
                 let s = self.snapshot();
-                Err(LinkError::NoHeartbeat {
-                    link: self.id().clone(),
+                Err(LinkError::no_heartbeat(
+                    self.id().clone(),
                     timeout,
-                    packets: s.packets,
-                    bad: s.bad_packets,
-                })
+                    (s.packets, s.bad_packets),
+                    self.signing_stats(),
+                ))
             }
         }
     }

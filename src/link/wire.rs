@@ -10,16 +10,20 @@
 //! Framing is rust-mavlink's: frames are built by `MAVLinkV2MessageRaw::serialize_message` and
 //! datagrams are split into CRC-checked frames by `MavlinkReader` (one reader per datagram, so a
 //! truncated frame at the end of one datagram is never glued to the next).
+//!
+//! Signing (`LinkSettings::signing`) happens here and only here: [`Shared::send`] signs every
+//! frame, [`split_datagram`] hands on only frames that pass [`Signing::check`].
 
 use std::net::{IpAddr, Ipv4Addr, Ipv6Addr, SocketAddr, UdpSocket as StdUdpSocket};
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicU8, Ordering};
 use std::sync::Mutex;
 
 use mavlink::dialects::common::MavMessage;
-use mavlink::{MAVLinkMessageRaw, MAVLinkV2MessageRaw, MavHeader, MavlinkReader, Message};
+use mavlink::{MAVLinkMessageRaw, MavHeader, MavlinkReader, Message};
 use tokio::time::Instant;
 
 use super::error::{LinkError, LinkId};
+use super::signing::{self, Signing};
 use super::tlog::{raw_frame_bytes, Tlog};
 use super::LinkSettings;
 use crate::config::Endpoint;
@@ -47,6 +51,8 @@ pub(crate) struct Shared {
     seq: AtomicU8,
     pub tlog: Option<Tlog>,
     pub counters: SendCounters,
+    /// MAVLink 2 signing (`LinkSettings::signing`): signs what is sent, checks what arrives.
+    pub signing: Option<Signing>,
     /// Set when the receiver task has stopped.
     pub closed: AtomicBool,
 }
@@ -86,8 +92,10 @@ impl Shared {
         }
         let recv_sock = tokio::net::UdpSocket::from_std(std_sock)
             .map_err(|e| sock_err("register with tokio".into(), e))?;
+        let signing = settings.signing.as_ref().map(Signing::new);
         Ok((
             Shared {
+                signing,
                 id,
                 settings,
                 start: Instant::now(),
@@ -138,8 +146,7 @@ impl Shared {
             component_id: self.settings.own_compid,
             sequence: self.seq.fetch_add(1, Ordering::Relaxed),
         };
-        let mut raw = MAVLinkV2MessageRaw::new();
-        raw.serialize_message(header, msg);
+        let raw = signing::frame(self.signing.as_ref(), header, msg);
         let bytes = raw.raw_bytes();
         match self.send_sock.send_to(bytes, peer) {
             Ok(_) => {
@@ -183,7 +190,14 @@ pub(crate) struct Frame<'a> {
 /// and returns how many bad packets the datagram held: one if any byte of it was not part of a
 /// valid frame (garbage, bad CRC, truncated or oversized frames, unknown message ids), plus one per
 /// CRC-valid frame whose payload did not decode (e.g. an invalid enum value).
-pub(crate) fn split_datagram(datagram: &[u8], mut on_frame: impl FnMut(Frame<'_>)) -> u64 {
+///
+/// With `signing`, a frame that fails [`Signing::check`] (unsigned, wrong signature, replayed) is
+/// not handed on; it is counted there, not as bad.
+pub(crate) fn split_datagram(
+    datagram: &[u8],
+    signing: Option<&Signing>,
+    mut on_frame: impl FnMut(Frame<'_>),
+) -> u64 {
     let mut reader = MavlinkReader::with_capacity(datagram.len(), datagram);
     let mut consumed = 0usize;
     let mut bad = 0u64;
@@ -191,6 +205,9 @@ pub(crate) fn split_datagram(datagram: &[u8], mut on_frame: impl FnMut(Frame<'_>
     while let Ok(raw) = reader.read_any_raw_message::<MavMessage>() {
         let bytes = raw_frame_bytes(&raw);
         consumed += bytes.len();
+        if signing.is_some_and(|s| s.check(&raw) != signing::Verdict::Accepted) {
+            continue;
+        }
         match decode(&raw) {
             Some(message) => {
                 let header = MavHeader {
@@ -221,6 +238,7 @@ fn decode(raw: &MAVLinkMessageRaw) -> Option<MavMessage> {
 mod tests {
     use super::*;
     use mavlink::dialects::common::{HEARTBEAT_DATA, TIMESYNC_DATA};
+    use mavlink::MAVLinkV2MessageRaw;
 
     fn frame(sysid: u8, msg: &MavMessage) -> Vec<u8> {
         let mut raw = MAVLinkV2MessageRaw::new();
@@ -240,7 +258,7 @@ mod tests {
         let mut d = frame(3, &hb);
         d.extend(frame(4, &ping));
         let mut seen = vec![];
-        assert_eq!(split_datagram(&d, |f| seen.push(f.header.system_id)), 0);
+        assert_eq!(split_datagram(&d, None, |f| seen.push(f.header.system_id)), 0);
         assert_eq!(seen, vec![3, 4]);
 
         // Garbage in front, a corrupted CRC and a truncated frame behind.
@@ -253,9 +271,9 @@ mod tests {
         let t = frame(7, &hb);
         g.extend(&t[..t.len() - 3]);
         let mut seen = vec![];
-        assert_eq!(split_datagram(&g, |f| seen.push(f.header.system_id)), 1);
+        assert_eq!(split_datagram(&g, None, |f| seen.push(f.header.system_id)), 1);
         assert_eq!(seen, vec![5]);
 
-        assert_eq!(split_datagram(&[0u8; 40], |_| panic!("no frame")), 1);
+        assert_eq!(split_datagram(&[0u8; 40], None, |_| panic!("no frame")), 1);
     }
 }

@@ -3,12 +3,12 @@
 //! They are carried raw by [`crate::config::RawConfig`] and validated here, with the same rules:
 //! unknown keys are errors, and every error names the file and the field.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use serde::Deserialize;
 
-use crate::config::{Config, ConfigError};
+use crate::config::{Config, ConfigError, SigningKey};
 
 /// `[mission]`: how the swarm is brought up and down around the leaders' flight.
 #[derive(Debug, Clone, Deserialize)]
@@ -101,6 +101,13 @@ pub struct Link {
     pub observer_bandwidth: f64,
     /// Known one-way link latency added to every sample's age (s). Default 0.
     pub latency_s: f64,
+    /// MAVLink 2 signing key of every vehicle link (see [`SigningKey`] for the file format;
+    /// relative to the config file's directory). With it, swarmctl signs every frame it sends a
+    /// vehicle and accepts only correctly signed, fresh frames. Default none (unsigned).
+    pub signing_key_file: Option<PathBuf>,
+    /// The key read from `signing_key_file` by [`ServiceSettings::from_config`].
+    #[serde(skip)]
+    pub signing_key: Option<SigningKey>,
 }
 
 impl Default for Link {
@@ -114,6 +121,8 @@ impl Default for Link {
             motor_tau_s: 0.02,
             observer_bandwidth: 3.0,
             latency_s: 0.0,
+            signing_key_file: None,
+            signing_key: None,
         }
     }
 }
@@ -155,6 +164,16 @@ pub struct Gcs {
     pub max_range_m: f64,
     /// Most waypoints of one uploaded mission. Default 500.
     pub max_mission_items: u16,
+    /// MAVLink 2 signing key of the GCS link (as `[link] signing_key_file`). With it, swarmctl
+    /// signs every frame it sends the GCS (relayed telemetry included) and acts only on correctly
+    /// signed, fresh frames. Default none (unsigned).
+    pub signing_key_file: Option<PathBuf>,
+    /// The key read from `signing_key_file` by [`ServiceSettings::from_config`].
+    #[serde(skip)]
+    pub signing_key: Option<SigningKey>,
+    /// System ids that may command the swarm (commands, set-points, mission uploads); frames
+    /// of others are ignored and counted. Mission downloads stay open. Default: every sysid.
+    pub allowed_sysids: Option<Vec<u8>>,
 }
 
 impl Default for Gcs {
@@ -171,6 +190,9 @@ impl Default for Gcs {
             min_height_m: 0.5,
             max_range_m: 1000.0,
             max_mission_items: 500,
+            signing_key_file: None,
+            signing_key: None,
+            allowed_sysids: None,
         }
     }
 }
@@ -219,6 +241,37 @@ fn section<T: for<'de> Deserialize<'de> + Default>(
     }
 }
 
+/// Read the key file of `field` (relative to the config file's directory); the message names
+/// the key file, and the field names the config key.
+fn load_key(
+    config_file: &Path,
+    field: &str,
+    file: &Option<PathBuf>,
+) -> Result<Option<SigningKey>, ConfigError> {
+    let Some(file) = file else {
+        return Ok(None);
+    };
+    let dir = config_file.parent().unwrap_or(Path::new(""));
+    SigningKey::load(&dir.join(file))
+        .map(Some)
+        .map_err(|e| ConfigError::Invalid {
+            file: config_file.to_path_buf(),
+            field: field.into(),
+            message: e.to_string(),
+        })
+}
+
+/// `allowed_sysids`: not empty (that would lock every GCS out), no broadcast id.
+fn check_sysid_list(ids: &Option<Vec<u8>>) -> Result<(), String> {
+    match ids {
+        Some(v) if v.is_empty() => {
+            Err("an empty list would refuse every GCS; leave the key out to allow all".into())
+        }
+        Some(v) if v.contains(&0) => Err("0 is the broadcast id, not a sender".into()),
+        _ => Ok(()),
+    }
+}
+
 impl ServiceSettings {
     pub fn from_config(c: &Config) -> Result<Self, ConfigError> {
         let bad = |field: &str, message: String| ConfigError::Invalid {
@@ -226,13 +279,17 @@ impl ServiceSettings {
             field: field.into(),
             message,
         };
-        let gcs: Gcs = section(&c.file, "gcs", &c.raw.gcs)?;
+        let mut gcs: Gcs = section(&c.file, "gcs", &c.raw.gcs)?;
         let gcs_endpoint =
             crate::config::Endpoint::parse(&gcs.endpoint).map_err(|m| bad("gcs.endpoint", m))?;
+        let mut link: Link = section(&c.file, "link", &c.raw.link)?;
+        gcs.signing_key = load_key(&c.file, "gcs.signing_key_file", &gcs.signing_key_file)?;
+        link.signing_key = load_key(&c.file, "link.signing_key_file", &link.signing_key_file)?;
+        check_sysid_list(&gcs.allowed_sysids).map_err(|m| bad("gcs.allowed_sysids", m))?;
         let s = ServiceSettings {
             mission: section(&c.file, "mission", &c.raw.mission)?,
             safety: section(&c.file, "safety", &c.raw.safety)?,
-            link: section(&c.file, "link", &c.raw.link)?,
+            link,
             gcs,
             gcs_endpoint,
         };

@@ -12,6 +12,7 @@ use tokio::sync::{mpsc, watch};
 use tokio::task::JoinHandle;
 
 use super::requests::{Request, View};
+use crate::link::signing::{Signing, SigningStats};
 
 pub(super) enum Outgoing {
     /// A message from one of our components.
@@ -28,6 +29,9 @@ pub struct GcsCounters {
     pub rejected: AtomicU64,
     pub sent: AtomicU64,
     pub dropped: AtomicU64,
+    /// Commands, set-points and mission uploads from a sysid not in `[gcs] allowed_sysids`
+    /// (ignored).
+    pub not_allowed: AtomicU64,
 }
 
 /// The loop's side of the GCS link. Dropping it stops the task.
@@ -39,6 +43,7 @@ pub struct GcsLink {
     pub(super) local_addr: SocketAddr,
     pub(super) swarm_compid: u8,
     pub(super) leader_compids: Vec<Option<u8>>,
+    pub(super) signing: Option<Arc<Signing>>,
     pub(super) task: Option<JoinHandle<()>>,
 }
 
@@ -63,6 +68,11 @@ impl GcsLink {
 
     pub fn counters(&self) -> &GcsCounters {
         &self.counters
+    }
+
+    /// Frames refused by signing (`None`: `[gcs] signing_key_file` is not set).
+    pub fn signing_stats(&self) -> Option<SigningStats> {
+        self.signing.as_ref().map(|s| s.stats())
     }
 
     fn queue(&self, compid: u8, msg: MavMessage) {

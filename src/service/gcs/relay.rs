@@ -13,6 +13,7 @@ use tokio::sync::mpsc;
 use tokio::time::Instant;
 
 use super::socket::Task;
+use crate::link::split_datagram;
 use crate::model::frames;
 
 /// What was last forwarded of one vehicle (arrival times of the samples).
@@ -52,11 +53,17 @@ pub(super) fn local_position_ned(
 }
 
 impl Task {
-    /// A vehicle's frame, relayed byte for byte.
+    /// A vehicle's frame, relayed byte for byte; on a signed GCS link it is signed anew with the
+    /// GCS key (same sysid, component, sequence and payload).
     pub(super) fn send_raw(&self, bytes: &[u8]) {
         let Some(peer) = self.peer else {
             return;
         };
+        if self.signing.is_some() {
+            // The tap holds exactly one valid frame; nothing to sign if it somehow does not.
+            split_datagram(bytes, None, |f| self.send_frame(f.header, &f.message));
+            return;
+        }
         match self.sock.try_send_to(bytes, peer) {
             Ok(_) => self.counters.sent.fetch_add(1, Ordering::Relaxed),
             Err(_) => self.counters.dropped.fetch_add(1, Ordering::Relaxed),

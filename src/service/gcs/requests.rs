@@ -14,8 +14,30 @@ use tokio::time::{Duration, Instant};
 use tracing::{info, warn};
 
 use super::socket::Task;
+use crate::link::signing::Verdict;
 use crate::link::tlog::raw_frame_bytes;
 use crate::model::frames;
+
+/// Messages that command: every COMMAND_LONG / COMMAND_INT, set-points, and the messages that
+/// upload or clear a mission. Reads (mission download, heartbeats, acks) stay open to everyone.
+#[allow(deprecated)] // MISSION_ITEM is still accepted (mission.rs), so it is gated too.
+pub(super) fn commands(m: &MavMessage) -> bool {
+    matches!(
+        m,
+        MavMessage::COMMAND_LONG(_)
+            | MavMessage::COMMAND_INT(_)
+            | MavMessage::SET_POSITION_TARGET_LOCAL_NED(_)
+            | MavMessage::MISSION_COUNT(_)
+            | MavMessage::MISSION_ITEM(_)
+            | MavMessage::MISSION_ITEM_INT(_)
+            | MavMessage::MISSION_CLEAR_ALL(_)
+    )
+}
+
+/// Whether `sysid` may command under `[gcs] allowed_sysids` (`None`: everyone).
+pub(super) fn may_command(allowed: Option<&[u8]>, sysid: u8) -> bool {
+    allowed.is_none_or(|a| a.contains(&sysid))
+}
 
 /// A swarm command (to swarmctl's own component).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -135,6 +157,14 @@ impl Task {
         let mut msgs = Vec::new();
         while let Ok(raw) = reader.read_any_raw_message::<MavMessage>() {
             consumed += raw_frame_bytes(&raw).len();
+            // Signing refuses (and counts) before anything is decoded or learned from the frame.
+            if self
+                .signing
+                .as_ref()
+                .is_some_and(|s| s.check(&raw) != Verdict::Accepted)
+            {
+                continue;
+            }
             match MavMessage::parse(raw.version(), raw.message_id(), raw.payload()) {
                 Ok(m) => msgs.push((raw.system_id() as u8, raw.component_id(), m)),
                 Err(_) => {
@@ -151,11 +181,31 @@ impl Task {
                 continue;
             }
             self.counters.received.fetch_add(1, Ordering::Relaxed);
-            if self.learn_peer && self.peer != Some(from) {
+            let allowed = may_command(self.allowed.as_deref(), sysid);
+            if commands(&m) && !allowed {
+                self.not_allowed(sysid, &m);
+                continue;
+            }
+            // With `allowed_sysids`, only an allowed GCS moves the peer (replies go there).
+            if self.learn_peer && self.peer != Some(from) && allowed {
                 info!(peer = %from, "GCS speaks from this address");
                 self.peer = Some(from);
             }
             self.on_message(sysid, compid, m);
+        }
+    }
+
+    /// A command, set-point or mission upload from a sysid outside `allowed_sysids`: ignored,
+    /// counted, logged at most on powers of two.
+    fn not_allowed(&mut self, sysid: u8, m: &MavMessage) {
+        let n = self.counters.not_allowed.fetch_add(1, Ordering::Relaxed) + 1;
+        if n.is_power_of_two() {
+            warn!(
+                sysid,
+                msgid = m.message_id(),
+                refused = n,
+                "GCS: sysid not in [gcs] allowed_sysids: message ignored"
+            );
         }
     }
 
@@ -283,6 +333,27 @@ mod tests {
             min_height_m: 0.5,
             max_range_m: 100.0,
         }
+    }
+
+    #[test]
+    fn allowed_sysids_gate_commands_not_reads() {
+        use mavlink::dialects::common::{
+            COMMAND_LONG_DATA, HEARTBEAT_DATA, MISSION_COUNT_DATA, MISSION_REQUEST_LIST_DATA,
+        };
+        assert!(may_command(None, 7), "no list: everyone");
+        assert!(may_command(Some(&[255, 7]), 7));
+        assert!(!may_command(Some(&[255]), 7));
+        let cmd = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA::default());
+        let sp = MavMessage::SET_POSITION_TARGET_LOCAL_NED(Default::default());
+        let upload = MavMessage::MISSION_COUNT(MISSION_COUNT_DATA::default());
+        let clear = MavMessage::MISSION_CLEAR_ALL(Default::default());
+        let item = MavMessage::MISSION_ITEM_INT(Default::default());
+        for m in [&cmd, &sp, &upload, &clear, &item] {
+            assert!(commands(m), "{m:?}");
+        }
+        let read = MavMessage::MISSION_REQUEST_LIST(MISSION_REQUEST_LIST_DATA::default());
+        let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA::default());
+        assert!(!commands(&read) && !commands(&hb));
     }
 
     #[test]

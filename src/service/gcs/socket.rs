@@ -10,7 +10,7 @@ use mavlink::dialects::common::{
     MavAutopilot, MavMessage, MavModeFlag, MavSeverity, MavState, MavType, HEARTBEAT_DATA,
     NAMED_VALUE_FLOAT_DATA,
 };
-use mavlink::{MAVLinkV2MessageRaw, MavHeader};
+use mavlink::MavHeader;
 use tokio::net::UdpSocket;
 use tokio::sync::{mpsc, watch};
 use tokio::time::{Instant, MissedTickBehavior};
@@ -22,6 +22,7 @@ use super::relay::{local_position_ned, recv_tap, Forwarded};
 use super::requests::{Limits, Request, View, Waypoint};
 use super::{GcsError, GcsSettings, GcsSetup};
 use crate::config::Endpoint;
+use crate::link::signing::{self, Signing, SigningStats};
 use crate::link::{self, LinkHandle};
 
 /// Open the GCS endpoint and start its task (inside a tokio runtime).
@@ -68,7 +69,14 @@ pub fn spawn(setup: GcsSetup) -> Result<GcsLink, GcsError> {
     info!(endpoint = %endpoint, local = %local_addr, sysid = setup.own_sysid, compid = s.compid, "GCS link open");
     let swarm_compid = s.compid;
     let n_vehicles = setup.links.len();
+    let signing = s.signing_key.as_ref().map(|k| Arc::new(Signing::new(k)));
+    if signing.is_some() {
+        info!(endpoint = %endpoint, "GCS link signed: unsigned or wrongly signed frames are ignored");
+    }
     let task = Task {
+        signing: signing.clone(),
+        allowed: s.allowed_sysids.clone(),
+        refused_logged: Refused::default(),
         sock,
         peer,
         learn_peer: peer.is_none(),
@@ -99,6 +107,7 @@ pub fn spawn(setup: GcsSetup) -> Result<GcsLink, GcsError> {
         local_addr,
         swarm_compid,
         leader_compids,
+        signing,
         task: Some(handle),
     })
 }
@@ -124,6 +133,19 @@ pub(super) struct Task {
     pub(super) missions: Vec<Option<Vec<Waypoint>>>,
     pub(super) uploads: Vec<Option<Upload>>,
     pub(super) last_bad_text: Option<Instant>,
+    /// `[gcs] signing_key_file`: signs every frame sent, checks every frame received.
+    pub(super) signing: Option<Arc<Signing>>,
+    /// `[gcs] allowed_sysids` (None: everyone may command).
+    pub(super) allowed: Option<Vec<u8>>,
+    /// The refusal counts last logged.
+    pub(super) refused_logged: Refused,
+}
+
+/// What the GCS face refused: signing's counts and commands from sysids not allowed.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub(super) struct Refused {
+    signing: SigningStats,
+    not_allowed: u64,
 }
 
 pub(super) fn interval(period: Duration) -> tokio::time::Interval {
@@ -162,6 +184,7 @@ impl Task {
                     let v = view_rx.borrow().clone();
                     self.heartbeats(&v);
                     self.status(&v);
+                    self.log_refused();
                 }
                 _ = leader_tick.tick() => {
                     let v = view_rx.borrow().clone();
@@ -185,8 +208,7 @@ impl Task {
         let Some(peer) = self.peer else {
             return;
         };
-        let mut raw = MAVLinkV2MessageRaw::new();
-        raw.serialize_message(header, msg);
+        let raw = signing::frame(self.signing.as_deref(), header, msg);
         match self.sock.try_send_to(raw.raw_bytes(), peer) {
             Ok(_) => self.counters.sent.fetch_add(1, Ordering::Relaxed),
             Err(_) => self.counters.dropped.fetch_add(1, Ordering::Relaxed),
@@ -238,6 +260,17 @@ impl Task {
             ("loop_ms", v.loop_ms),
             ("flying", v.flying as f64),
         ];
+        let mut values = values.to_vec();
+        if let Some(s) = &self.signing {
+            let s = s.stats();
+            values.push(("unsigned", s.unsigned as f64));
+            values.push(("bad_sig", s.bad_signature as f64));
+            values.push(("replayed", s.replayed as f64));
+        }
+        if self.allowed.is_some() {
+            let n = self.counters.not_allowed.load(Ordering::Relaxed);
+            values.push(("sysid_deny", n as f64));
+        }
         for (name, value) in values {
             let msg = MavMessage::NAMED_VALUE_FLOAT(NAMED_VALUE_FLOAT_DATA {
                 time_boot_ms: t,
@@ -246,6 +279,25 @@ impl Task {
             });
             self.send_own(self.swarm_compid, &msg);
         }
+    }
+
+    /// Once a second at most: log what was refused since the last line, if anything.
+    fn log_refused(&mut self) {
+        let now = Refused {
+            signing: self.signing.as_ref().map(|s| s.stats()).unwrap_or_default(),
+            not_allowed: self.counters.not_allowed.load(Ordering::Relaxed),
+        };
+        if now == self.refused_logged {
+            return;
+        }
+        self.refused_logged = now;
+        warn!(
+            unsigned = now.signing.unsigned,
+            bad_signature = now.signing.bad_signature,
+            replayed = now.signing.replayed,
+            sysid_not_allowed = now.not_allowed,
+            "GCS: frames refused so far (ignored, never acted on)"
+        );
     }
 
     fn leader_positions(&mut self, v: &View) {

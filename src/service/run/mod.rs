@@ -228,6 +228,7 @@ fn spawn_links(
         heartbeat_timeout: settings.link.heartbeat_timeout(),
         link_loss_timeout: Duration::from_secs_f64(settings.safety.link_loss_timeout_s),
         telemetry_hz: settings.link.telemetry_hz as f32,
+        signing: settings.link.signing_key.clone(),
         ..LinkSettings::default()
     };
     let mut links = Vec::with_capacity(cfg.vehicles.len());
