@@ -34,13 +34,13 @@ mod networks;
 mod raw;
 mod signing_key;
 pub use endpoint::Endpoint;
-pub use signing_key::{KeyError, SigningKey};
 use networks::SysidSpaces;
 pub use networks::{network_name, DEFAULT_NETWORK};
 pub use raw::{
     RandomCube, RawConfig, RawControl, RawGains, RawLeader, RawModel, RawSim, RawSwarm, RawVehicle,
     Trajectory,
 };
+pub use signing_key::{KeyError, SigningKey};
 
 /// What can go wrong when loading a config. Every variant names the file.
 #[derive(Debug, thiserror::Error)]

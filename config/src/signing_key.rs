@@ -197,7 +197,10 @@ mod tests {
         let b64 = format!("{B64}\r\n");
         assert_eq!(SigningKey::parse(b64.as_bytes()).unwrap().secret(), KEY);
         let unpadded = B64.trim_end_matches('=');
-        assert_eq!(SigningKey::parse(unpadded.as_bytes()).unwrap().secret(), KEY);
+        assert_eq!(
+            SigningKey::parse(unpadded.as_bytes()).unwrap().secret(),
+            KEY
+        );
         for (name, body, mode) in [
             ("raw.key", KEY.to_vec(), 0o600),
             ("hex.key", hex.into_bytes(), 0o400),
@@ -219,7 +222,9 @@ mod tests {
         let e = SigningKey::parse(b"not a key!").unwrap_err();
         assert!(e.contains("neither"), "{e}");
         assert!(SigningKey::parse(b" \n").unwrap_err().contains("empty"));
-        assert!(SigningKey::parse(&[0xff; 33]).unwrap_err().contains("33 bytes"));
+        assert!(SigningKey::parse(&[0xff; 33])
+            .unwrap_err()
+            .contains("33 bytes"));
         assert!(SigningKey::parse(&KEY[..31]).is_err());
 
         let p = file_with("short.key", b"abcd", 0o600);

@@ -44,13 +44,16 @@ pub enum LinkError {
     #[error(
         "{link}: no HEARTBEAT from the autopilot within {timeout:?} ({packets} valid packets \
          received from it, {bad} bad) — is the vehicle running, with this system id, at this \
-         address?"
+         address?{}",
+        if *signing { SILENT_SIGNING_HINT } else { "" }
     )]
     NoHeartbeat {
         link: LinkId,
         timeout: Duration,
         packets: u64,
         bad: u64,
+        /// The link signs (`[link] signing_key_file`).
+        signing: bool,
     },
 
     /// No accepted HEARTBEAT, but the vehicle did send frames that signing refused: the keys or
@@ -119,6 +122,12 @@ impl LinkError {
     }
 }
 
+/// A vehicle that requires signing with another key drops every frame of ours, so it may never
+/// learn where to send and stay silent.
+const SILENT_SIGNING_HINT: &str = " Signing is on: a vehicle that requires another key ignores \
+    every frame of ours and may never answer — check that `[link] signing_key_file` holds the \
+    vehicle's key.";
+
 impl LinkError {
     /// The error of a heartbeat wait that timed out: [`LinkError::SigningRefused`] if signing
     /// refused frames from the vehicle (the likely cause), else [`LinkError::NoHeartbeat`].
@@ -134,6 +143,7 @@ impl LinkError {
                 timeout,
                 packets,
                 bad,
+                signing: signing.is_some(),
             };
         };
         let hint = if stats.bad_signature >= stats.unsigned.max(stats.replayed) {

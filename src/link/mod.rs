@@ -70,8 +70,8 @@ pub use mavlink::dialects::common::{MavCmd, MavLandedState, MavResult};
 pub use px4::Px4Mode;
 pub use tlog::Tlog;
 
-pub(crate) use wire::{local_bind_for, split_datagram};
 use wire::Shared;
+pub(crate) use wire::{local_bind_for, split_datagram};
 
 /// Tunables of a link. Every field has a documented default ([`LinkSettings::default`]).
 #[derive(Debug, Clone)]

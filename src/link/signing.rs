@@ -130,7 +130,11 @@ impl Signing {
 }
 
 /// Frame `msg` for sending: signed with `signing`, plain MAVLink 2 without.
-pub fn frame(signing: Option<&Signing>, header: MavHeader, msg: &MavMessage) -> MAVLinkV2MessageRaw {
+pub fn frame(
+    signing: Option<&Signing>,
+    header: MavHeader,
+    msg: &MavMessage,
+) -> MAVLinkV2MessageRaw {
     match signing {
         Some(s) => s.frame(header, msg),
         None => {

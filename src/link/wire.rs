@@ -258,7 +258,10 @@ mod tests {
         let mut d = frame(3, &hb);
         d.extend(frame(4, &ping));
         let mut seen = vec![];
-        assert_eq!(split_datagram(&d, None, |f| seen.push(f.header.system_id)), 0);
+        assert_eq!(
+            split_datagram(&d, None, |f| seen.push(f.header.system_id)),
+            0
+        );
         assert_eq!(seen, vec![3, 4]);
 
         // Garbage in front, a corrupted CRC and a truncated frame behind.
@@ -271,7 +274,10 @@ mod tests {
         let t = frame(7, &hb);
         g.extend(&t[..t.len() - 3]);
         let mut seen = vec![];
-        assert_eq!(split_datagram(&g, None, |f| seen.push(f.header.system_id)), 1);
+        assert_eq!(
+            split_datagram(&g, None, |f| seen.push(f.header.system_id)),
+            1
+        );
         assert_eq!(seen, vec![5]);
 
         assert_eq!(split_datagram(&[0u8; 40], None, |_| panic!("no frame")), 1);

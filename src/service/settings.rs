@@ -355,3 +355,53 @@ impl ServiceSettings {
         Ok(s)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// missions-sitl.toml with `lines` added to its `[gcs]` table, as if it lived in `dir`.
+    fn with_gcs(dir: &Path, lines: &str) -> Result<ServiceSettings, ConfigError> {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let text = std::fs::read_to_string(root.join("configs/missions-sitl.toml")).unwrap();
+        let text = text.replacen("[gcs]\n", &format!("[gcs]\n{lines}"), 1);
+        let cfg = crate::config::from_str(&text, &dir.join("c.toml")).unwrap();
+        ServiceSettings::from_config(&cfg)
+    }
+
+    #[test]
+    fn signing_keys_are_read_relative_to_the_config_and_errors_name_both_files() {
+        let dir = std::env::temp_dir().join(format!("swarm-settings-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let key = dir.join("k.hex");
+        std::fs::write(&key, "ab".repeat(32)).unwrap();
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o600)).unwrap();
+        }
+        let s = with_gcs(&dir, "signing_key_file = \"k.hex\"\n").unwrap();
+        assert_eq!(s.gcs.signing_key.unwrap().secret(), [0xab; 32]);
+        assert!(s.link.signing_key.is_none());
+
+        let e = with_gcs(&dir, "signing_key_file = \"nope.key\"\n")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("c.toml") && e.contains("gcs.signing_key_file") && e.contains("nope.key"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn allowed_sysids_must_name_senders() {
+        let dir = std::env::temp_dir();
+        let s = with_gcs(&dir, "allowed_sysids = [255, 7]\n").unwrap();
+        assert_eq!(s.gcs.allowed_sysids, Some(vec![255, 7]));
+        assert_eq!(with_gcs(&dir, "").unwrap().gcs.allowed_sysids, None);
+        for bad in ["allowed_sysids = []\n", "allowed_sysids = [0, 255]\n"] {
+            let e = with_gcs(&dir, bad).unwrap_err().to_string();
+            assert!(e.contains("gcs.allowed_sysids"), "{e}");
+        }
+    }
+}
