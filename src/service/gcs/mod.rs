@@ -34,6 +34,11 @@
 //!   would, with the vehicle's own sysid, component and sequence numbers. Without a tap the task
 //!   falls back to re-encoding each link's newest snapshot at `[gcs] forward_hz` (HEARTBEAT,
 //!   LOCAL_POSITION_NED, ATTITUDE_QUATERNION, EXTENDED_SYS_STATE) through [`crate::model::frames`].
+//! * **signing and authorization**: with `[gcs] signing_key_file` every frame sent is signed
+//!   (`socket.rs` `send_frame`; relayed frames are signed anew) and a frame received is looked at
+//!   only if [`crate::link::signing::Signing::check`] accepts it (`requests.rs` `on_datagram`);
+//!   `[gcs] allowed_sysids` drops commands, set-points and mission uploads of other senders there
+//!   too. Refusals are counted ([`GcsCounters::not_allowed`], [`GcsLink::signing_stats`]).
 //!
 
 mod commands;
