@@ -21,7 +21,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Cmd {
-    /// Fly a scenario in the ideal in-process simulator and write summary, time series and plots.
+    /// Fly a scenario in the ideal in-process simulator and write summary, time series and plots;
+    /// ends with a verdict (pass/fail and why) and exits 1 when the flight fails it.
     Sim {
         /// Scenario file (configs/*.toml).
         config: PathBuf,
@@ -101,15 +102,17 @@ enum Cmd {
     },
     /// Monte Carlo validation of a flight: N seeded runs with random start offsets (and random
     /// starts where the config asks for them), in parallel; prints the distributions and writes
-    /// sweep.json and histograms.
+    /// sweep.json and histograms. Every run gets a verdict; exits 1 when any run fails.
     Sweep {
         /// Scenario file (configs/*.toml).
         config: PathBuf,
         /// Number of runs (seeds 0..N-1).
         #[arg(long, default_value_t = 20)]
         seeds: usize,
-        /// Uniform start offset per axis, in [-M, M] metres.
-        #[arg(long, default_value_t = 0.0)]
+        /// Uniform start offset per axis, in [-M, M] metres (seeded by the run's number). With
+        /// 0 the runs differ only where the config draws random starts ([swarm] random_cube);
+        /// otherwise they are all the same flight.
+        #[arg(long, default_value_t = 0.3)]
         offset: f64,
         /// Output folder.
         #[arg(long, default_value = "runs/sweep")]
@@ -159,6 +162,10 @@ fn main() -> ExitCode {
             }) =>
         {
             ExitCode::SUCCESS
+        }
+        Err(e) if interrupted(&e) => {
+            eprintln!("swarmctl: {}", report(&e));
+            ExitCode::from(1)
         }
         Err(e) => {
             eprintln!("swarmctl: error: {}", report(&e));
@@ -237,13 +244,14 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             let cfg = swarmctl::config::load(&config)?;
             std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
             let rt = tokio::runtime::Runtime::new()?;
+            let signals = install_signals(&rt)?;
             let report = rt.block_on(service::run::run(
                 &cfg,
                 service::run::RunOptions {
                     tlog: Some(out.join("flight.tlog")),
                     ..Default::default()
                 },
-                ctrl_c(),
+                signals.landing(),
             ))?;
             if !report.recorder.samples.is_empty() {
                 let s = report.recorder.summary(&report.leader_of);
@@ -266,7 +274,14 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             let cfg = swarmctl::config::load(&config)?;
             let bin = sitl.unwrap_or_else(service::demo::default_sitl_bin);
             let rt = tokio::runtime::Runtime::new()?;
-            let report = rt.block_on(service::demo::demo(cfg, &out, &bin, &sitl_args, ctrl_c()))?;
+            let signals = install_signals(&rt)?;
+            let report = rt.block_on(service::demo::demo(
+                cfg,
+                &out,
+                &bin,
+                &sitl_args,
+                signals.landing(),
+            ))?;
             out!("{}", service::demo::human(&report.summary));
             outln!("outputs in {} (summary.json, timeseries.csv, *.png, truth.csv, truth_summary.json, flight.tlog)", out.display());
             Ok(if report.summary.success {
@@ -290,16 +305,29 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             let cfg = swarmctl::config::load(&config)?;
             // Validate once up front so a bad config fails before N runs do.
             record::Scenario::from_config(&cfg)?;
+            let safety = service::settings::safety_of(&cfg)?;
+            if offset == 0.0 && cfg.raw.swarm.is_none() && seeds > 1 {
+                eprintln!(
+                    "sweep: warning: --offset 0 and no [swarm] random_cube in {}: all {seeds} \
+                     runs are the same flight",
+                    config.display()
+                );
+            }
             eprintln!(
                 "sweep: {seeds} runs of {} on {} threads",
                 cfg.name,
                 rayon::current_num_threads()
             );
-            let report = sim::sweep::sweep(&cfg, sim::sweep::SweepOptions { seeds, offset });
+            let opts = sim::sweep::SweepOptions {
+                seeds,
+                offset,
+                safety_distance_m: safety.safety_distance_m,
+            };
+            let report = sim::sweep::sweep(&cfg, opts);
             sim::sweep::write(&report, &out)?;
             out!("{}", sim::sweep::table(&report.summary));
             outln!("outputs in {}", out.display());
-            Ok(ExitCode::SUCCESS)
+            Ok(verdict_code(report.summary.verdict.passed()))
         }
         Cmd::Show { opts, out } => {
             show::write(&opts, &out)?;
@@ -330,10 +358,26 @@ fn sim_cmd(
         record_every,
         plots: !no_plots,
     };
-    let summary = sim::fly(scenario, out, stream, sim::RunOptions { progress: true })?;
+    let safety = service::settings::safety_of(&cfg)?;
+    let limits = record::Limits::new(&cfg, &scenario, safety.safety_distance_m);
+    let opts = sim::RunOptions { progress: true };
+    let summary = sim::fly(scenario, out, stream, opts, Some(limits))?;
     outln!("{}", record::output::human(&summary));
+    let passed = summary.verdict.as_ref().is_none_or(|v| v.passed());
+    if let Some(v) = &summary.verdict {
+        outln!("{}", v.human());
+    }
     outln!("outputs in {}", out.display());
-    Ok(ExitCode::SUCCESS)
+    Ok(verdict_code(passed))
+}
+
+/// Exit code of a judged flight: 0 on pass, 1 on fail.
+fn verdict_code(passed: bool) -> ExitCode {
+    if passed {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    }
 }
 
 /// What `swarmctl bench` flew: every config's rows, the configs' sources and modes for the
@@ -374,11 +418,24 @@ fn bench_configs(
     })
 }
 
-/// Resolves on Ctrl-C (SIGINT); never if the handler cannot be installed.
-async fn ctrl_c() {
-    if tokio::signal::ctrl_c().await.is_err() {
-        std::future::pending::<()>().await;
-    }
+/// SIGINT, SIGTERM and SIGHUP land the swarm; a second one exits at once ([`service::signals`]).
+fn install_signals(rt: &tokio::runtime::Runtime) -> anyhow::Result<service::signals::Signals> {
+    let _in_runtime = rt.enter();
+    service::signals::Signals::install().context("installing the signal handlers")
+}
+
+/// A start-up ended by an operator signal: the mission did not complete (exit 1), no error.
+fn interrupted(e: &anyhow::Error) -> bool {
+    use service::{demo::DemoError, run::ServiceError};
+    e.chain().any(|c| {
+        matches!(
+            c.downcast_ref::<ServiceError>(),
+            Some(ServiceError::Interrupted)
+        ) || matches!(
+            c.downcast_ref::<DemoError>(),
+            Some(DemoError::Service(ServiceError::Interrupted))
+        )
+    })
 }
 
 fn print_outcomes(r: &service::run::RunReport) -> anyhow::Result<()> {

@@ -1,7 +1,10 @@
 //! The service's sections of a config: `[mission]`, `[safety]`, `[link]`, `[gcs]`.
 //!
 //! They are carried raw by [`crate::config::RawConfig`] and validated here, with the same rules:
-//! unknown keys are errors, and every error names the file and the field.
+//! unknown keys are errors, and every error names the file and the field. The pre-flight checks
+//! of endpoints and geofence are [`preflight`]'s.
+
+pub mod preflight;
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -90,6 +93,9 @@ pub struct Link {
     pub own_compid: u8,
     /// Wait this long for each vehicle's first heartbeat (s). Default 5.
     pub heartbeat_timeout_s: f64,
+    /// Total limit of one start-up step (heartbeat, first state, OFFBOARD, arm; also NAV_LAND)
+    /// for a vehicle that missed its window but still sends valid frames (s). Default 20.
+    pub startup_timeout_s: f64,
     /// Position/attitude telemetry rate requested from every vehicle (Hz). Default 100.
     pub telemetry_hz: f64,
     /// Bandwidth of the vehicles' rate loop (rad/s) for the setpoint lead; 0 = rate feed-forward.
@@ -116,6 +122,7 @@ impl Default for Link {
             own_sysid: 250,
             own_compid: 190,
             heartbeat_timeout_s: 5.0,
+            startup_timeout_s: 20.0,
             telemetry_hz: 100.0,
             rate_bandwidth: 25.0,
             motor_tau_s: 0.02,
@@ -130,6 +137,10 @@ impl Default for Link {
 impl Link {
     pub fn heartbeat_timeout(&self) -> Duration {
         Duration::from_secs_f64(self.heartbeat_timeout_s)
+    }
+
+    pub fn startup_timeout(&self) -> Duration {
+        Duration::from_secs_f64(self.startup_timeout_s)
     }
 }
 
@@ -241,6 +252,38 @@ fn section<T: for<'de> Deserialize<'de> + Default>(
     }
 }
 
+/// `[safety]` of `c` alone, validated: what `swarmctl sim` and `sweep` judge a flight by (they
+/// need no endpoints, unlike [`ServiceSettings::from_config`]).
+pub fn safety_of(c: &Config) -> Result<Safety, ConfigError> {
+    let bad = |field: &str, message: String| ConfigError::Invalid {
+        file: c.file.clone(),
+        field: field.into(),
+        message,
+    };
+    let s: Safety = section(&c.file, "safety", &c.raw.safety)?;
+    if !(s.link_loss_timeout_s.is_finite() && s.link_loss_timeout_s > 0.0) {
+        return Err(bad(
+            "safety.link_loss_timeout_s",
+            format!("must be > 0, got {}", s.link_loss_timeout_s),
+        ));
+    }
+    if let Some(d) = s.safety_distance_m.filter(|d| !(d.is_finite() && *d > 0.0)) {
+        return Err(bad(
+            "safety.safety_distance_m",
+            format!("must be > 0, got {d}"),
+        ));
+    }
+    if let (Some(lo), Some(hi)) = (s.geofence_min, s.geofence_max) {
+        if (0..3).any(|a| lo[a] >= hi[a]) {
+            return Err(bad(
+                "safety.geofence_min",
+                format!("{lo:?} is not below geofence_max {hi:?}"),
+            ));
+        }
+    }
+    Ok(s)
+}
+
 /// Read the key file of `field` (relative to the config file's directory); the message names
 /// the key file, and the field names the config key.
 fn load_key(
@@ -288,7 +331,7 @@ impl ServiceSettings {
         check_sysid_list(&gcs.allowed_sysids).map_err(|m| bad("gcs.allowed_sysids", m))?;
         let s = ServiceSettings {
             mission: section(&c.file, "mission", &c.raw.mission)?,
-            safety: section(&c.file, "safety", &c.raw.safety)?,
+            safety: safety_of(c)?,
             link,
             gcs,
             gcs_endpoint,
@@ -304,8 +347,18 @@ impl ServiceSettings {
         pos("mission.takeoff_accel", s.mission.takeoff_accel)?;
         pos("mission.start_tolerance_m", s.mission.start_tolerance_m)?;
         pos("mission.land_timeout_s", s.mission.land_timeout_s)?;
-        pos("safety.link_loss_timeout_s", s.safety.link_loss_timeout_s)?;
         pos("link.heartbeat_timeout_s", s.link.heartbeat_timeout_s)?;
+        if !(s.link.startup_timeout_s.is_finite()
+            && s.link.startup_timeout_s >= s.link.heartbeat_timeout_s)
+        {
+            return Err(bad(
+                "link.startup_timeout_s",
+                format!(
+                    "must be >= link.heartbeat_timeout_s ({}), got {}",
+                    s.link.heartbeat_timeout_s, s.link.startup_timeout_s
+                ),
+            ));
+        }
         pos("link.telemetry_hz", s.link.telemetry_hz)?;
         pos("gcs.speed", s.gcs.speed)?;
         pos("gcs.accel", s.gcs.accel)?;
@@ -338,19 +391,15 @@ impl ServiceSettings {
                 format!("{} is also vehicle `{}`'s sysid", s.link.own_sysid, v.name),
             ));
         }
-        if let (Some(lo), Some(hi)) = (s.safety.geofence_min, s.safety.geofence_max) {
-            if (0..3).any(|a| lo[a] >= hi[a]) {
-                return Err(bad(
-                    "safety.geofence_min",
-                    format!("{lo:?} is not below geofence_max {hi:?}"),
-                ));
-            }
-        }
         if let Some(v) = c.vehicles.iter().find(|v| v.endpoint.is_none()) {
             return Err(bad(
                 &format!("vehicle[{}] ({}).endpoint", v.index, v.name),
                 "`swarmctl run` needs an endpoint for every vehicle".into(),
             ));
+        }
+        preflight::check_endpoints(c)?;
+        if let (Some(lo), Some(hi)) = (s.safety.geofence_min, s.safety.geofence_max) {
+            preflight::check_geofence(c, lo, hi)?;
         }
         Ok(s)
     }
