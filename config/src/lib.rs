@@ -36,6 +36,7 @@ mod endpoint;
 mod networks;
 pub mod preflight;
 mod raw;
+mod signing_key;
 pub use endpoint::Endpoint;
 use networks::SysidSpaces;
 pub use networks::{network_name, DEFAULT_NETWORK};
@@ -43,6 +44,7 @@ pub use raw::{
     RandomCube, RawConfig, RawControl, RawGains, RawLeader, RawModel, RawSim, RawSwarm, RawVehicle,
     Trajectory,
 };
+pub use signing_key::{KeyError, SigningKey};
 
 /// What can go wrong when loading a config. Every variant names the file.
 #[derive(Debug, thiserror::Error)]

@@ -6,12 +6,12 @@
 
 pub mod preflight;
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use serde::Deserialize;
 
-use crate::config::{Config, ConfigError};
+use crate::config::{Config, ConfigError, SigningKey};
 
 /// `[mission]`: how the swarm is brought up and down around the leaders' flight.
 #[derive(Debug, Clone, Deserialize)]
@@ -107,6 +107,13 @@ pub struct Link {
     pub observer_bandwidth: f64,
     /// Known one-way link latency added to every sample's age (s). Default 0.
     pub latency_s: f64,
+    /// MAVLink 2 signing key of every vehicle link (see [`SigningKey`] for the file format;
+    /// relative to the config file's directory). With it, swarmctl signs every frame it sends a
+    /// vehicle and accepts only correctly signed, fresh frames. Default none (unsigned).
+    pub signing_key_file: Option<PathBuf>,
+    /// The key read from `signing_key_file` by [`ServiceSettings::from_config`].
+    #[serde(skip)]
+    pub signing_key: Option<SigningKey>,
 }
 
 impl Default for Link {
@@ -121,6 +128,8 @@ impl Default for Link {
             motor_tau_s: 0.02,
             observer_bandwidth: 3.0,
             latency_s: 0.0,
+            signing_key_file: None,
+            signing_key: None,
         }
     }
 }
@@ -166,6 +175,16 @@ pub struct Gcs {
     pub max_range_m: f64,
     /// Most waypoints of one uploaded mission. Default 500.
     pub max_mission_items: u16,
+    /// MAVLink 2 signing key of the GCS link (as `[link] signing_key_file`). With it, swarmctl
+    /// signs every frame it sends the GCS (relayed telemetry included) and acts only on correctly
+    /// signed, fresh frames. Default none (unsigned).
+    pub signing_key_file: Option<PathBuf>,
+    /// The key read from `signing_key_file` by [`ServiceSettings::from_config`].
+    #[serde(skip)]
+    pub signing_key: Option<SigningKey>,
+    /// System ids that may command the swarm (commands, set-points, mission uploads); frames
+    /// of others are ignored and counted. Mission downloads stay open. Default: every sysid.
+    pub allowed_sysids: Option<Vec<u8>>,
 }
 
 impl Default for Gcs {
@@ -182,6 +201,9 @@ impl Default for Gcs {
             min_height_m: 0.5,
             max_range_m: 1000.0,
             max_mission_items: 500,
+            signing_key_file: None,
+            signing_key: None,
+            allowed_sysids: None,
         }
     }
 }
@@ -262,6 +284,37 @@ pub fn safety_of(c: &Config) -> Result<Safety, ConfigError> {
     Ok(s)
 }
 
+/// Read the key file of `field` (relative to the config file's directory); the message names
+/// the key file, and the field names the config key.
+fn load_key(
+    config_file: &Path,
+    field: &str,
+    file: &Option<PathBuf>,
+) -> Result<Option<SigningKey>, ConfigError> {
+    let Some(file) = file else {
+        return Ok(None);
+    };
+    let dir = config_file.parent().unwrap_or(Path::new(""));
+    SigningKey::load(&dir.join(file))
+        .map(Some)
+        .map_err(|e| ConfigError::Invalid {
+            file: config_file.to_path_buf(),
+            field: field.into(),
+            message: e.to_string(),
+        })
+}
+
+/// `allowed_sysids`: not empty (that would lock every GCS out), no broadcast id.
+fn check_sysid_list(ids: &Option<Vec<u8>>) -> Result<(), String> {
+    match ids {
+        Some(v) if v.is_empty() => {
+            Err("an empty list would refuse every GCS; leave the key out to allow all".into())
+        }
+        Some(v) if v.contains(&0) => Err("0 is the broadcast id, not a sender".into()),
+        _ => Ok(()),
+    }
+}
+
 impl ServiceSettings {
     pub fn from_config(c: &Config) -> Result<Self, ConfigError> {
         let bad = |field: &str, message: String| ConfigError::Invalid {
@@ -269,13 +322,17 @@ impl ServiceSettings {
             field: field.into(),
             message,
         };
-        let gcs: Gcs = section(&c.file, "gcs", &c.raw.gcs)?;
+        let mut gcs: Gcs = section(&c.file, "gcs", &c.raw.gcs)?;
         let gcs_endpoint =
             crate::config::Endpoint::parse(&gcs.endpoint).map_err(|m| bad("gcs.endpoint", m))?;
+        let mut link: Link = section(&c.file, "link", &c.raw.link)?;
+        gcs.signing_key = load_key(&c.file, "gcs.signing_key_file", &gcs.signing_key_file)?;
+        link.signing_key = load_key(&c.file, "link.signing_key_file", &link.signing_key_file)?;
+        check_sysid_list(&gcs.allowed_sysids).map_err(|m| bad("gcs.allowed_sysids", m))?;
         let s = ServiceSettings {
             mission: section(&c.file, "mission", &c.raw.mission)?,
             safety: safety_of(c)?,
-            link: section(&c.file, "link", &c.raw.link)?,
+            link,
             gcs,
             gcs_endpoint,
         };
@@ -345,5 +402,55 @@ impl ServiceSettings {
             preflight::check_geofence(c, lo, hi)?;
         }
         Ok(s)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// missions-sitl.toml with `lines` added to its `[gcs]` table, as if it lived in `dir`.
+    fn with_gcs(dir: &Path, lines: &str) -> Result<ServiceSettings, ConfigError> {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let text = std::fs::read_to_string(root.join("configs/missions-sitl.toml")).unwrap();
+        let text = text.replacen("[gcs]\n", &format!("[gcs]\n{lines}"), 1);
+        let cfg = crate::config::from_str(&text, &dir.join("c.toml")).unwrap();
+        ServiceSettings::from_config(&cfg)
+    }
+
+    #[test]
+    fn signing_keys_are_read_relative_to_the_config_and_errors_name_both_files() {
+        let dir = std::env::temp_dir().join(format!("swarm-settings-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let key = dir.join("k.hex");
+        std::fs::write(&key, "ab".repeat(32)).unwrap();
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o600)).unwrap();
+        }
+        let s = with_gcs(&dir, "signing_key_file = \"k.hex\"\n").unwrap();
+        assert_eq!(s.gcs.signing_key.unwrap().secret(), [0xab; 32]);
+        assert!(s.link.signing_key.is_none());
+
+        let e = with_gcs(&dir, "signing_key_file = \"nope.key\"\n")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("c.toml") && e.contains("gcs.signing_key_file") && e.contains("nope.key"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn allowed_sysids_must_name_senders() {
+        let dir = std::env::temp_dir();
+        let s = with_gcs(&dir, "allowed_sysids = [255, 7]\n").unwrap();
+        assert_eq!(s.gcs.allowed_sysids, Some(vec![255, 7]));
+        assert_eq!(with_gcs(&dir, "").unwrap().gcs.allowed_sysids, None);
+        for bad in ["allowed_sysids = []\n", "allowed_sysids = [0, 255]\n"] {
+            let e = with_gcs(&dir, bad).unwrap_err().to_string();
+            assert!(e.contains("gcs.allowed_sysids"), "{e}");
+        }
     }
 }

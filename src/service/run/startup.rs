@@ -100,7 +100,11 @@ async fn wait_heartbeat(l: &LinkHandle, p: Patience) -> Result<(), LinkError> {
         match l.wait_heartbeat(window).await {
             Ok(_) => return Ok(()),
             Err(LinkError::NoHeartbeat {
-                link, packets, bad, ..
+                link,
+                packets,
+                bad,
+                signing,
+                ..
             }) => {
                 waited += window;
                 if waited >= p.limit || !heard(l, p.window) {
@@ -109,6 +113,7 @@ async fn wait_heartbeat(l: &LinkHandle, p: Patience) -> Result<(), LinkError> {
                         timeout: waited,
                         packets,
                         bad,
+                        signing,
                     });
                 }
                 info!(
