@@ -4,7 +4,7 @@
 //! The SITL runs as a child process (`target/release/swarm-sitl`, or `$SWARM_SITL_BIN`) on ports it
 //! picks. The flights are heavy (8 vehicles at 1 kHz physics), so they run one at a time.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::Mutex;
 use std::time::Duration;
 
@@ -13,30 +13,10 @@ use swarmctl::link::LinkError;
 use swarmctl::service::demo::{demo, SitlProcess};
 use swarmctl::service::run::{run, RunOptions, ServiceError};
 
+mod common;
+use common::{root, rt, scratch, sitl_bin};
+
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
-fn sitl_bin() -> PathBuf {
-    let p = std::env::var_os("SWARM_SITL_BIN")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| root().join("target/release/swarm-sitl"));
-    assert!(
-        p.exists(),
-        "{} not found: build it first with `cargo build --release --workspace`",
-        p.display()
-    );
-    p
-}
-
-fn scratch(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("swarmctl-sign-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
 
 /// A key file `name` of 64 hex characters in `dir`, readable by its owner only.
 fn key_file(dir: &Path, name: &str, byte: u8) {
@@ -67,17 +47,10 @@ fn signed_swap8(dir: &Path, link_key: &str, sitl_key: &str, extra_link: &str) ->
     config::load(&path).expect("edited config is valid")
 }
 
-fn rt() -> tokio::runtime::Runtime {
-    tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()
-        .unwrap()
-}
-
 #[test]
 fn signed_links_fly_the_swap_and_every_frame_is_signed() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let out = scratch("swap8");
+    let out = scratch("sign", "swap8");
     key_file(&out, "fleet.key", 0x42);
     let cfg = signed_swap8(&out, "fleet.key", "fleet.key", "");
     let r = rt()
@@ -119,7 +92,7 @@ fn free_port_block() -> u16 {
 /// at `udpin:127.0.0.1:(base + k)` where the SITL sends from the start (`send_to_base_port`), else
 /// the links are `udpout` to the SITL, which answers only a peer whose frames it accepted.
 fn wrong_key_run(name: &str, listen: bool) -> (ServiceError, String) {
-    let out = scratch(name);
+    let out = scratch("sign", name);
     key_file(&out, "ours.key", 0x11);
     key_file(&out, "theirs.key", 0x22);
     let base = free_port_block();

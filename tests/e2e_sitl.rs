@@ -5,7 +5,7 @@
 //! (8-10 vehicles at 1 kHz physics, 200 Hz control), so they run one at a time.
 
 use std::net::SocketAddr;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -15,30 +15,10 @@ use swarmctl::service::demo::{demo, SitlProcess};
 use swarmctl::service::run::{run, RunOptions, ServiceError};
 use swarmctl::service::truth;
 
+mod common;
+use common::{root, rt, scratch, sitl_bin};
+
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
-fn sitl_bin() -> PathBuf {
-    let p = std::env::var_os("SWARM_SITL_BIN")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| root().join("target/release/swarm-sitl"));
-    assert!(
-        p.exists(),
-        "{} not found: build it first with `cargo build --release --workspace`",
-        p.display()
-    );
-    p
-}
-
-fn scratch(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("swarmctl-e2e-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
 
 /// A shipped config with some TOML appended to (or replacing parts of) it, written to `dir`.
 fn config_with(base: &str, dir: &Path, edit: impl Fn(String) -> String) -> Config {
@@ -57,13 +37,6 @@ async fn sitl_wired(cfg: &mut Config, truth_csv: &Path, out: &Path) -> SitlProce
         .unwrap();
     sitl.wire(cfg).unwrap();
     sitl
-}
-
-fn rt() -> tokio::runtime::Runtime {
-    tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()
-        .unwrap()
 }
 
 /// `armed` in the last truth row of every vehicle.
@@ -115,7 +88,7 @@ const SAFE_MIN_SEPARATION_M: f64 = 1.0;
 #[test]
 fn swap8_paper_mode_over_udp_matches_the_ideal_simulator() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let out = scratch("swap8-paper");
+    let out = scratch("e2e", "swap8-paper");
     let cfg = config_with("swap8-sitl.toml", &out, paper_mode);
     let r = rt()
         .block_on(demo(cfg, &out, &sitl_bin(), &[], std::future::pending()))
@@ -144,7 +117,7 @@ fn swap8_paper_mode_over_udp_matches_the_ideal_simulator() {
 #[test]
 fn swap8_over_udp_takes_off_swaps_and_lands() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let out = scratch("swap8");
+    let out = scratch("e2e", "swap8");
     let cfg = config::load(root().join("configs/swap8-sitl.toml")).unwrap();
     let r = rt()
         .block_on(demo(cfg, &out, &sitl_bin(), &[], std::future::pending()))
@@ -179,7 +152,7 @@ fn swap8_over_udp_takes_off_swaps_and_lands() {
 #[test]
 fn spiral10_over_udp_flies_the_spiral_and_lands() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let out = scratch("spiral10");
+    let out = scratch("e2e", "spiral10");
     let cfg = config::load(root().join("configs/spiral10-sitl.toml")).unwrap();
     let r = rt()
         .block_on(demo(cfg, &out, &sitl_bin(), &[], std::future::pending()))
@@ -203,7 +176,7 @@ fn spiral10_over_udp_flies_the_spiral_and_lands() {
 #[test]
 fn robust_to_latency_slow_telemetry_mass_error_and_wind() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let out = scratch("robust");
+    let out = scratch("e2e", "robust");
     let cfg = config_with("swap8-sitl.toml", &out, |t| {
         t.replace(
             "[sitl]\ntelemetry_hz = 100.0",
@@ -271,7 +244,7 @@ async fn relay(to: SocketAddr) -> Relay {
 #[test]
 fn a_cut_link_mid_flight_is_flown_around_and_its_vehicle_fails_safe() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let out = scratch("linkcut");
+    let out = scratch("e2e", "linkcut");
     let mut cfg = config::load(root().join("configs/swap8-sitl.toml")).unwrap();
     let truth_csv = out.join("truth.csv");
     let rt = rt();
@@ -356,7 +329,7 @@ fn a_cut_link_mid_flight_is_flown_around_and_its_vehicle_fails_safe() {
 #[test]
 fn a_vehicle_that_never_answers_stops_the_start_with_a_clear_error() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let out = scratch("silent");
+    let out = scratch("e2e", "silent");
     let mut cfg = config_with("swap8-sitl.toml", &out, |t| {
         t.replace("[link]\n", "[link]\nheartbeat_timeout_s = 2.0\n")
     });
@@ -395,7 +368,7 @@ fn a_vehicle_that_never_answers_stops_the_start_with_a_clear_error() {
 #[test]
 fn ctrl_c_in_flight_lands_every_vehicle() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let out = scratch("sigint");
+    let out = scratch("e2e", "sigint");
     let cfg = config::load(root().join("configs/swap8-sitl.toml")).unwrap();
     // The interrupt arrives 14 s in: the swarm is mid-swap.
     let interrupt = async { tokio::time::sleep(Duration::from_secs(14)).await };
@@ -423,7 +396,7 @@ fn ctrl_c_in_flight_lands_every_vehicle() {
 #[test]
 fn two_networks_with_the_same_sysids_fly_and_are_told_apart() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let out = scratch("networks");
+    let out = scratch("e2e", "networks");
     let mut cfg = config_with("swap8-sitl.toml", &out, |t| {
         (5..=8).fold(t, |t, id| {
             t.replace(

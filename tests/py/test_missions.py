@@ -51,13 +51,18 @@ def config_for(addrs, gcs_port, tmp):
 
 
 class Flight:
-    def __init__(self, tmp):
+    """swarm-sitl and `swarmctl run` on the missions config (`gcs_lines` added to its [gcs])."""
+
+    def __init__(self, tmp, gcs_lines=""):
         self.tmp = tmp
         self.truth = tmp / "truth.csv"
         self.sitl = Sitl(["--config", str(CONFIG), "--truth", str(self.truth)])
         self.gcs_port = free_port()
         self.cfg = config_for(self.sitl.addrs, self.gcs_port, tmp)
-        self.log = open(tmp / "swarmctl.log", "w")
+        if gcs_lines:
+            self.cfg.write_text(self.cfg.read_text().replace("[gcs]\n", "[gcs]\n" + gcs_lines, 1))
+        self.log_path = tmp / "swarmctl.log"
+        self.log = open(self.log_path, "w")
         self.ctl = subprocess.Popen(
             [SWARMCTL, "run", str(self.cfg), "--out", str(tmp / "out")],
             stdout=self.log, stderr=subprocess.STDOUT)

@@ -11,7 +11,6 @@ Binaries: $SWARMCTL_BIN (default target/release/swarmctl), $SWARM_SITL_BIN.
 import os
 import random
 import re
-import subprocess
 import time
 
 os.environ["MAVLINK20"] = "1"
@@ -19,8 +18,7 @@ os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
-from conftest import Sitl  # noqa: E402
-from test_missions import CONFIG, SWARMCTL, config_for, free_port  # noqa: E402
+from test_missions import Flight  # noqa: E402
 
 SWARM, COMPID = 250, 191
 TAKEOFF, LAND = 22, 21
@@ -48,21 +46,12 @@ def takeoff_frame(mav, height=3.0):
     return bytes(mav.command_long_encode(SWARM, COMPID, TAKEOFF, 0, 0, 0, 0, 0, 0, 0, height).pack(mav))
 
 
-class Gcs:
+class Gcs(Flight):
     """swarm-sitl, `swarmctl run` on an edited missions config, and a pymavlink GCS."""
 
     def __init__(self, tmp, gcs_lines, key=None):
-        self.tmp = tmp
-        self.truth = tmp / "truth.csv"
-        self.sitl = Sitl(["--config", str(CONFIG), "--truth", str(self.truth)])
-        port = free_port()
-        cfg = config_for(self.sitl.addrs, port, tmp)
-        cfg.write_text(cfg.read_text().replace("[gcs]\n", "[gcs]\n" + gcs_lines, 1))
-        self.log_path = tmp / "swarmctl.log"
-        self.log = open(self.log_path, "w")
-        self.ctl = subprocess.Popen([SWARMCTL, "run", str(cfg), "--out", str(tmp / "out")],
-                                    stdout=self.log, stderr=subprocess.STDOUT)
-        self.m = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255,
+        super().__init__(tmp, gcs_lines)
+        self.m = mavutil.mavlink_connection(f"udpin:127.0.0.1:{self.gcs_port}", source_system=255,
                                             source_component=190, dialect="common")
         if key is not None:
             # Sign what we send; accept only correctly signed frames (no unsigned callback).
@@ -116,22 +105,6 @@ class Gcs:
             first.setdefault(i, up)
             top[i] = max(top.get(i, up), up)
         return {i: top[i] - first[i] for i in top}
-
-    def finish(self, timeout=60):
-        try:
-            rc = self.ctl.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            self.ctl.send_signal(2)
-            rc = self.ctl.wait(timeout=30)
-        self.sitl.stop()
-        self.log.close()
-        return rc
-
-    def close(self):
-        if self.ctl.poll() is None:
-            self.ctl.kill()
-            self.ctl.wait()
-        self.sitl.stop()
 
 
 def write_key(tmp, key):
