@@ -36,7 +36,7 @@ enum Cmd {
         #[arg(long)]
         no_plots: bool,
         /// Rows written to the tables per simulated second (the summary always takes every
-        /// tick). Default: every tick while that stays within 100,000 drone rows per simulated
+        /// tick); overrides `[sim] record_hz`. Default: every tick while that stays within 100,000 drone rows per simulated
         /// second (every tick for up to 1,000 drones at dt = 0.01 s), fewer ticks beyond
         /// (10 Hz for 10,000 drones at dt = 0.01 s).
         #[arg(long)]
@@ -350,7 +350,7 @@ fn sim_cmd(
         cfg.t_end = t;
     }
     let scenario = record::Scenario::from_config(&cfg)?;
-    let record_every = match record_hz {
+    let record_every = match record_hz.or(cfg.raw.sim.record_hz) {
         Some(hz) => record::stream::record_every_for_hz(hz, scenario.dt)?,
         None => record::stream::default_record_every(scenario.n(), scenario.dt),
     };

@@ -231,6 +231,9 @@ fn validate(raw: RawConfig, file: &Path) -> Result<Config, ConfigError> {
     });
     let dt = cx.positive("sim.dt", raw.sim.dt.unwrap_or(0.005))?;
     let t_end = cx.positive("sim.t_end", raw.sim.t_end.unwrap_or(20.0))?;
+    if let Some(hz) = raw.sim.record_hz {
+        cx.positive("sim.record_hz", hz)?;
+    }
     if dt > t_end {
         return Err(cx.err(
             "sim.dt",

@@ -42,6 +42,9 @@ pub struct RawSim {
     pub dt: Option<f64>,
     /// Simulated duration (s). Default 20.
     pub t_end: Option<f64>,
+    /// Rows `swarmctl sim` writes to its tables per simulated second (`--record-hz` overrides
+    /// it). Default: every tick up to 100,000 drone rows per simulated second, fewer beyond.
+    pub record_hz: Option<f64>,
 }
 
 #[derive(Debug, Clone, Default, Deserialize, Serialize)]

@@ -44,6 +44,14 @@ fn errors_name_file_and_field() {
     let bad = format!("{MINIMAL}\n[control]\nalpah = 1\n");
     let e = parse(&bad).unwrap_err().to_string();
     assert!(e.contains("alpah"), "{e}");
+    let bad = format!("{MINIMAL}\n[sim]\nrecord_hz = 0\n");
+    let e = parse(&bad).unwrap_err().to_string();
+    assert!(
+        e.contains("test.toml") && e.contains("sim.record_hz"),
+        "{e}"
+    );
+    let good = format!("{MINIMAL}\n[sim]\nrecord_hz = 10\n");
+    assert_eq!(parse(&good).unwrap().raw.sim.record_hz, Some(10.0));
     let bad = format!("{MINIMAL}\n[model]\nmass = -1\n");
     let e = parse(&bad).unwrap_err().to_string();
     assert!(e.contains("model.mass"), "{e}");
