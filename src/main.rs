@@ -249,16 +249,20 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 &cfg,
                 service::run::RunOptions {
                     tlog: Some(out.join("flight.tlog")),
+                    out: Some(out.clone()),
                     ..Default::default()
                 },
                 signals.landing(),
             ))?;
-            if !report.recorder.samples.is_empty() {
-                let s = report.recorder.summary(&report.leader_of);
-                record::output::write_all(&report.recorder, &s, &out)?;
-            }
             print_outcomes(&report)?;
-            outln!("outputs in {}", out.display());
+            let summary = serde_json::to_string_pretty(&report.run_summary(&cfg.name))?;
+            let path = out.join("run_summary.json");
+            std::fs::write(&path, summary + "\n")
+                .with_context(|| format!("writing {}", path.display()))?;
+            outln!("outputs in {} (run_summary.json, summary.json, timeseries.csv, *.png, flight.tlog)", out.display());
+            if let Some(e) = &report.output_error {
+                anyhow::bail!("the flight ended, but its outputs are incomplete: {e}");
+            }
             Ok(if report.success() {
                 ExitCode::SUCCESS
             } else {
@@ -453,7 +457,7 @@ fn print_outcomes(r: &service::run::RunReport) -> anyhow::Result<()> {
             o.label(),
             o.landed,
             o.disarmed,
-            if o.was_lost { ", LINK LOST" } else { "" },
+            o.flags(),
             if o.events.is_empty() {
                 String::new()
             } else {

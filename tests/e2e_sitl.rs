@@ -165,7 +165,7 @@ fn spiral10_over_udp_flies_the_spiral_and_lands() {
         assert!(*h > 9.0, "vehicle {id} peaked at {h:.2} m");
     }
     // No divergence: the time series stays finite and the swarm's centroid tracked the leader.
-    let s = r.run.recorder.summary(&r.run.leader_of);
+    let s = r.run.flight_summary().expect("a streamed summary");
     assert!(
         s.max_tilt_deg.is_finite() && s.max_tilt_deg < 90.0,
         "tilt {}",

@@ -233,7 +233,15 @@ pub struct Snapshot {
     pub packets: u64,
     /// Valid frames from other system ids (ignored).
     pub ignored_packets: u64,
+    /// Reboots seen: telemetry whose `time_boot_ms` went back by more than
+    /// [`REBOOT_BACKSTEP_MS`]. Each clears the vehicle state learnt before it (heartbeat,
+    /// landed state, position, attitude), so nothing from the previous boot is acted on.
+    pub reboots: u32,
 }
+
+/// A telemetry `time_boot_ms` this far behind the newest one means the autopilot restarted
+/// (reordering on a radio link is far smaller).
+pub const REBOOT_BACKSTEP_MS: u32 = 2000;
 
 impl Snapshot {
     fn empty(start: Instant) -> Snapshot {
@@ -254,6 +262,7 @@ impl Snapshot {
             bad_packets: 0,
             packets: 0,
             ignored_packets: 0,
+            reboots: 0,
         }
     }
 }
@@ -422,6 +431,7 @@ async fn receiver_task(
             tracing::info!(link = %shared.id, peer = %from, "vehicle speaks from this address");
         }
         let mut first_heartbeat = None;
+        let mut rebooted = false;
         snap_tx.send_modify(|s| {
             s.bad_packets += bad;
             s.ignored_packets += ignored;
@@ -431,13 +441,18 @@ async fn receiver_task(
             s.packets += frames.len() as u64;
             s.last_heard = Some(now);
             let had_heartbeat = s.heartbeat.is_some();
+            let reboots = s.reboots;
             for (msg, _compid) in frames.iter() {
                 apply(s, msg, now);
             }
             if !had_heartbeat {
                 first_heartbeat = s.heartbeat;
             }
+            rebooted = s.reboots > reboots;
         });
+        if rebooted {
+            tracing::warn!(link = %shared.id, "vehicle rebooted (time_boot_ms went back): its previous state is forgotten");
+        }
         if let Some(hb) = first_heartbeat {
             tracing::info!(
                 link = %shared.id,
@@ -462,6 +477,16 @@ async fn receiver_task(
 
 /// Fold one message from the vehicle into the snapshot; frames are converted here, once.
 fn apply(s: &mut Snapshot, msg: &MavMessage, now: Instant) {
+    let boot_ms = match msg {
+        MavMessage::LOCAL_POSITION_NED(p) => Some(p.time_boot_ms),
+        MavMessage::ATTITUDE_QUATERNION(a) => Some(a.time_boot_ms),
+        _ => None,
+    };
+    if let Some(ms) = boot_ms {
+        if ms.saturating_add(REBOOT_BACKSTEP_MS) < s.time_boot_ms {
+            forget_previous_boot(s);
+        }
+    }
     match msg {
         MavMessage::LOCAL_POSITION_NED(p) => {
             let pos = Vector3::new(p.x as f64, p.y as f64, p.z as f64);
@@ -504,6 +529,19 @@ fn apply(s: &mut Snapshot, msg: &MavMessage, now: Instant) {
         }
         _ => {}
     }
+}
+
+/// The vehicle restarted: drop what it said before, so it must announce its mode, arming and
+/// state afresh before anything is decided from them.
+fn forget_previous_boot(s: &mut Snapshot) {
+    s.reboots += 1;
+    s.heartbeat = None;
+    s.landed_state = None;
+    s.position = None;
+    s.velocity = None;
+    s.attitude = None;
+    s.rates_flu = None;
+    s.time_boot_ms = 0;
 }
 
 async fn heartbeat_task(shared: Arc<Shared>, stop: impl std::future::Future<Output = ()>) {
@@ -718,5 +756,45 @@ impl LinkHandle {
         for t in tasks {
             let _ = t.await;
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mavlink::dialects::common::{HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA};
+
+    fn position(time_boot_ms: u32) -> MavMessage {
+        MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+            time_boot_ms,
+            z: -10.0,
+            ..Default::default()
+        })
+    }
+
+    #[test]
+    fn a_telemetry_clock_that_goes_back_is_a_reboot_that_forgets_the_old_state() {
+        let now = Instant::now();
+        let mut s = Snapshot::empty(now);
+        let hb = HEARTBEAT_DATA {
+            autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
+            ..Default::default()
+        };
+        apply(&mut s, &MavMessage::HEARTBEAT(hb), now);
+        apply(&mut s, &position(120_000), now);
+        // Reordering by less than the threshold is not a reboot.
+        apply(&mut s, &position(120_000 - REBOOT_BACKSTEP_MS + 1), now);
+        assert_eq!(s.reboots, 0);
+        assert!(s.heartbeat.is_some());
+        apply(&mut s, &position(800), now);
+        assert_eq!(s.reboots, 1);
+        assert!(
+            s.heartbeat.is_none(),
+            "the previous boot's mode and arming are forgotten"
+        );
+        assert_eq!(s.time_boot_ms, 800);
+        assert!(s.position.is_some(), "the new boot's sample is kept");
+        apply(&mut s, &position(900), now);
+        assert_eq!(s.reboots, 1);
     }
 }

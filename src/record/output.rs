@@ -230,6 +230,13 @@ pub struct PlotTrace {
     leader_pos: Vec<Vec<[f64; 3]>>,
     active_min: Vec<f64>,
     active_min_dxyz: Vec<[f64; 3]>,
+    /// Most samples kept (`None`: every one); see [`PlotTrace::bounded`].
+    bound: Option<usize>,
+    /// Keep one sample in `stride` (1 until the bound is first reached).
+    stride: usize,
+    /// Samples seen since the last one kept, and the closest active pair over them.
+    skipped: usize,
+    skipped_min: (f64, [f64; 3]),
 }
 
 impl PlotTrace {
@@ -267,8 +274,40 @@ impl PlotTrace {
             leader_pos: vec![Vec::new(); leaders.len()],
             drones,
             leaders,
+            stride: 1,
+            skipped_min: (f64::NAN, [f64::NAN; 3]),
             ..Default::default()
         }
+    }
+
+    /// Keep at most `max` samples (≥ 2), however long the flight: past it, every other
+    /// sample is dropped and from then on one in twice as many is kept. The closest active
+    /// pair is kept as the minimum over the samples dropped, so the distance plot still shows
+    /// the closest approach.
+    pub fn bounded(mut self, max: usize) -> Self {
+        self.bound = Some(max.max(2));
+        self
+    }
+
+    /// Drop every other kept sample (the closest pair of each two stays).
+    fn halve(&mut self) {
+        fn every_other<T: Copy>(v: &mut Vec<T>) {
+            let kept: Vec<T> = v.iter().step_by(2).copied().collect();
+            *v = kept;
+        }
+        let mins: Vec<(f64, [f64; 3])> = self
+            .active_min
+            .chunks(2)
+            .zip(self.active_min_dxyz.chunks(2))
+            .map(|(d, x)| closer((d[0], x[0]), d.get(1).map(|&d1| (d1, x[1]))))
+            .collect();
+        self.active_min = mins.iter().map(|m| m.0).collect();
+        self.active_min_dxyz = mins.iter().map(|m| m.1).collect();
+        every_other(&mut self.t);
+        self.pos.iter_mut().for_each(every_other);
+        self.thrust.iter_mut().for_each(every_other);
+        self.leader_pos.iter_mut().for_each(every_other);
+        self.stride *= 2;
     }
 
     /// The trace of every sample of `rec`, with every leader.
@@ -289,6 +328,16 @@ impl PlotTrace {
     }
 
     pub fn push(&mut self, s: &Sample) {
+        let mut active = (s.active_min, s.active_min_dxyz);
+        if self.stride > 1 {
+            self.skipped_min = closer(self.skipped_min, Some(active));
+            self.skipped += 1;
+            if self.skipped < self.stride {
+                return;
+            }
+            active = std::mem::replace(&mut self.skipped_min, (f64::NAN, [f64::NAN; 3]));
+            self.skipped = 0;
+        }
         self.t.push(s.t);
         for (k, &i) in self.drones.iter().enumerate() {
             self.pos[k].push(s.pos[i]);
@@ -297,8 +346,11 @@ impl PlotTrace {
         for (k, &l) in self.leaders.iter().enumerate() {
             self.leader_pos[k].push(s.leaders[l]);
         }
-        self.active_min.push(s.active_min);
-        self.active_min_dxyz.push(s.active_min_dxyz);
+        self.active_min.push(active.0);
+        self.active_min_dxyz.push(active.1);
+        if self.bound.is_some_and(|m| self.t.len() >= m) {
+            self.halve();
+        }
     }
 
     /// `" (100 of 10000 drones)"` when not every drone is drawn.
@@ -308,6 +360,14 @@ impl PlotTrace {
         } else {
             String::new()
         }
+    }
+}
+
+/// The closer of two (distance, |Δ| per axis) pairs; NaN (no active pair) loses.
+fn closer(a: (f64, [f64; 3]), b: Option<(f64, [f64; 3])>) -> (f64, [f64; 3]) {
+    match b {
+        Some(b) if a.0.is_nan() || b.0 < a.0 => b,
+        _ => a,
     }
 }
 
@@ -398,4 +458,53 @@ pub fn human(summary: &Summary) -> String {
             String::new()
         },
     )
+}
+
+#[cfg(test)]
+mod trace_tests {
+    use super::*;
+
+    fn sample(t: f64, d: f64) -> Sample {
+        Sample {
+            t,
+            pos: vec![[t, 0.0, 0.0]; 2],
+            thrust: vec![1.0; 2],
+            leaders: vec![[0.0; 3]],
+            active_min: d,
+            active_min_dxyz: [d; 3],
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn a_bounded_trace_stays_bounded_spans_the_flight_and_keeps_the_closest_pair() {
+        let mut tr = PlotTrace::new("t", [1.0; 3], None, &[0, 0]).bounded(64);
+        let n = 10_000;
+        for k in 0..n {
+            // The closest approach is one sample in the middle of the flight.
+            let d = if k == 5_002 {
+                0.25
+            } else {
+                2.0 + (k % 7) as f64
+            };
+            tr.push(&sample(k as f64, if k % 3 == 0 { f64::NAN } else { d }));
+        }
+        assert!(
+            tr.t.len() < 64 && tr.t.len() >= 32,
+            "{} samples kept",
+            tr.t.len()
+        );
+        assert_eq!(tr.t[0], 0.0);
+        assert!(*tr.t.last().unwrap() > 0.95 * n as f64);
+        assert_eq!(tr.pos[0].len(), tr.t.len());
+        assert_eq!(tr.active_min.len(), tr.t.len());
+        let closest = tr.active_min.iter().copied().fold(f64::INFINITY, f64::min);
+        assert_eq!(closest, 0.25);
+        // An unbounded trace keeps every sample.
+        let mut all = PlotTrace::new("t", [1.0; 3], None, &[0, 0]);
+        for k in 0..100 {
+            all.push(&sample(k as f64, 1.0));
+        }
+        assert_eq!(all.t.len(), 100);
+    }
 }

@@ -43,6 +43,10 @@ pub fn record_every_for_hz(hz: f64, dt: f64) -> Result<usize, OutputError> {
     Ok(((1.0 / (dt * hz)).round() as usize).max(1))
 }
 
+/// Most samples an open-ended flight's plots keep (see [`PlotTrace::bounded`]): memory stays
+/// bounded however long it flies, and the plots still have more points than pixels.
+pub const OPEN_ENDED_PLOT_SAMPLES: usize = 4096;
+
 /// What [`Streamer`] writes.
 #[derive(Debug, Clone, Copy)]
 pub struct StreamOptions {
@@ -91,6 +95,55 @@ pub struct Streamer {
 impl Streamer {
     /// Open the tables of `sc`'s flight in `dir` (created if needed).
     pub fn create(sc: &Scenario, dir: &Path, opts: StreamOptions) -> Result<Self, OutputError> {
+        let ticks = sc.steps() + 1;
+        let head = |mg| SummaryHead {
+            scenario: sc.name.clone(),
+            n: sc.n(),
+            dt: sc.dt,
+            mg,
+            safe_mode: sc.safe.is_some(),
+            ticks,
+            t_last: sc.steps() as f64 * sc.dt,
+        };
+        Self::open(sc, dir, opts, ticks, |mg| SummaryAcc::new(head(mg)))
+    }
+
+    /// Like [`Streamer::create`] for a flight whose length is known only at its end (a flight
+    /// over MAVLink): `record_dt` is the time between the samples it will be given, every one
+    /// of which is written.
+    pub fn create_open_ended(
+        sc: &Scenario,
+        dir: &Path,
+        record_dt: f64,
+        plots: bool,
+    ) -> Result<Self, OutputError> {
+        let head = |mg| SummaryHead {
+            scenario: sc.name.clone(),
+            n: sc.n(),
+            dt: record_dt,
+            mg,
+            safe_mode: sc.safe.is_some(),
+            ticks: 0,
+            t_last: f64::INFINITY,
+        };
+        let opts = StreamOptions {
+            record_every: 1,
+            plots,
+        };
+        let mut s = Self::open(sc, dir, opts, usize::MAX, |mg| {
+            SummaryAcc::open_ended(head(mg))
+        })?;
+        s.trace = s.trace.map(|t| t.bounded(OPEN_ENDED_PLOT_SAMPLES));
+        Ok(s)
+    }
+
+    fn open(
+        sc: &Scenario,
+        dir: &Path,
+        opts: StreamOptions,
+        ticks: usize,
+        acc: impl FnOnce(Vec<f64>) -> SummaryAcc,
+    ) -> Result<Self, OutputError> {
         std::fs::create_dir_all(dir).map_err(|e| io(e, dir))?;
         let n = sc.n();
         let tables = if n <= WIDE_MAX {
@@ -106,24 +159,14 @@ impl Streamer {
                 swarm_path,
             }
         };
-        let ticks = sc.steps() + 1;
         let mg: Vec<f64> = sc.params.iter().map(|p| p.mass * p.g).collect();
         let r = [sc.law.r.x, sc.law.r.y, sc.law.r.z];
         let trace = opts
             .plots
             .then(|| PlotTrace::new(&sc.name, r, mg.first().copied(), &sc.leader_of));
-        let head = SummaryHead {
-            scenario: sc.name.clone(),
-            n,
-            dt: sc.dt,
-            mg,
-            safe_mode: sc.safe.is_some(),
-            ticks,
-            t_last: sc.steps() as f64 * sc.dt,
-        };
         Ok(Streamer {
             dir: dir.to_path_buf(),
-            acc: SummaryAcc::new(head),
+            acc: acc(mg),
             verdict: None,
             trace,
             tables,

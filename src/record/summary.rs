@@ -5,6 +5,8 @@
 //! proportional to the number of drones. The in-memory [`Recorder`](super::Recorder) feeds its
 //! samples to the same accumulator.
 
+use std::collections::VecDeque;
+
 use nalgebra::Vector3;
 use serde::Serialize;
 
@@ -147,6 +149,16 @@ pub struct SummaryAcc {
     changes_5: usize,
     second_solves: usize,
     margin: [Option<f64>; 3],
+    /// Set when the number of ticks is not known up front (a flight over MAVLink).
+    open: Option<OpenEnded>,
+}
+
+/// What an open-ended summary keeps to finish without knowing its length up front: the ticks
+/// added, and the active-set changes of the last 5 s (bounded by the record rate).
+#[derive(Debug, Clone, Default)]
+struct OpenEnded {
+    added: usize,
+    recent_changes: VecDeque<(f64, usize)>,
 }
 
 impl SummaryAcc {
@@ -176,7 +188,20 @@ impl SummaryAcc {
             changes_5: 0,
             second_solves: 0,
             margin: [None; 3],
+            open: None,
         }
+    }
+
+    /// A summary of a flight whose length is known only at its end: `head.ticks` and
+    /// `head.t_last` are ignored; the means are taken over the ticks added.
+    pub fn open_ended(head: SummaryHead) -> Self {
+        let mut acc = SummaryAcc::new(SummaryHead {
+            ticks: 1,
+            t_last: f64::INFINITY,
+            ..head
+        });
+        acc.open = Some(OpenEnded::default());
+        acc
     }
 
     /// Take one tick into the figures.
@@ -197,6 +222,17 @@ impl SummaryAcc {
         self.second_solves += (x.stats.released_rows > 0) as usize;
         if x.t > self.head.t_last - 5.0 {
             self.changes_5 += x.stats.set_changes;
+        }
+        if let Some(o) = &mut self.open {
+            o.added += 1;
+            o.recent_changes.push_back((x.t, x.stats.set_changes));
+            while o
+                .recent_changes
+                .front()
+                .is_some_and(|&(t, _)| t <= x.t - 5.0)
+            {
+                o.recent_changes.pop_front();
+            }
         }
         for (m, v) in self.margin.iter_mut().zip(x.margins) {
             if v.is_finite() {
@@ -231,7 +267,21 @@ impl SummaryAcc {
 
     /// The summary, given the last tick added; `leader_of` maps drones to leaders for the
     /// centroid error.
-    pub fn finish(self, last: &Sample, leader_of: &[usize]) -> Summary {
+    pub fn finish(mut self, last: &Sample, leader_of: &[usize]) -> Summary {
+        if let Some(o) = self.open.take() {
+            // The sums were taken with weight 1: now the length is known.
+            let n = o.added.max(1);
+            self.head.ticks = n;
+            self.head.t_last = last.t;
+            self.w = 1.0 / n as f64;
+            self.mean_cls = RowsByClass::default().add(self.mean_cls, self.w);
+            self.changes_5 = o
+                .recent_changes
+                .iter()
+                .filter(|&&(t, _)| t > last.t - 5.0)
+                .map(|&(_, c)| c)
+                .sum();
+        }
         let h = self.head;
         let count = h.ticks as f64;
         let settled = match self.last_unsettled {
@@ -292,5 +342,58 @@ impl SummaryAcc {
             min_rate_margin_rad_s: self.margin[2],
             verdict: None,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every number of `a` and `b` agrees to a relative 1e-9 (the means are summed in another
+    /// order), everything else exactly.
+    fn assert_close(a: &serde_json::Value, b: &serde_json::Value, path: &str) {
+        use serde_json::Value;
+        match (a, b) {
+            (Value::Number(x), Value::Number(y)) => {
+                let (x, y) = (x.as_f64().unwrap(), y.as_f64().unwrap());
+                assert!(
+                    (x - y).abs() <= 1e-9 * x.abs().max(1.0),
+                    "{path}: {x} vs {y}"
+                );
+            }
+            (Value::Array(x), Value::Array(y)) => {
+                assert_eq!(x.len(), y.len(), "{path}");
+                for (k, (x, y)) in x.iter().zip(y).enumerate() {
+                    assert_close(x, y, &format!("{path}[{k}]"));
+                }
+            }
+            (Value::Object(x), Value::Object(y)) => {
+                assert_eq!(x.len(), y.len(), "{path}");
+                for (k, xv) in x {
+                    assert_close(xv, &y[k], &format!("{path}.{k}"));
+                }
+            }
+            _ => assert_eq!(a, b, "{path}"),
+        }
+    }
+
+    #[test]
+    fn an_open_ended_summary_equals_the_one_that_knew_its_length() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        let cfg = crate::config::load(root.join("configs/swap8-safe.toml")).unwrap();
+        let sc = crate::record::Scenario::from_config(&cfg).unwrap();
+        let lo = sc.leader_of.clone();
+        let rec = crate::sim::run(sc, crate::sim::RunOptions::default()).unwrap();
+        let known = rec.summary(&lo);
+        let last = rec.samples.last().unwrap();
+        let mut open = SummaryAcc::open_ended(rec.summary_head(0, f64::INFINITY));
+        for s in &rec.samples {
+            open.add(s);
+        }
+        let open = open.finish(last, &lo);
+        assert!(known.active_set_changes_last_5s > 0 || known.mean_active_rows > 0.0);
+        let a = serde_json::to_value(&known).unwrap();
+        let b = serde_json::to_value(&open).unwrap();
+        assert_close(&a, &b, "summary");
     }
 }

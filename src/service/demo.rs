@@ -252,6 +252,7 @@ pub async fn demo(
         &cfg,
         RunOptions {
             tlog: Some(out.join("flight.tlog")),
+            out: Some(out.to_path_buf()),
             ..RunOptions::default()
         },
         interrupt,
@@ -263,10 +264,7 @@ pub async fn demo(
     // The same mission in the ideal simulator, for comparison: from the configured start points,
     // and from where the vehicles really were when the leaders started.
     let sim_min = ideal_closest(&cfg, None);
-    let actual_start = report
-        .mission_t0
-        .and_then(|t0| report.recorder.samples.iter().find(|s| s.t >= t0))
-        .map(|s| s.pos.clone());
+    let actual_start = report.mission_start.clone();
     let sim_actual = actual_start.and_then(|p| ideal_closest(&cfg, Some(&p)));
 
     let tracks = truth::read(&truth_path).map_err(|e| DemoError::Output(e.to_string()))?;
@@ -306,6 +304,11 @@ pub async fn demo(
         outcomes: report.outcomes.clone(),
     };
     write_outputs(&report, &summary, &tracks, out)?;
+    if let Some(e) = &report.output_error {
+        return Err(DemoError::Output(format!(
+            "the flight ended, but its outputs are incomplete: {e}"
+        )));
+    }
     Ok(DemoReport {
         run: report,
         summary,
@@ -336,7 +339,7 @@ pub fn write_outputs(
     out: &Path,
 ) -> Result<(), DemoError> {
     let e = |x: String| DemoError::Output(x);
-    if !report.recorder.samples.is_empty() {
+    if report.summary.is_none() && !report.recorder.samples.is_empty() {
         let s = report.recorder.summary(&report.leader_of);
         crate::record::output::write_all(&report.recorder, &s, out)
             .map_err(|x| e(x.to_string()))?;
@@ -383,7 +386,7 @@ pub fn human(s: &DemoSummary) -> String {
             o.sysid,
             o.landed,
             o.disarmed,
-            if o.was_lost { ", LINK LOST" } else { "" }
+            o.flags()
         ));
     }
     out

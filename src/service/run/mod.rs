@@ -17,11 +17,15 @@
 mod actions;
 mod commands;
 mod phases;
+mod record;
+mod report;
 mod startup;
 mod state;
 #[cfg(test)]
 mod tests;
 mod tick;
+
+pub use report::{RunReport, RunSummary, VehicleOutcome};
 
 use std::future::Future;
 use std::path::PathBuf;
@@ -41,7 +45,6 @@ use super::gcs::{self, GcsLink};
 use super::settings::ServiceSettings;
 use crate::config::{Config, ConfigError};
 use crate::link::{self, tlog, LinkError, LinkHandle, LinkSettings, Px4Mode, Tlog, VehicleTarget};
-use crate::record::Recorder;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ServiceError {
@@ -68,6 +71,8 @@ pub enum ServiceError {
     Leader(String, String),
     #[error(transparent)]
     Gcs(#[from] gcs::GcsError),
+    #[error("outputs: {0}")]
+    Output(String),
     #[error("tlog {path}: {source}")]
     Tlog {
         path: PathBuf,
@@ -82,6 +87,10 @@ pub struct RunOptions {
     pub tlog: Option<PathBuf>,
     /// Recording rate of the time series (Hz).
     pub record_hz: f64,
+    /// Stream the time series, `summary.json` and the plots into this folder as the flight
+    /// goes (memory stays bounded however long it flies). Without it every sample is kept in
+    /// [`RunReport::recorder`].
+    pub out: Option<PathBuf>,
 }
 
 impl Default for RunOptions {
@@ -89,56 +98,8 @@ impl Default for RunOptions {
         RunOptions {
             tlog: None,
             record_hz: 50.0,
+            out: None,
         }
-    }
-}
-
-/// What became of one vehicle.
-#[derive(Debug, Clone, serde::Serialize)]
-pub struct VehicleOutcome {
-    pub name: String,
-    /// MAVLink network of the vehicle (its sysid space).
-    pub network: String,
-    pub sysid: u8,
-    pub landed: bool,
-    pub disarmed: bool,
-    pub was_lost: bool,
-    pub lost_at_end: bool,
-    /// Left OFFBOARD in flight (pilot or failsafe) and was released to its autopilot.
-    pub left_offboard: bool,
-    pub events: Vec<String>,
-}
-
-impl VehicleOutcome {
-    /// `name [network/sysid N]`.
-    pub fn label(&self) -> String {
-        format!("{} [{}/sysid {}]", self.name, self.network, self.sysid)
-    }
-}
-
-/// The result of a run.
-#[derive(Debug, Clone)]
-pub struct RunReport {
-    pub recorder: Recorder,
-    pub leader_of: Vec<usize>,
-    pub outcomes: Vec<VehicleOutcome>,
-    pub interrupted: bool,
-    pub ticks: u64,
-    pub missed_ticks: u64,
-    pub loop_us_p50: f64,
-    pub loop_us_p99: f64,
-    /// When the leaders started (run clock, s), if they did.
-    pub mission_t0: Option<f64>,
-}
-
-impl RunReport {
-    /// Every vehicle flew the mission and is down and disarmed, nobody was lost.
-    pub fn success(&self) -> bool {
-        !self.interrupted
-            && self
-                .outcomes
-                .iter()
-                .all(|o| !o.was_lost && !o.left_offboard && o.landed && o.disarmed)
     }
 }
 
@@ -207,7 +168,7 @@ pub async fn run(
         r = startup::bring_links_up(cfg, &links, &settings) => r?,
         _ = &mut interrupt => return Err(ServiceError::Interrupted),
     };
-    let mut ctl = Control::new(cfg, settings, opts.record_hz, &first_p)?;
+    let mut ctl = Control::new(cfg, settings, opts.record_hz, opts.out.as_deref(), &first_p)?;
     drive(&mut ctl, &links, &mut gcs_link, interrupt).await?;
 
     // Down: let the last acks out, stop the links and flush the log.
@@ -478,16 +439,23 @@ fn report(mut ctl: Control) -> RunReport {
             v.outcome.clone()
         })
         .collect();
-    let loop_us = &mut ctl.law.loop_us;
+    let loop_us_p50 = percentile(&mut ctl.law.loop_us, 0.5);
+    let loop_us_p99 = percentile(&mut ctl.law.loop_us, 0.99);
+    let leader_of: Vec<usize> = ctl.cfg.vehicles.iter().map(|v| v.leader).collect();
+    let mission_start = ctl.record.mission_start.take();
+    let rec = ctl.record.finish(&leader_of);
     RunReport {
-        leader_of: ctl.cfg.vehicles.iter().map(|v| v.leader).collect(),
+        leader_of,
         outcomes,
         interrupted: ctl.interrupted,
         ticks: ctl.ticks,
         missed_ticks: ctl.missed,
-        loop_us_p50: percentile(loop_us, 0.5),
-        loop_us_p99: percentile(loop_us, 0.99),
+        loop_us_p50,
+        loop_us_p99,
         mission_t0: ctl.mission_started_at,
-        recorder: ctl.recorder,
+        recorder: rec.recorder,
+        summary: rec.summary,
+        mission_start,
+        output_error: rec.error,
     }
 }

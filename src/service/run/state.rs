@@ -1,6 +1,8 @@
 //! What the control loop knows: every vehicle's state (no sockets: the links live in the driver),
 //! the leaders, the phase and the GCS-driven plans. Built once before the loop.
 
+use std::path::Path;
+
 use nalgebra::Vector3;
 
 use super::actions::Actions;
@@ -8,13 +10,13 @@ use super::ServiceError;
 use crate::config::{Config, Trajectory, VehicleConfig};
 use crate::leader::{Leader, LeaderState};
 use crate::model::Params;
-use crate::record::Recorder;
 use crate::service::follower::{Follower, FollowerSettings};
 use crate::service::gcs::Waypoint;
 use crate::service::mission::{Phase, Transfer};
 use crate::service::settings::ServiceSettings;
 use crate::swarm::{LawSettings, StepStats, SwarmLaw};
 
+use super::record::Record;
 use super::VehicleOutcome;
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -45,6 +47,8 @@ pub(super) struct Vehicle {
     pub approach_done_at: Option<f64>,
     /// The tick that last made it [`Status::Controlled`] (brought up, or its link back).
     pub controlled_at: Option<tokio::time::Instant>,
+    /// Reboots of the vehicle already acted on (the link counts them).
+    pub reboots_seen: u32,
 }
 
 impl Vehicle {
@@ -154,7 +158,7 @@ pub(super) struct Control {
     pub mission_started_at: Option<f64>,
     pub interrupted: bool,
     pub law: LawState,
-    pub recorder: Recorder,
+    pub record: Record,
     pub next: Schedule,
     pub ticks: u64,
     pub missed: u64,
@@ -242,11 +246,13 @@ fn vehicle_of(v: &VehicleConfig, settings: &ServiceSettings) -> Vehicle {
             was_lost: false,
             lost_at_end: false,
             left_offboard: false,
+            rebooted: false,
             events: vec![],
         },
         target_now: None,
         approach_done_at: None,
         controlled_at: None,
+        reboots_seen: 0,
     }
 }
 
@@ -257,13 +263,13 @@ impl Control {
         cfg: &Config,
         settings: ServiceSettings,
         record_hz: f64,
+        out: Option<&Path>,
         first_p: &[Option<Vector3<f64>>],
     ) -> Result<Control, ServiceError> {
         let scenario = scenario_of(cfg)?;
         let law_settings = LawSettings::from_config(&cfg.control);
         let law = SwarmLaw::new(law_settings.clone()).with_safe(scenario.safe.clone());
-        let mut recorder = Recorder::new(&scenario);
-        recorder.dt = 1.0 / record_hz;
+        let record = Record::new(&scenario, 1.0 / record_hz, out).map_err(ServiceError::Output)?;
         let mut vehicles: Vec<Vehicle> = cfg
             .vehicles
             .iter()
@@ -316,7 +322,7 @@ impl Control {
                 loop_us: Vec::new(),
                 buffers: Buffers::default(),
             },
-            recorder,
+            record,
             next: Schedule {
                 record: 0.0,
                 view: 0.0,

@@ -1,5 +1,7 @@
 //! The loop's transitions without a socket: GCS commands, the phase machine, a tick's actions.
 
+use std::time::Duration;
+
 use mavlink::dialects::common::{MavMessage, MavModeFlag, MavSeverity, MavState};
 use nalgebra::{UnitQuaternion, Vector3};
 use tokio::time::Instant;
@@ -25,7 +27,7 @@ fn control(file: &str) -> Control {
         .iter()
         .map(|v| Some(Vector3::from(v.spawn)))
         .collect();
-    Control::new(&cfg, settings, 50.0, &first).expect("control state")
+    Control::new(&cfg, settings, 50.0, None, &first).expect("control state")
 }
 
 /// The GCS-driven config (three vehicles wait on the ground).
@@ -445,6 +447,7 @@ fn telemetry(c: &Control, at: Instant, lost: bool) -> Vec<Telemetry> {
                 bad_packets: 0,
                 packets: 1,
                 ignored_packets: 0,
+                reboots: 0,
             },
             lost,
         })
@@ -523,6 +526,67 @@ fn a_lost_link_makes_an_obstacle_and_is_told_to_the_gcs() {
         "back, but not in OFFBOARD"
     );
     assert!(texts(&a).iter().any(|t| t.contains("link back")));
+}
+
+/// A heartbeat that says OFFBOARD and armed.
+fn offboard_heartbeat(at: Instant) -> HeartbeatInfo {
+    HeartbeatInfo {
+        offboard: true,
+        ..heartbeat(true, at)
+    }
+}
+
+#[test]
+fn a_lost_vehicle_comes_back_only_on_a_heartbeat_sent_after_the_loss() {
+    let mut c = control("swap8-sitl.toml");
+    flying(&mut c, Phase::Mission { t0: 0.0 });
+    let t0 = Instant::now();
+    let mut tel = telemetry(&c, t0, false);
+    tel[2].lost = true;
+    tick_at(&mut c, 1.0, t0 + Duration::from_secs(1), &tel, vec![]);
+    assert!(matches!(c.vehicles[2].status, Status::Lost { .. }));
+    // Telemetry again, but the heartbeat is the one kept from before the loss (it still says
+    // OFFBOARD and armed): not enough to be flown again.
+    let now = t0 + Duration::from_secs(3);
+    let mut tel = telemetry(&c, now, false);
+    tel[2].snap.heartbeat = Some(offboard_heartbeat(t0));
+    let a = tick_at(&mut c, 3.0, now, &tel, vec![]);
+    assert!(matches!(c.vehicles[2].status, Status::Lost { .. }));
+    assert!(!a.iter().any(|a| matches!(a, Action::Setpoint(2, _))));
+    // A fresh one that says OFFBOARD and armed in flight: flown again.
+    let now = t0 + Duration::from_secs(4);
+    let mut tel = telemetry(&c, now, false);
+    tel[2].snap.heartbeat = Some(offboard_heartbeat(now));
+    tick_at(&mut c, 4.0, now, &tel, vec![]);
+    assert_eq!(c.vehicles[2].status, Status::Controlled);
+}
+
+#[test]
+fn a_vehicle_that_rebooted_is_released_and_not_flown_again() {
+    let mut c = control("swap8-sitl.toml");
+    flying(&mut c, Phase::Mission { t0: 0.0 });
+    let t0 = Instant::now();
+    let mut tel = telemetry(&c, t0, false);
+    for tm in &mut tel {
+        tm.snap.heartbeat = Some(offboard_heartbeat(t0));
+    }
+    tel[4].snap.reboots = 1;
+    let a = tick_at(&mut c, 1.0, t0, &tel, vec![]);
+    assert_eq!(c.vehicles[4].status, Status::Landing);
+    assert!(c.vehicles[4].outcome.rebooted);
+    assert!(texts(&a).iter().any(|t| t.contains("rebooted")));
+    assert!(!a.iter().any(|a| matches!(a, Action::Setpoint(4, _))));
+    // Its new boot reports OFFBOARD and armed again: it stays released.
+    let now = t0 + Duration::from_secs(1);
+    let mut tel = telemetry(&c, now, false);
+    for tm in &mut tel {
+        tm.snap.heartbeat = Some(offboard_heartbeat(now));
+    }
+    tel[4].snap.reboots = 1;
+    let a = tick_at(&mut c, 2.0, now, &tel, vec![]);
+    assert_eq!(c.vehicles[4].status, Status::Landing);
+    assert!(!a.iter().any(|a| matches!(a, Action::Setpoint(4, _))));
+    assert_eq!(c.vehicles[3].status, Status::Controlled);
 }
 
 #[test]

@@ -51,6 +51,15 @@ fn left_offboard(hb: Option<HeartbeatInfo>, since: Option<Instant>) -> bool {
     }
 }
 
+/// A heartbeat arrived within the last `secs` before `now`.
+fn heard_since(hb: Option<HeartbeatInfo>, now: Instant, secs: f64) -> bool {
+    let since = now.checked_sub(Duration::from_secs_f64(secs.max(0.0)));
+    match (hb, since) {
+        (Some(h), Some(since)) => h.received >= since,
+        _ => false,
+    }
+}
+
 impl Control {
     /// One tick. The actions to execute are in `self.out` afterwards.
     pub(super) fn tick(&mut self, input: TickInput<'_>) -> Flow {
@@ -147,8 +156,21 @@ impl Control {
                 v.last_v = vel;
                 v.last_seen_t = t;
             }
+            if s.reboots > v.reboots_seen {
+                v.reboots_seen = s.reboots;
+                if v.status != Status::Landing {
+                    warn!(vehicle = %v.cfg.name, network = %v.cfg.network, "rebooted: released, never commanded again this run");
+                    let text = format!("{}: rebooted, released", v.label());
+                    self.out.say(MavSeverity::MAV_SEVERITY_CRITICAL, text);
+                    v.outcome.rebooted = true;
+                    v.outcome.events.push(format!("t = {t:.1} s: rebooted"));
+                    v.status = Status::Landing;
+                }
+            }
             match v.status {
-                Status::Lost { .. } if !tel.lost => {
+                // Back only on a heartbeat sent after the loss: the one kept from before it may
+                // describe a vehicle that has since failsafed or restarted.
+                Status::Lost { since } if !tel.lost && heard_since(s.heartbeat, now, t - since) => {
                     let offboard = s.heartbeat.is_some_and(|h| h.offboard && h.armed);
                     info!(vehicle = %v.cfg.name, network = %v.cfg.network, offboard, "link back");
                     let text = format!("{}: link back", v.label());
@@ -335,9 +357,9 @@ impl Control {
         if t >= self.next.record {
             self.next.record = t + self.record_dt;
             let s = self.sample(telemetry, t, loop_us);
-            self.recorder.samples.push(s);
+            self.record.push(s, self.mission_started_at);
         }
-        let closest = self.recorder.samples.last().map_or(f64::NAN, |s| s.closest);
+        let closest = self.record.closest();
         let stats = self.law.stats;
         if t >= self.next.view {
             self.next.view = t + 0.05;

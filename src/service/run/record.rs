@@ -1,0 +1,95 @@
+//! The flight's recording: streamed to the output folder as it flies (bounded memory, however
+//! long the flight), or kept in memory when no folder is given (tests).
+
+use std::path::Path;
+
+use tracing::error;
+
+use crate::record::stream::Streamer;
+use crate::record::{Recorder, Sample, Scenario, Summary};
+
+pub(super) struct Record {
+    /// The flight's layout; its samples are kept only when nothing is streamed.
+    recorder: Recorder,
+    /// `Some` while streaming; a failed write ends the stream, and the flight goes on
+    /// unrecorded (it is logged).
+    stream: Option<Streamer>,
+    streaming: bool,
+    /// The newest sample (the closest pair shown to the GCS, the summary's final state).
+    last: Option<Sample>,
+    /// Every vehicle's position at the first sample of the mission.
+    pub mission_start: Option<Vec<[f64; 3]>>,
+    /// The first write error, if any.
+    error: Option<String>,
+}
+
+/// What a finished recording gives the report.
+pub(super) struct Recorded {
+    /// Every sample when nothing was streamed; the layout only otherwise.
+    pub recorder: Recorder,
+    /// The streamed flight's summary (already written to `summary.json`).
+    pub summary: Option<Summary>,
+    pub error: Option<String>,
+}
+
+impl Record {
+    /// Samples every `record_dt` s of `sc`'s flight; streamed into `out` if given.
+    pub fn new(sc: &Scenario, record_dt: f64, out: Option<&Path>) -> Result<Record, String> {
+        let mut recorder = Recorder::new(sc);
+        recorder.dt = record_dt;
+        let stream = match out {
+            Some(dir) => {
+                recorder.samples = Vec::new();
+                let s = Streamer::create_open_ended(sc, dir, record_dt, true)
+                    .map_err(|e| e.to_string())?;
+                Some(s)
+            }
+            None => None,
+        };
+        Ok(Record {
+            recorder,
+            streaming: stream.is_some(),
+            stream,
+            last: None,
+            mission_start: None,
+            error: None,
+        })
+    }
+
+    /// Take one sample; `mission_t0` is when the leaders started, if they did.
+    pub fn push(&mut self, s: Sample, mission_t0: Option<f64>) {
+        if self.mission_start.is_none() && mission_t0.is_some_and(|t0| s.t >= t0) {
+            self.mission_start = Some(s.pos.clone());
+        }
+        if !self.streaming {
+            self.recorder.samples.push(s.clone());
+        } else if let Some(Err(e)) = self.stream.as_mut().map(|st| st.tick(&s)) {
+            error!("recording stopped, the flight goes on: {e}");
+            self.error.get_or_insert(e.to_string());
+            self.stream = None;
+        }
+        self.last = Some(s);
+    }
+
+    /// Distance of the closest pair in the newest sample (NaN before the first).
+    pub fn closest(&self) -> f64 {
+        self.last.as_ref().map_or(f64::NAN, |s| s.closest)
+    }
+
+    /// Close the recording: a streamed one writes its summary and plots now.
+    pub fn finish(self, leader_of: &[usize]) -> Recorded {
+        let mut error = self.error;
+        let summary = match (self.stream, &self.last) {
+            (Some(st), Some(last)) => st
+                .finish(last, leader_of)
+                .map_err(|e| error.get_or_insert(e.to_string()))
+                .ok(),
+            _ => None,
+        };
+        Recorded {
+            recorder: self.recorder,
+            summary,
+            error,
+        }
+    }
+}
