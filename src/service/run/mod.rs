@@ -37,7 +37,7 @@ use tokio::time::{Instant, MissedTickBehavior};
 use tracing::warn;
 
 use actions::{Action, Event, From, Telemetry};
-use startup::{patiently, Patience, Retry};
+use startup::{patiently, Patience};
 use state::{Control, Flow, Status};
 use tick::TickInput;
 
@@ -352,8 +352,8 @@ fn execute(
                 let r = async {
                     let p = patience;
                     let offboard = || l.set_mode(Px4Mode::OFFBOARD);
-                    patiently(&l, p, "OFFBOARD", Retry::AlsoTemporarilyRejected, offboard).await?;
-                    patiently(&l, p, "arm", Retry::LostAck, || l.arm()).await
+                    patiently(&l, p, "OFFBOARD", offboard).await?;
+                    patiently(&l, p, "arm", || l.arm()).await
                 }
                 .await;
                 let _ = tx.send(Event::BroughtUp(i, r)).await;
@@ -362,7 +362,7 @@ fn execute(
         Action::Land(i) => {
             let (l, tx) = (links[i].clone(), ev_tx.clone());
             tokio::spawn(async move {
-                let r = patiently(&l, patience, "NAV_LAND", Retry::LostAck, || l.land()).await;
+                let r = patiently(&l, patience, "NAV_LAND", || l.land()).await;
                 let _ = tx.send(Event::LandSent(i, r)).await;
             });
         }

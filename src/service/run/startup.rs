@@ -13,7 +13,6 @@
 use std::future::Future;
 use std::time::Duration;
 
-use mavlink::dialects::common::MavResult;
 use nalgebra::Vector3;
 use tokio::time::Instant;
 use tracing::{info, warn};
@@ -155,27 +154,14 @@ async fn first_state(l: &LinkHandle, p: Patience) -> Result<(), Duration> {
     }
 }
 
-/// Pause before a step answered TEMPORARILY_REJECTED is tried again.
-const REJECTED_PAUSE: Duration = Duration::from_millis(250);
-
-/// What a step's failure lets [`patiently`] do.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(super) enum Retry {
-    /// Send again when no ACK came.
-    LostAck,
-    /// Also try again, after [`REJECTED_PAUSE`], when the vehicle answered TEMPORARILY_REJECTED
-    /// (OFFBOARD: PX4 wants a second of setpoints first, which loss or a busy host can delay).
-    AlsoTemporarilyRejected,
-}
-
-/// Run a command step again while it ends without an ACK (or, with
-/// [`Retry::AlsoTemporarilyRejected`], temporarily rejected) and the vehicle is still heard, up
-/// to `p.limit` in total; any other outcome is returned as it is.
+/// Run a command step again while it ends without an ACK and the vehicle is still heard, up
+/// to `p.limit` in total; any other outcome is returned as it is. (A TEMPORARILY_REJECTED
+/// answer is retried one level down, by the link's back-off: [`LinkHandle::arm`] and
+/// [`LinkHandle::set_px4_mode`].)
 pub(super) async fn patiently<F, Fut>(
     l: &LinkHandle,
     p: Patience,
     what: &str,
-    retry: Retry,
     step: F,
 ) -> Result<(), LinkError>
 where
@@ -185,16 +171,9 @@ where
     let start = Instant::now();
     loop {
         let r = step().await;
-        let (again, pause) = match &r {
-            Err(LinkError::CommandTimeout { .. }) => ("no COMMAND_ACK", false),
-            Err(LinkError::CommandRejected { result, .. })
-                if retry == Retry::AlsoTemporarilyRejected
-                    && *result == MavResult::MAV_RESULT_TEMPORARILY_REJECTED =>
-            {
-                ("temporarily rejected", true)
-            }
-            _ => return r,
-        };
+        if !matches!(r, Err(LinkError::CommandTimeout { .. })) {
+            return r;
+        }
         if start.elapsed() >= p.limit || !heard(l, p.window) {
             return r;
         }
@@ -203,11 +182,8 @@ where
             step = what,
             waited_s = start.elapsed().as_secs_f64(),
             limit_s = p.limit.as_secs_f64(),
-            "{again}, but the vehicle sends valid frames: sending again"
+            "no COMMAND_ACK, but the vehicle sends valid frames: sending again"
         );
-        if pause {
-            tokio::time::sleep(REJECTED_PAUSE).await;
-        }
     }
 }
 
@@ -357,7 +333,7 @@ mod tests {
         let (l, _stop) = link(fake(true, Some(Duration::ZERO)).await);
         wait_heartbeat(&l, P).await.unwrap();
         let calls = Arc::new(AtomicU32::new(0));
-        let r = patiently(&l, P, "arm", Retry::LostAck, || {
+        let r = patiently(&l, P, "arm", || {
             let n = calls.fetch_add(1, Ordering::Relaxed);
             let e = no_ack(&l);
             async move {
@@ -383,32 +359,25 @@ mod tests {
     }
 
     #[tokio::test]
-    async fn offboard_temporarily_rejected_is_tried_again_and_other_steps_are_not() {
+    async fn a_rejection_is_returned_as_it_is() {
         let (l, _stop) = link(fake(true, Some(Duration::ZERO)).await);
         wait_heartbeat(&l, P).await.unwrap();
-        for (retry, calls_expected) in [(Retry::AlsoTemporarilyRejected, 2), (Retry::LostAck, 1)] {
-            let calls = AtomicU32::new(0);
-            let r = patiently(&l, P, "OFFBOARD", retry, || {
-                let n = calls.fetch_add(1, Ordering::Relaxed);
-                let e = temporarily_rejected(&l);
-                async move {
-                    match n {
-                        0 => Err(e),
-                        _ => Ok(()),
-                    }
-                }
-            })
-            .await;
-            assert_eq!(r.is_ok(), calls_expected == 2, "{retry:?}: {r:?}");
-            assert_eq!(calls.load(Ordering::Relaxed), calls_expected, "{retry:?}");
-        }
+        let calls = AtomicU32::new(0);
+        let r = patiently(&l, P, "OFFBOARD", || {
+            calls.fetch_add(1, Ordering::Relaxed);
+            let e = temporarily_rejected(&l);
+            async move { Err(e) }
+        })
+        .await;
+        assert!(matches!(r, Err(LinkError::CommandRejected { .. })), "{r:?}");
+        assert_eq!(calls.load(Ordering::Relaxed), 1);
     }
 
     #[tokio::test]
     async fn a_lost_ack_from_a_silent_vehicle_is_not_retried() {
         let (l, _stop) = link(fake(false, None).await);
         let calls = AtomicU32::new(0);
-        let r = patiently(&l, P, "arm", Retry::LostAck, || {
+        let r = patiently(&l, P, "arm", || {
             calls.fetch_add(1, Ordering::Relaxed);
             let e = no_ack(&l);
             async move { Err(e) }
