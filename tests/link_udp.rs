@@ -788,7 +788,7 @@ async fn no_heartbeat_times_out_naming_vehicle_and_endpoint() {
     // A socket that never answers.
     let silent = UdpSocket::bind("127.0.0.1:0").await.unwrap();
     let endpoint = Endpoint::UdpOut(silent.local_addr().unwrap());
-    let rig = open("ghost", 42, endpoint, fast_settings(), None);
+    let rig = open("ghost", 42, endpoint.clone(), fast_settings(), None);
     let err = rig
         .link
         .wait_heartbeat(Duration::from_millis(300))

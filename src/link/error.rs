@@ -15,7 +15,8 @@ use crate::config::Endpoint;
 pub struct LinkId {
     pub name: String,
     pub sysid: u8,
-    pub endpoint: Endpoint,
+    /// Shared, so that the errors that carry a `LinkId` stay small.
+    pub endpoint: std::sync::Arc<Endpoint>,
 }
 
 impl std::fmt::Display for LinkId {
@@ -31,8 +32,8 @@ impl std::fmt::Display for LinkId {
 /// Errors of [`crate::link`].
 #[derive(Debug, thiserror::Error)]
 pub enum LinkError {
-    /// The UDP socket could not be opened.
-    #[error("{link}: cannot open the UDP socket ({action}): {source}")]
+    /// The transport (UDP socket, TCP listener, ...) could not be opened.
+    #[error("{link}: cannot open the link ({action}): {source}")]
     Socket {
         link: LinkId,
         action: String,

@@ -45,6 +45,7 @@ mod command;
 pub mod error;
 pub mod px4;
 pub mod signing;
+pub mod stream;
 pub mod tlog;
 mod wire;
 
@@ -324,9 +325,9 @@ pub fn spawn(
     let id = LinkId {
         name: vehicle.name.clone(),
         sysid: vehicle.sysid,
-        endpoint: vehicle.endpoint,
+        endpoint: vehicle.endpoint.clone().into(),
     };
-    let (shared, recv_sock) = Shared::open(id, settings, tlog)?;
+    let (shared, rx, stream_task) = Shared::open(id, settings, tlog)?;
     let shared = Arc::new(shared);
     let (snap_tx, snap_rx) = watch::channel(Snapshot::empty(shared.start));
     let (sp_tx, sp_rx) = watch::channel(None);
@@ -334,11 +335,11 @@ pub fn spawn(
     let (alive_tx, alive_rx) = watch::channel(());
 
     let stop = || stop_signal(shutdown.clone(), alive_rx.clone());
-    let tasks = vec![
+    let mut tasks = vec![
         tokio::spawn(receiver_task(
             shared.clone(),
             vehicle.sysid,
-            recv_sock,
+            rx,
             snap_tx,
             ack_tx.clone(),
             stop(),
@@ -346,6 +347,16 @@ pub fn spawn(
         tokio::spawn(heartbeat_task(shared.clone(), stop())),
         tokio::spawn(setpoint_task(shared.clone(), vehicle.sysid, sp_rx, stop())),
     ];
+    if let Some(t) = stream_task {
+        tasks.push(tokio::spawn(stream::run(
+            shared.id.clone(),
+            t.dialer,
+            t.connected,
+            t.outgoing,
+            t.incoming,
+            stop(),
+        )));
+    }
     tracing::debug!(link = %shared.id, local = %shared.local_addr, "link started");
     Ok(LinkHandle {
         inner: Arc::new(HandleInner {
@@ -378,7 +389,7 @@ async fn stop_signal(mut shutdown: watch::Receiver<bool>, mut alive: watch::Rece
 async fn receiver_task(
     shared: Arc<Shared>,
     sysid: u8,
-    sock: tokio::net::UdpSocket,
+    mut rx: wire::Rx,
     snap_tx: watch::Sender<Snapshot>,
     acks: broadcast::Sender<Ack>,
     stop: impl std::future::Future<Output = ()>,
@@ -390,12 +401,12 @@ async fn receiver_task(
     loop {
         let (n, from) = tokio::select! {
             _ = &mut stop => break,
-            r = sock.recv_from(&mut buf) => match r {
+            r = rx.recv(&mut buf) => match r {
                 Ok(x) => x,
                 Err(e) => {
                     recv_errors += 1;
                     if recv_errors.is_power_of_two() {
-                        tracing::warn!(link = %shared.id, error = %e, errors = recv_errors, "UDP receive error");
+                        tracing::warn!(link = %shared.id, error = %e, errors = recv_errors, "receive error");
                     }
                     tokio::time::sleep(Duration::from_millis(10)).await;
                     continue;
@@ -418,7 +429,7 @@ async fn receiver_task(
                 ignored += 1;
             }
         });
-        if !frames.is_empty() && shared.note_sender(from) {
+        if let Some(from) = from.filter(|&f| !frames.is_empty() && shared.note_sender(f)) {
             tracing::info!(link = %shared.id, peer = %from, "vehicle speaks from this address");
         }
         let mut first_heartbeat = None;

@@ -1,6 +1,7 @@
-//! The wire: one UDP socket per link, MAVLink 2 framing by rust-mavlink.
+//! The wire: one UDP socket per link (or a byte stream, [`super::stream`]), MAVLink 2 framing by
+//! rust-mavlink.
 //!
-//! The link owns its socket rather than using `mavlink::connect("udpin:...")`, whose `udpin`
+//! A UDP link owns its socket rather than using `mavlink::connect("udpin:...")`, whose `udpin`
 //! drops sends until a first packet arrives and whose blocking receive cannot be shared with a
 //! non-blocking sender. The socket is opened with std, set non-blocking and duplicated: the tokio
 //! copy is read by the receiver task, the std copy is written with non-blocking `send_to` from any
@@ -16,14 +17,16 @@
 
 use std::net::{IpAddr, Ipv4Addr, Ipv6Addr, SocketAddr, UdpSocket as StdUdpSocket};
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicU8, Ordering};
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
 
 use mavlink::dialects::common::MavMessage;
 use mavlink::{MAVLinkMessageRaw, MavHeader, MavlinkReader, Message};
+use tokio::sync::mpsc;
 use tokio::time::Instant;
 
 use super::error::{LinkError, LinkId};
 use super::signing::{self, Signing};
+use super::stream;
 use super::tlog::{raw_frame_bytes, Tlog};
 use super::LinkSettings;
 use crate::config::Endpoint;
@@ -37,17 +40,62 @@ pub(crate) struct SendCounters {
     pub setpoints: AtomicU64,
 }
 
+/// Where a link's frames go.
+enum Tx {
+    /// A UDP socket; `peer` is the configured address (udpout, fixed) or the last address the
+    /// vehicle spoke from (udpin, learned).
+    Udp {
+        sock: StdUdpSocket,
+        peer: Mutex<Option<SocketAddr>>,
+        learn_peer: bool,
+    },
+    /// The queue of a stream task ([`super::stream`]); `connected` while it has a connection.
+    Stream {
+        queue: mpsc::Sender<Vec<u8>>,
+        connected: Arc<AtomicBool>,
+    },
+}
+
+/// Where a link's frames come from: UDP datagrams, or one frame at a time from a stream task.
+pub(crate) enum Rx {
+    Udp(tokio::net::UdpSocket),
+    Stream(mpsc::Receiver<Vec<u8>>),
+}
+
+impl Rx {
+    /// The next datagram (or stream frame) into `buf`: its length and, for UDP, its sender.
+    pub async fn recv(&mut self, buf: &mut [u8]) -> std::io::Result<(usize, Option<SocketAddr>)> {
+        match self {
+            Rx::Udp(sock) => sock.recv_from(buf).await.map(|(n, a)| (n, Some(a))),
+            Rx::Stream(rx) => match rx.recv().await {
+                Some(frame) => {
+                    let n = frame.len().min(buf.len());
+                    buf[..n].copy_from_slice(&frame[..n]);
+                    Ok((n, None))
+                }
+                None => std::future::pending().await,
+            },
+        }
+    }
+}
+
+/// A stream link's task, to be spawned by [`super::spawn`] with its stop signal.
+pub(crate) struct StreamTask {
+    pub dialer: stream::Dialer,
+    pub connected: Arc<AtomicBool>,
+    pub outgoing: mpsc::Receiver<Vec<u8>>,
+    pub incoming: mpsc::Sender<Vec<u8>>,
+}
+
 /// State shared by a link's tasks and its handles.
 pub(crate) struct Shared {
     pub id: LinkId,
     pub settings: LinkSettings,
     /// The link's t = 0 (SET_ATTITUDE_TARGET.time_boot_ms counts from here).
     pub start: Instant,
+    /// The bound address (UDP, TCP listener); unspecified for a TCP client or a serial port.
     pub local_addr: SocketAddr,
-    send_sock: StdUdpSocket,
-    /// udpout: the configured address, fixed. udpin: the last address the vehicle spoke from.
-    peer: Mutex<Option<SocketAddr>>,
-    learn_peer: bool,
+    tx: Tx,
     seq: AtomicU8,
     pub tlog: Option<Tlog>,
     pub counters: SendCounters,
@@ -57,59 +105,68 @@ pub(crate) struct Shared {
     pub closed: AtomicBool,
 }
 
+/// What [`Shared::open`] returns besides the shared state.
+pub(crate) type Opened = (Shared, Rx, Option<StreamTask>);
+
 impl Shared {
-    /// Open the socket for `endpoint`: returns the shared state and the tokio copy of the socket
-    /// for the receiver.
+    /// Open the transport of `id.endpoint`: returns the shared state, the receiving side and, for
+    /// a stream, the task that owns the connection.
     pub fn open(
         id: LinkId,
         settings: LinkSettings,
         tlog: Option<Tlog>,
-    ) -> Result<(Shared, tokio::net::UdpSocket), LinkError> {
+    ) -> Result<Opened, LinkError> {
         let sock_err = |action: String, source: std::io::Error| LinkError::Socket {
             link: id.clone(),
             action,
             source,
         };
-        let (bind, peer, learn_peer) = match id.endpoint {
-            Endpoint::UdpOut(target) => (local_bind_for(target), Some(target), false),
-            Endpoint::UdpIn(listen) => (listen, None, true),
-        };
-        let std_sock = StdUdpSocket::bind(bind).map_err(|e| sock_err(format!("bind {bind}"), e))?;
-        std_sock
-            .set_nonblocking(true)
-            .map_err(|e| sock_err("set non-blocking".into(), e))?;
-        let local_addr = std_sock
-            .local_addr()
-            .map_err(|e| sock_err("local address".into(), e))?;
-        let send_sock = std_sock
-            .try_clone()
-            .map_err(|e| sock_err("duplicate the socket".into(), e))?;
         if tokio::runtime::Handle::try_current().is_err() {
             return Err(sock_err(
                 "register with tokio".into(),
                 std::io::Error::other("link::spawn must be called inside a tokio runtime"),
             ));
         }
-        let recv_sock = tokio::net::UdpSocket::from_std(std_sock)
-            .map_err(|e| sock_err("register with tokio".into(), e))?;
+        let (local_addr, tx, rx, task) = match stream::Dialer::open(&id.endpoint) {
+            Ok(Some(dialer)) => {
+                let local = dialer
+                    .local_addr()
+                    .unwrap_or(SocketAddr::from(([0, 0, 0, 0], 0)));
+                let (out_tx, out_rx) = mpsc::channel(stream::WRITE_QUEUE);
+                let (in_tx, in_rx) = mpsc::channel(1024);
+                let connected = Arc::new(AtomicBool::new(false));
+                let tx = Tx::Stream {
+                    queue: out_tx,
+                    connected: connected.clone(),
+                };
+                let task = StreamTask {
+                    dialer,
+                    connected,
+                    outgoing: out_rx,
+                    incoming: in_tx,
+                };
+                (local, tx, Rx::Stream(in_rx), Some(task))
+            }
+            Ok(None) => {
+                let (local, tx, sock) = open_udp(&id.endpoint, &sock_err)?;
+                (local, tx, Rx::Udp(sock), None)
+            }
+            Err(e) => return Err(sock_err(format!("open {}", id.endpoint), e)),
+        };
         let signing = settings.signing.as_ref().map(Signing::new);
-        Ok((
-            Shared {
-                signing,
-                id,
-                settings,
-                start: Instant::now(),
-                local_addr,
-                send_sock,
-                peer: Mutex::new(peer),
-                learn_peer,
-                seq: AtomicU8::new(0),
-                tlog,
-                counters: SendCounters::default(),
-                closed: AtomicBool::new(false),
-            },
-            recv_sock,
-        ))
+        let shared = Shared {
+            signing,
+            id,
+            settings,
+            start: Instant::now(),
+            local_addr,
+            tx,
+            seq: AtomicU8::new(0),
+            tlog,
+            counters: SendCounters::default(),
+            closed: AtomicBool::new(false),
+        };
+        Ok((shared, rx, task))
     }
 
     /// Milliseconds since the link started (wrapping like a u32 boot time).
@@ -117,16 +174,28 @@ impl Shared {
         self.start.elapsed().as_millis() as u32
     }
 
+    /// Where UDP frames go now; a stream's configured address while it is connected.
     pub fn peer(&self) -> Option<SocketAddr> {
-        self.peer.lock().map(|p| *p).unwrap_or(None)
+        match &self.tx {
+            Tx::Udp { peer, .. } => peer.lock().map(|p| *p).unwrap_or(None),
+            Tx::Stream { connected, .. } => connected
+                .load(Ordering::Acquire)
+                .then(|| self.id.endpoint.addr())
+                .flatten(),
+        }
     }
 
     /// udpin: remember where the vehicle speaks from. Returns true if the address changed.
     pub fn note_sender(&self, from: SocketAddr) -> bool {
-        if !self.learn_peer {
+        let Tx::Udp {
+            peer,
+            learn_peer: true,
+            ..
+        } = &self.tx
+        else {
             return false;
-        }
-        match self.peer.lock() {
+        };
+        match peer.lock() {
             Ok(mut p) if *p != Some(from) => {
                 *p = Some(from);
                 true
@@ -135,24 +204,37 @@ impl Shared {
         }
     }
 
-    /// Frame and send one message. Never blocks; returns whether it left.
+    /// Frame and send one message. Never blocks; returns whether it left (for a stream: whether
+    /// it was queued on a live connection).
     pub fn send(&self, msg: &MavMessage) -> bool {
-        let Some(peer) = self.peer() else {
-            self.counters.no_peer.fetch_add(1, Ordering::Relaxed);
-            return false;
+        let result = match &self.tx {
+            Tx::Udp { sock, .. } => {
+                let Some(peer) = self.peer() else {
+                    self.counters.no_peer.fetch_add(1, Ordering::Relaxed);
+                    return false;
+                };
+                let raw = self.frame(msg);
+                sock.send_to(raw.raw_bytes(), peer)
+                    .map(|_| raw)
+                    .map_err(|e| e.to_string())
+            }
+            Tx::Stream { queue, connected } => {
+                if !connected.load(Ordering::Acquire) {
+                    self.counters.no_peer.fetch_add(1, Ordering::Relaxed);
+                    return false;
+                }
+                let raw = self.frame(msg);
+                queue
+                    .try_send(raw.raw_bytes().to_vec())
+                    .map(|_| raw)
+                    .map_err(|e| format!("stream queue: {e}"))
+            }
         };
-        let header = MavHeader {
-            system_id: self.settings.own_sysid as u32,
-            component_id: self.settings.own_compid,
-            sequence: self.seq.fetch_add(1, Ordering::Relaxed),
-        };
-        let raw = signing::frame(self.signing.as_ref(), header, msg);
-        let bytes = raw.raw_bytes();
-        match self.send_sock.send_to(bytes, peer) {
-            Ok(_) => {
+        match result {
+            Ok(raw) => {
                 self.counters.sent.fetch_add(1, Ordering::Relaxed);
                 if let Some(tlog) = &self.tlog {
-                    tlog.record(bytes);
+                    tlog.record(raw.raw_bytes());
                 }
                 true
             }
@@ -165,6 +247,48 @@ impl Shared {
             }
         }
     }
+
+    fn frame(&self, msg: &MavMessage) -> mavlink::MAVLinkV2MessageRaw {
+        let header = MavHeader {
+            system_id: self.settings.own_sysid as u32,
+            component_id: self.settings.own_compid,
+            sequence: self.seq.fetch_add(1, Ordering::Relaxed),
+        };
+        signing::frame(self.signing.as_ref(), header, msg)
+    }
+}
+
+/// The UDP socket of `endpoint`, opened with std, non-blocking and duplicated (module docs).
+fn open_udp(
+    endpoint: &Endpoint,
+    sock_err: &dyn Fn(String, std::io::Error) -> LinkError,
+) -> Result<(SocketAddr, Tx, tokio::net::UdpSocket), LinkError> {
+    let (bind, peer, learn_peer) = match endpoint {
+        Endpoint::UdpOut(target) => (local_bind_for(*target), Some(*target), false),
+        Endpoint::UdpIn(listen) => (*listen, None, true),
+        other => {
+            let e = std::io::Error::other("not a UDP endpoint");
+            return Err(sock_err(format!("open {other}"), e));
+        }
+    };
+    let std_sock = StdUdpSocket::bind(bind).map_err(|e| sock_err(format!("bind {bind}"), e))?;
+    std_sock
+        .set_nonblocking(true)
+        .map_err(|e| sock_err("set non-blocking".into(), e))?;
+    let local_addr = std_sock
+        .local_addr()
+        .map_err(|e| sock_err("local address".into(), e))?;
+    let send_sock = std_sock
+        .try_clone()
+        .map_err(|e| sock_err("duplicate the socket".into(), e))?;
+    let recv_sock = tokio::net::UdpSocket::from_std(std_sock)
+        .map_err(|e| sock_err("register with tokio".into(), e))?;
+    let tx = Tx::Udp {
+        sock: send_sock,
+        peer: Mutex::new(peer),
+        learn_peer,
+    };
+    Ok((local_addr, tx, recv_sock))
 }
 
 /// udpout binds an ephemeral port on loopback for a loopback target (so nothing listens on the

@@ -325,6 +325,10 @@ impl ServiceSettings {
         let mut gcs: Gcs = section(&c.file, "gcs", &c.raw.gcs)?;
         let gcs_endpoint =
             crate::config::Endpoint::parse(&gcs.endpoint).map_err(|m| bad("gcs.endpoint", m))?;
+        if !gcs_endpoint.is_udp() {
+            let m = format!("`{gcs_endpoint}`: the GCS face speaks UDP only (udpin: or udpout:)");
+            return Err(bad("gcs.endpoint", m));
+        }
         let mut link: Link = section(&c.file, "link", &c.raw.link)?;
         gcs.signing_key = load_key(&c.file, "gcs.signing_key_file", &gcs.signing_key_file)?;
         link.signing_key = load_key(&c.file, "link.signing_key_file", &link.signing_key_file)?;

@@ -63,7 +63,10 @@ fn the_generated_show_loads_and_flies_as_written() {
     assert_eq!(c.networks, ["net0", "net1", "net2"]);
     let v = &c.vehicles[251];
     assert_eq!((v.network.as_str(), v.sysid), ("net1", 2));
-    assert_eq!(v.endpoint.unwrap().to_string(), "udpout:127.0.0.1:16002");
+    assert_eq!(
+        v.endpoint.as_ref().unwrap().to_string(),
+        "udpout:127.0.0.1:16002"
+    );
     assert!(c.raw.mission.is_some() && c.raw.sitl.is_some() && c.raw.link.is_some());
 }
 

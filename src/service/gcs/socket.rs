@@ -29,13 +29,20 @@ use crate::link::{self, LinkHandle};
 pub fn spawn(setup: GcsSetup) -> Result<GcsLink, GcsError> {
     let endpoint = setup.endpoint;
     let sock_err = |action: &'static str, source: std::io::Error| GcsError::Socket {
-        endpoint,
+        endpoint: endpoint.clone(),
         action,
         source,
     };
-    let (bind, peer) = match endpoint {
-        Endpoint::UdpOut(target) => (link::local_bind_for(target), Some(target)),
-        Endpoint::UdpIn(listen) => (listen, None),
+    let (bind, peer) = match &endpoint {
+        Endpoint::UdpOut(target) => (link::local_bind_for(*target), Some(*target)),
+        Endpoint::UdpIn(listen) => (*listen, None),
+        // Refused at load (`gcs.endpoint`); kept as an error rather than a panic.
+        _ => {
+            return Err(sock_err(
+                "open",
+                std::io::Error::other("the GCS face speaks UDP only"),
+            ))
+        }
     };
     let std_sock = std::net::UdpSocket::bind(bind).map_err(|e| sock_err("bind", e))?;
     std_sock

@@ -247,6 +247,7 @@ fn spawn_links(
     for v in &cfg.vehicles {
         let endpoint = v
             .endpoint
+            .clone()
             .expect("validated by ServiceSettings::from_config");
         let target = VehicleTarget {
             name: v.name.clone(),
@@ -292,7 +293,7 @@ fn spawn_gcs(
     };
     Ok(gcs::spawn(gcs::GcsSetup {
         settings: settings.gcs.clone(),
-        endpoint: settings.gcs_endpoint,
+        endpoint: settings.gcs_endpoint.clone(),
         own_sysid: settings.link.own_sysid,
         leader_names: cfg.leaders.iter().map(|l| l.name.clone()).collect(),
         limits: gcs::Limits {

@@ -490,7 +490,7 @@ fn a_failed_bring_up_disarms_and_stops() {
     let link = LinkId {
         name: c.vehicles[0].cfg.name.clone(),
         sysid: 1,
-        endpoint: c.vehicles[0].cfg.endpoint.unwrap(),
+        endpoint: c.vehicles[0].cfg.endpoint.clone().unwrap().into(),
     };
     let err = LinkError::Closed { link };
     let (flow, a) = tick(&mut c, 2.0, &tel, vec![Event::BroughtUp(0, Err(err))]);

@@ -16,7 +16,7 @@ use std::net::SocketAddr;
 
 use nalgebra::Vector3;
 
-use crate::config::{Config, ConfigError};
+use crate::config::{Config, ConfigError, Endpoint};
 use crate::leader::Leader;
 
 /// Instants at which each leader's path is checked against the geofence.
@@ -32,19 +32,23 @@ fn invalid(c: &Config, field: String, message: String) -> ConfigError {
 
 /// Port 0 and shared addresses (module docs).
 pub fn check_endpoints(c: &Config) -> Result<(), ConfigError> {
-    let mut seen: HashMap<SocketAddr, usize> = HashMap::new();
+    // A network endpoint is its socket address, a serial port its device path.
+    let mut seen: HashMap<Result<SocketAddr, &str>, usize> = HashMap::new();
     for v in &c.vehicles {
-        let Some(e) = v.endpoint else { continue };
+        let Some(e) = &v.endpoint else { continue };
         let field = format!("vehicle[{}] ({}).endpoint", v.index, v.name);
-        let addr = e.addr();
-        if addr.port() == 0 {
+        let key = match e {
+            Endpoint::Serial { path, .. } => Err(&**path),
+            _ => e.addr().ok_or(""),
+        };
+        if key.is_ok_and(|a| a.port() == 0) {
             return Err(invalid(
                 c,
                 field,
-                format!("`{e}`: port 0 is no fixed address; give the vehicle's UDP port"),
+                format!("`{e}`: port 0 is no fixed address; give the vehicle's port"),
             ));
         }
-        if let Some(&k) = seen.get(&addr) {
+        if let Some(&k) = seen.get(&key) {
             let o = &c.vehicles[k];
             return Err(invalid(
                 c,
@@ -56,7 +60,7 @@ pub fn check_endpoints(c: &Config) -> Result<(), ConfigError> {
                 ),
             ));
         }
-        seen.insert(addr, v.index);
+        seen.insert(key, v.index);
     }
     Ok(())
 }
@@ -171,7 +175,7 @@ mod tests {
         assert_eq!(
             err(&t),
             "pre.toml: field `vehicle[1] (drone2).endpoint`: `udpout:127.0.0.1:0`: port 0 is \
-             no fixed address; give the vehicle's UDP port"
+             no fixed address; give the vehicle's port"
         );
     }
 
