@@ -33,11 +33,13 @@ use rand::{Rng, SeedableRng};
 use serde::Serialize;
 
 mod endpoint;
+pub mod geo;
 mod networks;
 pub mod preflight;
 mod raw;
 mod signing_key;
 pub use endpoint::Endpoint;
+pub use geo::{Global, Origin};
 use networks::SysidSpaces;
 pub use networks::{network_name, DEFAULT_NETWORK};
 pub use raw::{
@@ -141,6 +143,8 @@ pub struct Config {
     /// The MAVLink networks the vehicles are on, in order of first appearance.
     pub networks: Vec<String>,
     pub vehicles: Vec<VehicleConfig>,
+    /// `[origin]`: the WGS84 point of the local frame's origin ([`geo`]); none by default.
+    pub origin: Option<Origin>,
     /// The raw file, for the sections other modules validate themselves
     /// (`collision`, `envelope`, `safety`, `mission`, `gcs`, `link`, `sitl`).
     pub raw: RawConfig,
@@ -304,7 +308,12 @@ fn validate(raw: RawConfig, file: &Path) -> Result<Config, ConfigError> {
 
     preflight::check_starts(&cx, &raw, control.r, &vehicles)?;
 
+    let origin = match &raw.origin {
+        Some(o) => Some(o.validate().map_err(|(f, m)| cx.err(f, m))?),
+        None => None,
+    };
     Ok(Config {
+        origin,
         file: file.to_path_buf(),
         name,
         dt,
@@ -523,12 +532,12 @@ fn validate_vehicle(
         Some(s) => Some(Endpoint::parse(s).map_err(|m| cx.err(format!("{field}.endpoint"), m))?),
         None => None,
     };
-    let bind = match (&v.bind, endpoint) {
+    let bind = match (&v.bind, &endpoint) {
         (Some(s), _) => Some(
             s.parse()
                 .map_err(|e| cx.err(format!("{field}.bind"), format!("`{s}`: {e}")))?,
         ),
-        (None, Some(Endpoint::UdpOut(a))) => Some(a),
+        (None, Some(Endpoint::UdpOut(a))) => Some(*a),
         _ => None,
     };
     let m = cx.positive(&format!("{field}.mass"), v.mass.unwrap_or(model.mass))?;

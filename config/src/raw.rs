@@ -33,6 +33,8 @@ pub struct RawConfig {
     pub link: Option<toml::Value>,
     /// Plant options of swarm-sitl, parsed by that crate.
     pub sitl: Option<toml::Value>,
+    /// WGS84 point of the local frame's origin (`lat`, `lon`, `alt`).
+    pub origin: Option<crate::geo::RawOrigin>,
 }
 
 #[derive(Debug, Clone, Default, Deserialize, Serialize)]

@@ -10,6 +10,7 @@
 //! - [`options`]: vehicles from a swarmctl config or from `--count`, and the `[sitl]` table;
 //! - [`signing`]: MAVLink 2 signing required by every vehicle (`[sitl] signing_key_file`).
 
+pub mod global;
 pub mod options;
 pub mod plant;
 pub mod runner;

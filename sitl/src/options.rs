@@ -263,6 +263,9 @@ pub struct VehicleSpec {
     /// Optional address telemetry is sent to from the start.
     pub send_to: Option<SocketAddr>,
     pub physics: Physics,
+    /// `[origin]`: send GLOBAL_POSITION_INT, GPS_RAW_INT and HOME_POSITION's lat/lon
+    /// ([`crate::global`]). None: local frame only.
+    pub origin: Option<swarm_config::Origin>,
 }
 
 /// Everything [`crate::run`] needs.
@@ -322,6 +325,7 @@ impl Options {
                 start_ned: enu_to_ned(v.position),
                 bind,
                 send_to,
+                origin: cfg.origin,
                 physics: Physics {
                     mass: v.physical.mass,
                     inertia: v.physical.inertia,
@@ -394,6 +398,7 @@ impl Options {
                     start_ned: enu_to_ned([ground[0], ground[1], altitude]),
                     bind: localhost(if any_port { 0 } else { base_port + k as u16 }),
                     send_to: None,
+                    origin: None,
                     physics: Physics {
                         mass: ph.mass,
                         inertia: ph.inertia,

@@ -251,6 +251,8 @@ pub struct Vehicle {
     pub plant: Plant,
     nominal: Physics,
     home: Vector3<f64>,
+    /// `[origin]`: global-frame telemetry ([`crate::global`]).
+    origin: Option<swarm_config::Origin>,
     armed: bool,
     mode: Mode,
     failsafe: Failsafe,
@@ -291,16 +293,22 @@ impl Vehicle {
             SpawnKind::Airborne => (Plant::airborne(pp, spec.start_ned, spec.spawn_ned.z), true),
         };
         let telem = 1.0 / params.telemetry_hz;
+        let with_origin = spec
+            .origin
+            .map_or(&[][..], |_| &crate::global::GLOBAL_STREAMS[..]);
         let streams = STREAM_IDS
             .iter()
-            .map(|&id| {
-                let d = if id == 0 { 1.0 } else { telem };
-                Stream {
-                    id,
-                    default_interval: d,
-                    interval: Some(d),
-                    next_due: 0.0,
-                }
+            .map(|&id| (id, if id == 0 { 1.0 } else { telem }))
+            .chain(
+                with_origin
+                    .iter()
+                    .map(|&(id, iv)| (id, iv.unwrap_or(telem))),
+            )
+            .map(|(id, d)| Stream {
+                id,
+                default_interval: d,
+                interval: Some(d),
+                next_due: 0.0,
             })
             .collect();
         let seed = params.seed ^ ((index as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15));
@@ -311,6 +319,7 @@ impl Vehicle {
             plant,
             nominal: ph,
             home: spec.spawn_ned,
+            origin: spec.origin,
             armed,
             mode: Mode::Loiter,
             failsafe: Failsafe::None,
@@ -920,7 +929,22 @@ impl Vehicle {
                 flight_sw_version: 0x010E_00FF,
                 ..Default::default()
             }),
+            33 => {
+                let o = self.origin.as_ref()?;
+                let yaw = s.q.euler_angles().2;
+                crate::global::global_position_int(o, ms, s.p, s.v, yaw, self.home)
+            }
+            24 => crate::global::gps_raw_int(self.origin.as_ref()?, t, s.p, s.v),
             ID_HOME_POSITION => MavMessage::HOME_POSITION(HOME_POSITION_DATA {
+                latitude: self
+                    .origin
+                    .map_or(0, |o| crate::global::lat_lon_alt(&o, self.home).0),
+                longitude: self
+                    .origin
+                    .map_or(0, |o| crate::global::lat_lon_alt(&o, self.home).1),
+                altitude: self
+                    .origin
+                    .map_or(0, |o| crate::global::lat_lon_alt(&o, self.home).2),
                 x: self.home.x as f32,
                 y: self.home.y as f32,
                 z: self.home.z as f32,

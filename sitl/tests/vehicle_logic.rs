@@ -1,6 +1,7 @@
 //! PX4-like commander and MAVLink face, driven by sim time (no sockets, no wall clock).
 
 use mavlink::dialects::common::*;
+use mavlink::Message;
 use nalgebra::Vector3;
 use swarm_sitl::options::{Physics, SitlParams, SpawnKind, VehicleSpec};
 use swarm_sitl::vehicle::{px4, Failsafe, Mode, Vehicle};
@@ -15,6 +16,7 @@ fn spec() -> VehicleSpec {
         start_ned: Vector3::new(1.0, -2.0, -3.0),
         bind: "127.0.0.1:0".parse().unwrap(),
         send_to: None,
+        origin: None,
         physics: Physics {
             mass: 5.0,
             inertia: [0.5, 0.5, 1.0],
@@ -422,4 +424,59 @@ fn hold_compensates_mass_mismatch_and_wind() {
     fly(&mut v, 0.0, 15.0, None, 1.0);
     let e = (v.plant.state.p - p0).norm();
     assert!(e < 0.3, "hold error {e}");
+}
+
+#[test]
+fn an_origin_adds_global_position_gps_and_home_on_the_map() {
+    let plain = vehicle(SpawnKind::Airborne, |_| {});
+    let mut plain = plain;
+    let ids = |out: &[MavMessage]| out.iter().map(|m| m.message_id()).collect::<Vec<_>>();
+    let out = plain.telemetry(0.0);
+    assert!(
+        !ids(&out).iter().any(|id| [24, 33, 242].contains(id)),
+        "{:?}",
+        ids(&out)
+    );
+
+    let origin = swarm_config::Origin {
+        lat_deg: 47.397742,
+        lon_deg: 8.545594,
+        alt_m: 488.0,
+    };
+    let spec = VehicleSpec {
+        origin: Some(origin),
+        ..spec()
+    };
+    let p = SitlParams {
+        spawn: SpawnKind::Airborne,
+        ..Default::default()
+    };
+    let mut v = Vehicle::new(&spec, &p, 0);
+    let out = v.telemetry(0.0);
+    let gpi = out
+        .iter()
+        .find_map(|m| match m {
+            MavMessage::GLOBAL_POSITION_INT(g) => Some(g.clone()),
+            _ => None,
+        })
+        .expect("GLOBAL_POSITION_INT");
+    // The airborne spawn is at start_ned = (1, -2, -3): 3 m above home, 491 m AMSL.
+    let g = origin.to_global([1.0, -2.0, -3.0]);
+    assert_eq!(swarm_config::Origin::to_e7(g), (gpi.lat, gpi.lon));
+    assert_eq!((gpi.alt, gpi.relative_alt), (491_000, 3_000));
+    assert!(out.iter().any(|m| matches!(m, MavMessage::GPS_RAW_INT(r)
+        if r.fix_type == GpsFixType::GPS_FIX_TYPE_3D_FIX && r.lat == gpi.lat)));
+    let home = out
+        .iter()
+        .find_map(|m| match m {
+            MavMessage::HOME_POSITION(h) => Some(h.clone()),
+            _ => None,
+        })
+        .expect("HOME_POSITION");
+    let h = origin.to_global([1.0, -2.0, 0.0]);
+    assert_eq!(
+        swarm_config::Origin::to_e7(h),
+        (home.latitude, home.longitude)
+    );
+    assert_eq!(home.altitude, 488_000);
 }

@@ -1,0 +1,114 @@
+"""`[origin]`: with it, swarm-sitl sends GLOBAL_POSITION_INT, GPS_RAW_INT and HOME_POSITION with
+latitude/longitude, and `swarmctl run` relays them on its GCS port. A pymavlink listener there
+must see GLOBAL_POSITION_INT of every vehicle, with a latitude/longitude that matches the
+vehicle's LOCAL_POSITION_NED through the projection (re-implemented here from PX4's
+map_projection formulas, independently of the Rust one).
+
+Binaries: $SWARMCTL_BIN (default target/release/swarmctl), $SWARM_SITL_BIN.
+"""
+import math
+import os
+import re
+import subprocess
+import time
+
+os.environ["MAVLINK20"] = "1"
+
+from pymavlink import mavutil  # noqa: E402
+
+from conftest import ROOT, Sitl  # noqa: E402
+from test_missions import SWARMCTL, free_port  # noqa: E402
+
+CONFIG = ROOT / "configs" / "missions-sitl.toml"
+LAT0, LON0, ALT0 = 47.397742, 8.545594, 488.0
+R = 6371000.0
+
+
+def reproject(north, east):
+    """Local NED metres to degrees (azimuthal equidistant, as PX4's map_projection)."""
+    lat0, lon0 = math.radians(LAT0), math.radians(LON0)
+    x, y = north / R, east / R
+    c = math.hypot(x, y)
+    if c == 0:
+        return LAT0, LON0
+    lat = math.asin(math.cos(c) * math.sin(lat0) + x * math.sin(c) * math.cos(lat0) / c)
+    lon = lon0 + math.atan2(y * math.sin(c),
+                            c * math.cos(lat0) * math.cos(c) - x * math.sin(lat0) * math.sin(c))
+    return math.degrees(lat), math.degrees(lon)
+
+
+def metres_between(lat_a, lon_a, lat_b, lon_b):
+    dn = math.radians(lat_a - lat_b) * R
+    de = math.radians(lon_a - lon_b) * R * math.cos(math.radians(LAT0))
+    return math.hypot(dn, de)
+
+
+def configs(tmp):
+    """The missions config with an [origin] (for the SITL), and the same with the SITL's ports
+    and a free GCS port (for swarmctl)."""
+    text = CONFIG.read_text() + f"\n[origin]\nlat = {LAT0}\nlon = {LON0}\nalt = {ALT0}\n"
+    sitl_cfg = tmp / "origin-sitl.toml"
+    sitl_cfg.write_text(text)
+    return sitl_cfg, text
+
+
+def test_gcs_sees_global_position_of_every_vehicle(tmp_path):
+    sitl_cfg, text = configs(tmp_path)
+    sitl = Sitl(["--config", str(sitl_cfg)])
+    ctl = None
+    try:
+        for sysid, addr in sitl.addrs.items():
+            text = re.sub(rf'(sysid = {sysid}\n(?:.*\n)*?endpoint = )"udpout:[^"]*"',
+                          rf'\1"udpout:{addr}"', text, count=1)
+        gcs_port = free_port()
+        text = text.replace('endpoint = "udpout:127.0.0.1:14550"',
+                            f'endpoint = "udpout:127.0.0.1:{gcs_port}"')
+        cfg = tmp_path / "origin.toml"
+        cfg.write_text(text)
+        gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", source_system=255,
+                                         dialect="common")
+        log = open(tmp_path / "swarmctl.log", "w")
+        ctl = subprocess.Popen([SWARMCTL, "run", str(cfg), "--out", str(tmp_path / "out")],
+                               stdout=log, stderr=subprocess.STDOUT)
+        local, checked, gps, home = {}, {}, set(), {}
+        deadline = time.time() + 40
+        while time.time() < deadline and not (
+                len(checked) == len(sitl.addrs) and gps == set(sitl.addrs)
+                and len(home) == len(sitl.addrs)):
+            m = gcs.recv_match(type=["LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "GPS_RAW_INT",
+                                     "HOME_POSITION"], blocking=True, timeout=1.0)
+            if m is None:
+                continue
+            sysid = m.get_srcSystem()
+            kind = m.get_type()
+            if kind == "LOCAL_POSITION_NED":
+                local[sysid] = (m.x, m.y, m.z)
+            elif kind == "GLOBAL_POSITION_INT" and sysid in local:
+                n, e, d = local[sysid]
+                lat, lon = reproject(n, e)
+                err = metres_between(m.lat * 1e-7, m.lon * 1e-7, lat, lon)
+                # Vehicles wait on the ground for the GCS: samples a frame apart agree to cm.
+                assert err < 0.05, (sysid, err, (n, e), (m.lat, m.lon))
+                assert abs(m.alt * 1e-3 - (ALT0 - d)) < 0.05, (sysid, m.alt, d)
+                checked[sysid] = err
+            elif kind == "GPS_RAW_INT":
+                assert m.fix_type == 3
+                gps.add(sysid)
+            elif kind == "HOME_POSITION":
+                lat, lon = reproject(m.x, m.y)
+                assert metres_between(m.latitude * 1e-7, m.longitude * 1e-7, lat, lon) < 0.02
+                home[sysid] = (m.latitude, m.longitude)
+        assert set(checked) == set(sitl.addrs), (checked, sitl.addrs)
+        assert gps == set(sitl.addrs)
+        assert set(home) == set(sitl.addrs)
+        # Distinct spawn points are distinct places on the map.
+        assert len(set(home.values())) == len(home)
+    finally:
+        if ctl is not None and ctl.poll() is None:
+            ctl.send_signal(2)
+            try:
+                ctl.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                ctl.kill()
+                ctl.wait()
+        sitl.stop()
