@@ -273,7 +273,7 @@ mod tests {
             ("localhost:14541", "no transport given"),
             ("ftp://1.2.3.4:5", "unknown transport `ftp`"),
             ("ftp:1.2.3.4:5", "unknown transport `ftp`"),
-            ("udpout:127.0.0.1", "is not a port number"),
+            ("udpout:127.0.0.1", "`127.0.0.1` is not HOST:PORT"),
             ("udpout:127.0.0.1:99999", "`99999` is not a port number"),
             ("udpout::14541", "a host to send to or connect to is needed"),
             ("serial:/dev/ttyUSB0", "a serial port needs a baud rate"),

@@ -29,7 +29,7 @@ fn minimal_config_gets_documented_defaults() {
 
 #[test]
 fn errors_name_file_and_field() {
-    let bad = MINIMAL.replace("udpout:127.0.0.1:14541", "tcp:1.2.3.4:5");
+    let bad = MINIMAL.replace("udpout:127.0.0.1:14541", "ftp:1.2.3.4:5");
     let e = parse(&bad).unwrap_err().to_string();
     assert!(
         e.contains("test.toml") && e.contains("vehicle[0] (drone1).endpoint"),
