@@ -34,6 +34,9 @@
 //!   SITL sends to 14540 + i). Sends before the vehicle has spoken are dropped and counted
 //!   ([`LinkStats::no_peer`]). The peer is learned only from CRC-valid frames of the vehicle's
 //!   system id, so stray traffic cannot hijack the link.
+//! * `tcpout:` / `tcpin:` / `serial:` (and the other spellings of [`Endpoint::parse`]): a byte
+//!   stream owned by one more task ([`stream`]), framed by rust-mavlink's stream reader and
+//!   reconnected when it breaks; sends while it is down are dropped and counted as `no_peer`.
 //!
 //! ## Stopping
 //!
