@@ -45,7 +45,7 @@ enum Kind {
 
 impl Endpoint {
     /// Parse (and resolve) one endpoint. The error says what is wrong and lists
-    /// [`ACCEPTED_FORMS`].
+    /// `ACCEPTED_FORMS`.
     pub fn parse(s: &str) -> Result<Self, String> {
         let s = s.trim();
         if let Some(rest) = s.strip_prefix("serial:") {

@@ -3,7 +3,7 @@
 //! A stream has no datagrams, so one task per link owns the connection: it splits the incoming
 //! bytes into CRC-checked frames with rust-mavlink's [`AsyncMavlinkReader`] and hands each frame
 //! on as one chunk (the receiver then treats it like a one-frame datagram), and it writes the
-//! frames the link queues (a bounded queue: [`super::wire::Shared::send`] never waits; a full
+//! frames the link queues (a bounded queue: the link's send never waits; a full
 //! queue drops the frame and counts it as a send error).
 //!
 //! The connection is made again when it breaks: a TCP client reconnects (and a serial port is
