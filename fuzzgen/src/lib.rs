@@ -185,7 +185,6 @@ pub struct Input {
 enum Sign {
     No,
     Key,
-    WrongKey,
 }
 
 /// What is done to a frame between serialization and its CRC.
@@ -371,7 +370,6 @@ impl<F: FnMut(&mut Rng) -> MavMessage> Generator<F> {
         let signer = match sign {
             Sign::No => None,
             Sign::Key => self.signer.as_ref(),
-            Sign::WrongKey => Some(&self.wrong),
         };
         let mut raw = MAVLinkV2MessageRaw::new();
         if signer.is_some() {
@@ -500,6 +498,46 @@ fn apply_edit(buf: &mut [u8], header_size: usize, extra: u8, edit: Edit) {
 pub struct Tally {
     counts: std::collections::BTreeMap<(Kind, &'static str), u64>,
     pub inputs: u64,
+    /// The first input that panicked: its kind, bytes (hex) and the panic message.
+    pub first_panic: Option<(Kind, String, String)>,
+    /// Wall-clock seconds of the run (reported, never asserted).
+    pub seconds: f64,
+}
+
+/// The outcome class of an input whose handling panicked.
+pub const PANIC: &str = "PANIC";
+
+/// Feed `n` inputs of `gen` to `target`, which handles one input and names its outcome class.
+/// Every input is counted exactly once. A panic is caught (`catch_unwind`), counted as
+/// [`PANIC`] with the input kept in [`Tally::first_panic`], and ends the run (the target's
+/// state may be broken after it).
+pub fn drive<F: FnMut(&mut Rng) -> MavMessage>(
+    n: u64,
+    gen: &mut Generator<F>,
+    mut target: impl FnMut(&Input) -> &'static str,
+) -> Tally {
+    let mut tally = Tally::default();
+    let start = std::time::Instant::now();
+    for _ in 0..n {
+        let input = gen.next_input();
+        let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| target(&input)));
+        match r {
+            Ok(outcome) => tally.add(input.kind, outcome),
+            Err(e) => {
+                tally.add(input.kind, PANIC);
+                let msg = e
+                    .downcast_ref::<String>()
+                    .cloned()
+                    .or_else(|| e.downcast_ref::<&str>().map(|s| s.to_string()))
+                    .unwrap_or_default();
+                let hex = input.bytes.iter().map(|b| format!("{b:02x}")).collect();
+                tally.first_panic = Some((input.kind, hex, msg));
+                break;
+            }
+        }
+    }
+    tally.seconds = start.elapsed().as_secs_f64();
+    tally
 }
 
 impl Tally {
@@ -512,6 +550,15 @@ impl Tally {
     /// it against their own loop count).
     pub fn total(&self) -> u64 {
         self.counts.values().sum()
+    }
+
+    /// Count of one kind in one outcome class.
+    pub fn get(&self, kind: Kind, outcome: &str) -> u64 {
+        self.counts
+            .iter()
+            .filter(|((k, o), _)| *k == kind && *o == outcome)
+            .map(|(_, n)| n)
+            .sum()
     }
 
     /// Count of one outcome class over all kinds.
@@ -537,7 +584,11 @@ impl Tally {
         let mut outcomes: Vec<&'static str> = self.counts.keys().map(|(_, o)| *o).collect();
         outcomes.sort_unstable();
         outcomes.dedup();
-        let mut s = format!("inputs {}\n", self.inputs);
+        let rate = self.inputs as f64 / self.seconds.max(1e-9);
+        let mut s = format!(
+            "inputs {} in {:.2} s ({rate:.0} inputs/s)\n",
+            self.inputs, self.seconds
+        );
         for o in outcomes {
             s += &format!("  outcome {o:<14} {}\n", self.outcome(o));
         }
