@@ -129,7 +129,7 @@ pub enum Kind {
     Mutated,
     /// A valid frame cut short.
     Truncated,
-    /// The last valid frame again, byte for byte, once or twice.
+    /// The last valid or mutated frame sent alone, again, byte for byte, once or twice.
     Duplicated,
     /// A frame whose CRC was computed with a wrong CRC_EXTRA.
     WrongCrcExtra,
@@ -239,6 +239,11 @@ impl<F: FnMut(&mut Rng) -> MavMessage> Generator<F> {
     pub fn next_input(&mut self) -> Input {
         let kind = *self.rng.pick(&self.kinds);
         let bytes = self.bytes_of(kind);
+        // Only a frame sent alone is sure to have reached the receiver (inside concatenated
+        // bytes a bad frame before it may hide it), so only such a frame is duplicated later.
+        if matches!(kind, Kind::Valid | Kind::Mutated) {
+            self.last.clone_from(&bytes);
+        }
         Input { kind, bytes }
     }
 
@@ -252,11 +257,7 @@ impl<F: FnMut(&mut Rng) -> MavMessage> Generator<F> {
                 }
                 b
             }
-            Kind::Valid => {
-                let b = self.frame(Sign::Key, Edit::None);
-                self.last.clone_from(&b);
-                b
-            }
+            Kind::Valid => self.frame(Sign::Key, Edit::None),
             Kind::ValidV1 => {
                 let msg = self.message();
                 let mut header = self.header();
@@ -272,9 +273,7 @@ impl<F: FnMut(&mut Rng) -> MavMessage> Generator<F> {
                 let edits: Vec<(usize, u8)> = (0..n)
                     .map(|_| (self.rng.below(256), self.hostile_byte()))
                     .collect();
-                let b = self.frame(Sign::Key, Edit::Payload(edits));
-                self.last.clone_from(&b);
-                b
+                self.frame(Sign::Key, Edit::Payload(edits))
             }
             Kind::Truncated => {
                 let mut b = self.frame(Sign::Key, Edit::None);
@@ -283,8 +282,9 @@ impl<F: FnMut(&mut Rng) -> MavMessage> Generator<F> {
                 b
             }
             Kind::Duplicated => {
+                // Nothing sent alone yet: an unsigned frame (no duplicate, refused when signing).
                 if self.last.is_empty() {
-                    self.last = self.frame(Sign::Key, Edit::None);
+                    return self.frame(Sign::No, Edit::None);
                 }
                 let mut b = self.last.clone();
                 if self.rng.chance(30) {
@@ -312,7 +312,9 @@ impl<F: FnMut(&mut Rng) -> MavMessage> Generator<F> {
     /// byte, or anything.
     fn hostile_byte(&mut self) -> u8 {
         if self.rng.chance(60) {
-            *self.rng.pick(&[0x00, 0xff, 0x7f, 0x80, 0x7f, 0xc0, 0xfe, 0x01])
+            *self
+                .rng
+                .pick(&[0x00, 0xff, 0x7f, 0x80, 0x7f, 0xc0, 0xfe, 0x01])
         } else {
             self.rng.u8()
         }

@@ -4,7 +4,7 @@
 //! into one outcome class; no input may panic, the state and the set-point stay finite, replies
 //! stay bounded and encodable.
 //!
-//! CI runs 10^4+ inputs per test; `SWARM_FUZZ_INPUTS=10000000 cargo test --release -p swarm-sitl
+//! CI runs 5 * 10^4 (unsigned) and 2 * 10^4 (signed) inputs; `SWARM_FUZZ_INPUTS=10000000 cargo test --release -p swarm-sitl
 //! --test fuzz_vehicle -- --nocapture` is the benchmark (docs/performance.md, "Fuzzing").
 
 use mavlink::dialects::common::*;
@@ -272,7 +272,13 @@ fn run(seed: u64, signed: bool, default_inputs: u64) {
     assert_eq!(tally.outcome(PANIC), 0, "panic: {:?}", tally.first_panic);
     assert_eq!(tally.total(), n, "every input counted once");
     assert_eq!(tally.inputs, n);
-    for class in ["accepted", "rejected", "wrong_target", "parse_error", "no_frame"] {
+    for class in [
+        "accepted",
+        "rejected",
+        "wrong_target",
+        "parse_error",
+        "no_frame",
+    ] {
         assert!(tally.outcome(class) > 0, "no input was {class}");
     }
     let parse_errors: u64 = targets.iter().map(|t| t.v.counters.parse_errors).sum();

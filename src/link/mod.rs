@@ -43,6 +43,8 @@
 
 mod command;
 pub mod error;
+#[cfg(test)]
+mod fuzz;
 pub mod px4;
 pub mod signing;
 pub mod tlog;

@@ -42,6 +42,8 @@
 //!
 
 mod commands;
+#[cfg(test)]
+mod fuzz;
 mod handle;
 mod mission;
 mod relay;

@@ -165,11 +165,17 @@ impl Task {
             {
                 continue;
             }
+            // A MAVLink 2 32-bit sender id is no GCS of ours: cut to 8 bits it could pass for
+            // an allowed one, so the frame counts as bad.
+            let Ok(sysid) = u8::try_from(raw.system_id()) else {
+                self.counters.bad.fetch_add(1, Ordering::Relaxed);
+                continue;
+            };
             match MavMessage::parse(raw.version(), raw.message_id(), raw.payload()) {
-                Ok(m) => msgs.push((raw.system_id() as u8, raw.component_id(), m)),
+                Ok(m) => msgs.push((sysid, raw.component_id(), m)),
                 Err(_) => {
                     self.counters.bad.fetch_add(1, Ordering::Relaxed);
-                    self.note_bad(raw.system_id() as u8, raw.message_id());
+                    self.note_bad(sysid, raw.message_id());
                 }
             }
         }
