@@ -231,7 +231,7 @@ impl Target {
         self.v.step(self.t, self.dt);
         self.t += self.dt;
         self.inputs += 1;
-        if self.inputs % 16 == 0 {
+        if self.inputs.is_multiple_of(16) {
             let _ = self.v.telemetry(self.t);
         }
         let s = &self.v.plant.state;

@@ -57,7 +57,6 @@ fn message(r: &mut Rng) -> MavMessage {
             rollspeed: r.f32_hostile(-3.0, 3.0),
             pitchspeed: r.f32_hostile(-3.0, 3.0),
             yawspeed: r.f32_hostile(-3.0, 3.0),
-            ..Default::default()
         }),
         3 => MavMessage::HEARTBEAT(HEARTBEAT_DATA {
             custom_mode: r.u32(),
