@@ -117,6 +117,20 @@ enum Cmd {
         /// Output folder.
         #[arg(long, default_value = "runs/sweep")]
         out: PathBuf,
+        /// Fly shard K of S only (1-based): the seeds (K-1)*N/S .. K*N/S - 1, each the run the
+        /// whole sweep flies for it. `swarmctl sweep-merge` joins the S outputs.
+        #[arg(long, value_name = "K/S", value_parser = parse_shard)]
+        shard: Option<sim::shard::Shard>,
+    },
+    /// Join the outputs of `swarmctl sweep --shard K/S` (all S shards of one sweep) into the
+    /// sweep.json and histograms the sweep flown in one piece writes; exits 1 when any run fails.
+    SweepMerge {
+        /// The shards' output folders (or their sweep.json), in any order.
+        #[arg(required = true)]
+        shards: Vec<PathBuf>,
+        /// Output folder.
+        #[arg(long, default_value = "runs/sweep")]
+        out: PathBuf,
     },
     /// Write a drone-show transition config: N drones on a square grid, each with a waypoint
     /// leader of its own to a slot of the same grid `rise` m higher (safe mode, the model and
@@ -295,38 +309,17 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             seeds,
             offset,
             out,
-        } => {
-            if !(offset.is_finite() && offset >= 0.0) {
-                anyhow::bail!("--offset must be a finite number >= 0, got {offset}");
-            }
-            if seeds == 0 {
-                anyhow::bail!("--seeds must be at least 1");
-            }
-            let cfg = swarmctl::config::load(&config)?;
-            // Validate once up front so a bad config fails before N runs do.
-            record::Scenario::from_config(&cfg)?;
-            let safety = service::settings::safety_of(&cfg)?;
-            if offset == 0.0 && cfg.raw.swarm.is_none() && seeds > 1 {
-                eprintln!(
-                    "sweep: warning: --offset 0 and no [swarm] random_cube in {}: all {seeds} \
-                     runs are the same flight",
-                    config.display()
-                );
-            }
-            eprintln!(
-                "sweep: {seeds} runs of {} on {} threads",
-                cfg.name,
-                rayon::current_num_threads()
-            );
-            let opts = sim::sweep::SweepOptions {
-                seeds,
-                offset,
-                safety_distance_m: safety.safety_distance_m,
-            };
-            let report = sim::sweep::sweep(&cfg, opts);
+            shard,
+        } => sweep_cmd(&config, seeds, offset, &out, shard),
+        Cmd::SweepMerge { shards, out } => {
+            let report = sim::shard::merge(&shards)?;
             sim::sweep::write(&report, &out)?;
             out!("{}", sim::sweep::table(&report.summary));
-            outln!("outputs in {}", out.display());
+            outln!(
+                "merged {} shards; outputs in {}",
+                shards.len(),
+                out.display()
+            );
             Ok(verdict_code(report.summary.verdict.passed()))
         }
         Cmd::Show { opts, out } => {
@@ -335,6 +328,85 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
     }
+}
+
+/// `--shard K/S` for clap.
+fn parse_shard(s: &str) -> Result<sim::shard::Shard, sim::shard::ShardError> {
+    sim::shard::Shard::parse(s)
+}
+
+/// `swarmctl sweep`: fly the seeds (of the shard, if given) and write `sweep.json` with its
+/// provenance and the histograms.
+fn sweep_cmd(
+    config: &std::path::Path,
+    seeds: usize,
+    offset: f64,
+    out: &std::path::Path,
+    shard: Option<sim::shard::Shard>,
+) -> anyhow::Result<ExitCode> {
+    if !(offset.is_finite() && offset >= 0.0) {
+        anyhow::bail!("--offset must be a finite number >= 0, got {offset}");
+    }
+    if seeds == 0 {
+        anyhow::bail!("--seeds must be at least 1");
+    }
+    let range = match shard {
+        Some(s) => s.seeds(seeds)?,
+        None => 0..seeds as u64,
+    };
+    let cfg = swarmctl::config::load(config)?;
+    let config_bytes =
+        std::fs::read(config).with_context(|| format!("{}: cannot read", config.display()))?;
+    // Validate once up front so a bad config fails before N runs do.
+    record::Scenario::from_config(&cfg)?;
+    let safety = service::settings::safety_of(&cfg)?;
+    if offset == 0.0 && cfg.raw.swarm.is_none() && seeds > 1 {
+        eprintln!(
+            "sweep: warning: --offset 0 and no [swarm] random_cube in {}: all {seeds} \
+             runs are the same flight",
+            config.display()
+        );
+    }
+    let of_shard = shard.map_or(String::new(), |s| {
+        format!(
+            " (shard {}/{}: seeds {}..{})",
+            s.index,
+            s.count,
+            range.start,
+            range.end - 1
+        )
+    });
+    eprintln!(
+        "sweep: {} runs of {}{of_shard} on {} threads",
+        range.end - range.start,
+        cfg.name,
+        rayon::current_num_threads()
+    );
+    let opts = sim::sweep::SweepOptions {
+        seeds,
+        offset,
+        safety_distance_m: safety.safety_distance_m,
+    };
+    let provenance = sim::shard::Provenance {
+        swarmctl_version: env!("CARGO_PKG_VERSION").to_string(),
+        swarmctl_sha256: std::env::current_exe()
+            .and_then(std::fs::read)
+            .ok()
+            .map(|b| sim::shard::sha256_hex(&b)),
+        config_sha256: sim::shard::sha256_hex(&config_bytes),
+        seeds_total: seeds,
+        offset_m: offset,
+        seed_start: range.start,
+        seed_end: range.end,
+        shard,
+        merged_shards: 0,
+    };
+    let mut report = sim::sweep::sweep_seeds(&cfg, range, opts);
+    report.provenance = Some(provenance);
+    sim::sweep::write(&report, out)?;
+    out!("{}", sim::sweep::table(&report.summary));
+    outln!("outputs in {}", out.display());
+    Ok(verdict_code(report.summary.verdict.passed()))
 }
 
 /// `swarmctl sim`: fly the ideal plant, streaming the tables to `out`.

@@ -27,7 +27,7 @@
 //!   and no drone faster than that bound per second.
 
 use nalgebra::Vector3;
-use serde::Serialize;
+use serde::{Deserialize, Deserializer, Serialize};
 
 use super::closest::ClosestPair;
 use super::recorder::Sample;
@@ -153,7 +153,7 @@ pub fn worse(a: &Reason, b: &Reason) -> bool {
 }
 
 /// The checks, as named in `summary.json`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Check {
     Separation,
@@ -173,16 +173,21 @@ impl Check {
     }
 }
 
-/// One violated check: the worst instance of it over the flight.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+/// One violated check: the worst instance of it over the flight. Read back (`sweep-merge`), a
+/// `null` figure is NaN again: JSON has no NaN and serde writes it as `null`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Reason {
     pub check: Check,
     /// The vehicle, or the pair `a–b`.
     pub who: String,
     /// Time of the worst instance and first time the limit was crossed (s).
+    #[serde(deserialize_with = "null_as_nan")]
     pub t_s: f64,
+    #[serde(deserialize_with = "null_as_nan")]
     pub first_t_s: f64,
+    #[serde(deserialize_with = "null_as_nan")]
     pub value: f64,
+    #[serde(deserialize_with = "null_as_nan")]
     pub limit: f64,
     pub unit: String,
     pub message: String,
@@ -193,6 +198,32 @@ pub struct Reason {
 pub struct Verdict {
     pub result: &'static str,
     pub reasons: Vec<Reason>,
+}
+
+/// A figure written as `null` (NaN or infinite when written) reads back as NaN.
+pub fn null_as_nan<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+}
+
+/// Read back from `sweep.json`: the result follows from the reasons, and must agree with them.
+impl<'de> Deserialize<'de> for Verdict {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Verdict, D::Error> {
+        #[derive(Deserialize)]
+        struct Raw {
+            result: String,
+            reasons: Vec<Reason>,
+        }
+        let raw = Raw::deserialize(d)?;
+        let v = Verdict::from_reasons(raw.reasons);
+        if v.result != raw.result {
+            return Err(serde::de::Error::custom(format!(
+                "verdict result `{}` does not match its {} reasons",
+                raw.result,
+                v.reasons.len()
+            )));
+        }
+        Ok(v)
+    }
 }
 
 impl Verdict {

@@ -7,6 +7,7 @@
 //! sample in a [`Recorder`]; [`fly`] streams a scenario of any size to disk in bounded memory
 //! ([`crate::record::stream`]) and returns its [`Summary`].
 
+pub mod shard;
 pub mod sweep;
 
 use std::path::Path;

@@ -8,7 +8,10 @@
 //!
 //! The runs are independent and go in parallel on all cores (rayon). Each yields the figures of
 //! [`SweepRun`]; [`SweepReport::summary`] gives their distributions, and [`write`](fn@write) writes
-//! `sweep.json` (`{"runs": […], "summary": {…}}`) plus histograms of closest approach and tilt.
+//! `sweep.json` (`{"runs": […], "summary": {…}, "provenance": {…}}`) plus histograms of closest
+//! approach and tilt. [`sweep_seeds`] flies a contiguous range of the seeds only (one shard of a
+//! sweep spread over machines); [`super::shard`] says which range a shard has and merges the
+//! shards' `sweep.json` back into the one the whole sweep writes.
 //!
 //! **Settled / deadlock.** A drone with a leader of its own is settled when it stays within 5 cm of
 //! that leader; drones sharing a leader (a formation) cannot all reach it, so each must stay within
@@ -16,33 +19,40 @@
 //! 5 cm of the leader. `settle_5cm_s` is the first time after which that holds to the end; a run
 //! that never settles is a deadlock (or a divergence, reported separately).
 
+use std::ops::Range;
 use std::path::Path;
 
 use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
 use rayon::prelude::*;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
+use super::shard::Provenance;
 use super::{run, RunOptions, SimError};
 use crate::config::{random_cube, Config};
-use crate::record::verdict::{self, Check, Reason, VerdictAcc};
+use crate::record::verdict::{self, null_as_nan, Check, Reason, VerdictAcc};
 use crate::record::{plot, Limits, Recorder, Sample, Scenario, Verdict};
 
 /// Tolerance of "settled" (m).
 pub const SETTLE_TOL_M: f64 = 0.05;
 
-/// What one seeded run gave. Thrust in units of m g.
-#[derive(Debug, Clone, Serialize, PartialEq)]
+/// What one seeded run gave. Thrust in units of m g. The figures of a run that stopped on an error
+/// are NaN, written `null` (and read back as NaN).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct SweepRun {
     pub seed: u64,
     pub closest_m: Option<f64>,
     pub closest_after_1s_m: Option<f64>,
     pub settled: bool,
     pub settle_5cm_s: Option<f64>,
+    #[serde(deserialize_with = "null_as_nan")]
     pub max_tilt_deg: f64,
+    #[serde(deserialize_with = "null_as_nan")]
     pub min_thrust_mg: f64,
+    #[serde(deserialize_with = "null_as_nan")]
     pub max_thrust_mg: f64,
     /// Largest |p| or |q| (rad/s).
+    #[serde(deserialize_with = "null_as_nan")]
     pub max_rate_rad_s: f64,
     /// Rows switched on or off during the last 5 s (0: the active set has come to rest).
     pub chatter: usize,
@@ -117,6 +127,9 @@ pub struct SweepSummary {
 pub struct SweepReport {
     pub runs: Vec<SweepRun>,
     pub summary: SweepSummary,
+    /// Which binary flew which config's which seeds (`swarmctl sweep` always writes it).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub provenance: Option<Provenance>,
 }
 
 /// The scenario of run `seed`: random starts re-drawn (if the config has them), offsets added.
@@ -288,24 +301,46 @@ fn overall(runs: &[SweepRun]) -> Verdict {
     )
 }
 
-/// Run the sweep in parallel (rayon's global pool: all cores).
+/// Run the sweep (seeds `0 .. opts.seeds`) in parallel (rayon's global pool: all cores).
 pub fn sweep(cfg: &Config, opts: SweepOptions) -> SweepReport {
-    let runs: Vec<SweepRun> = (0..opts.seeds as u64)
+    sweep_seeds(cfg, 0..opts.seeds as u64, opts)
+}
+
+/// Run the seeds `seeds` only (`opts.seeds` is not read), in parallel; the runs come in seed
+/// order, and each is the run [`sweep`] flies for that seed.
+pub fn sweep_seeds(cfg: &Config, seeds: Range<u64>, opts: SweepOptions) -> SweepReport {
+    let runs: Vec<SweepRun> = seeds
         .into_par_iter()
         .map(|seed| run_one(cfg, seed, opts.offset, opts.safety_distance_m))
         .collect();
     let summary = summarize(cfg, &runs, opts);
-    SweepReport { runs, summary }
+    SweepReport {
+        runs,
+        summary,
+        provenance: None,
+    }
 }
 
 pub fn summarize(cfg: &Config, runs: &[SweepRun], opts: SweepOptions) -> SweepSummary {
+    let label = cfg.file.display().to_string();
+    summarize_runs(&label, cfg.raw.swarm.is_some(), runs, opts.offset)
+}
+
+/// The summary of `runs` (in seed order) of the config labelled `config`, from the runs alone:
+/// what [`super::shard::merge`] recomputes over the shards' runs.
+pub fn summarize_runs(
+    config: &str,
+    random_starts: bool,
+    runs: &[SweepRun],
+    offset: f64,
+) -> SweepSummary {
     let ok: Vec<&SweepRun> = runs.iter().filter(|r| r.error.is_none()).collect();
     let d = |f: &dyn Fn(&SweepRun) -> Option<f64>| Distribution::of(ok.iter().filter_map(|r| f(r)));
     SweepSummary {
-        config: cfg.file.display().to_string(),
+        config: config.to_string(),
         seeds: runs.len(),
-        offset_m: opts.offset,
-        random_starts: cfg.raw.swarm.is_some(),
+        offset_m: offset,
+        random_starts,
         diverged: runs
             .iter()
             .filter(|r| {
