@@ -36,6 +36,8 @@ if [ ! -x "$venv/bin/python" ]; then
     python3 -m venv "$venv"
 fi
 "$venv/bin/python" -m pip install --quiet --disable-pip-version-check -r tests/py/requirements.txt
+# Ray for the cluster sweep test (about 20 s to install from PyPI on the CI-class machine).
+"$venv/bin/python" -m pip install --quiet --disable-pip-version-check -r tests/py/requirements-ray.txt
 
 echo "== python tests"
 export SWARMCTL_BIN="$PWD/target/release/swarmctl"
