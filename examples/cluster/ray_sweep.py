@@ -171,15 +171,22 @@ def main(argv=None):
     attempts = Attempts.remote()
     task = ray.remote(num_cpus=a.cpus_per_shard, max_retries=a.max_retries,
                       retry_exceptions=True)(run_shard)
-    pending = [task.remote(k, a.shards, config, config_bytes, blob, a.seeds, a.offset,
-                           a.cpus_per_shard, attempts) for k in range(1, a.shards + 1)]
+    shard_of = {task.remote(k, a.shards, config, config_bytes, blob, a.seeds, a.offset,
+                            a.cpus_per_shard, attempts): k for k in range(1, a.shards + 1)}
+    pending = list(shard_of)
     print(f"ray_sweep: {a.seeds} seeds of {a.config} in {a.shards} shards on "
           f"{int(ray.cluster_resources().get('CPU', 0))} CPUs", flush=True)
     out = pathlib.Path(a.out)
     shard_dirs, record, progress = [], [], Progress(a.shards)
     while pending:
         ready, pending = ray.wait(pending, num_returns=1)
-        r = ray.get(ready[0])
+        try:
+            r = ray.get(ready[0])
+        except ray.exceptions.RayError as e:
+            # Retries exhausted: no merge of an incomplete sweep.
+            print(f"ray_sweep: shard {shard_of[ready[0]]}/{a.shards} failed after "
+                  f"{a.max_retries} retries: {e}", file=sys.stderr, flush=True)
+            return 2
         d = out / "shards" / f"{r['shard']}of{a.shards}"
         d.mkdir(parents=True, exist_ok=True)
         for name, data in r.pop("files").items():
