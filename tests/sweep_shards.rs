@@ -205,3 +205,47 @@ fn sha256_is_the_standard_one() {
         "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
     );
 }
+
+#[test]
+fn a_failed_runs_nan_figures_read_back_as_written() {
+    use swarmctl::record::verdict::{Check, Reason, Verdict};
+    use swarmctl::sim::sweep::SweepRun;
+    let reason = Reason {
+        check: Check::Error,
+        who: String::new(),
+        t_s: f64::NAN,
+        first_t_s: f64::NAN,
+        value: f64::NAN,
+        limit: f64::NAN,
+        unit: String::new(),
+        message: "t = 1.000 s: the law failed".into(),
+    };
+    let run = SweepRun {
+        seed: 3,
+        closest_m: None,
+        closest_after_1s_m: Some(0.1 + 0.2),
+        settled: false,
+        settle_5cm_s: None,
+        max_tilt_deg: f64::NAN,
+        min_thrust_mg: f64::NAN,
+        max_thrust_mg: 1.0 / 3.0,
+        max_rate_rad_s: f64::NAN,
+        chatter: 0,
+        error: Some("t = 1.000 s: the law failed".into()),
+        verdict: Verdict::from_reasons(vec![reason]),
+    };
+    let text = serde_json::to_string(&run).unwrap();
+    assert!(text.contains("\"max_tilt_deg\":null"), "{text}");
+    let back: SweepRun = serde_json::from_str(&text).unwrap();
+    assert_eq!(serde_json::to_string(&back).unwrap(), text);
+    assert!(back.max_tilt_deg.is_nan() && back.verdict.reasons[0].t_s.is_nan());
+    assert_eq!(back.max_thrust_mg, 1.0 / 3.0);
+    assert_eq!(back.closest_after_1s_m, Some(0.1 + 0.2));
+    // A verdict whose result contradicts its reasons is refused.
+    let bad = text.replace("\"result\":\"fail\"", "\"result\":\"pass\"");
+    let e = serde_json::from_str::<SweepRun>(&bad).unwrap_err();
+    assert!(
+        e.to_string().contains("does not match its 1 reasons"),
+        "{e}"
+    );
+}
