@@ -711,9 +711,22 @@ fn timed(
     // No transition shorter than the limits' time scale v/a: a very short piece would meet the
     // speed/acceleration limits with jerk and snap far beyond what a vehicle can follow.
     let t_floor = (limits.speed / limits.accel).min(t_hi);
+    // From rest the Hermite piece is the smooth step, whose peaks fall as it lengthens and meet
+    // the limits from `t_rr` on (closed form); the sampled peaks are within 1e-4 of the true
+    // ones, so the grid points below 0.9 t_rr fail and need no check. (A take-off plans one
+    // such piece per vehicle in one control tick: checking them all took ~9 ms each.)
+    let skip_below = if start.is_at_rest(0.0) && target.is_some() {
+        0.9 * t_rr
+    } else {
+        0.0
+    };
     let mut best: Option<(f64, Piece)> = None;
     let mut t = t_floor;
     while t <= t_hi * 1.0001 {
+        if t < skip_below {
+            t *= 1.03;
+            continue;
+        }
         let mut piece = Piece::poly(t_now, t, hermite(start, target, t));
         if let Some(goal) = target {
             piece.end = goal; // exact (the coefficient sum equals it to rounding)

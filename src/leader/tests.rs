@@ -468,3 +468,37 @@ fn goto_from_moving_waypoint_states_respects_limits() {
     assert!(worst > 0.99, "limits never reached: {worst}");
     assert!(two_piece > 0, "the brake-then-step plan was never needed");
 }
+
+/// The grid search of `timed` without the shortcut from rest: every grid point checked.
+fn timed_by_full_scan(start: &LeaderState, target: Vector3<f64>, limits: Limits) -> Piece {
+    let t_rr = smooth_step_duration((target - start.p[0]).norm(), limits);
+    let t_hi = 4.0 * t_rr + 2.0;
+    let mut t = (limits.speed / limits.accel).min(t_hi);
+    while t <= t_hi * 1.0001 {
+        let mut piece = Piece::poly(0.0, t, hermite(start, Some(target), t));
+        piece.end = target;
+        let (v, a) = peaks(&piece);
+        if (v / limits.speed).max(a / limits.accel) <= 1.0 {
+            return piece;
+        }
+        t *= 1.03;
+    }
+    panic!("no grid point meets the limits");
+}
+
+#[test]
+fn a_transition_from_rest_is_the_one_the_full_grid_search_finds() {
+    for (dist, speed, accel) in [
+        (0.3, 1.0, 1.0),
+        (2.0, 2.0, 1.5),
+        (10.0, 1.0, 1.0),
+        (25.0, 3.0, 1.5),
+        (400.0, 5.0, 0.5),
+    ] {
+        let start = LeaderState::at_rest(v(1.0, -2.0, 0.5));
+        let target = start.p[0] + v(dist * 0.6, -dist * 0.8, 0.0);
+        let limits = Limits { speed, accel };
+        let got = timed(0.0, &start, Some(target), limits).expect("a piece").1;
+        assert_eq!(got, timed_by_full_scan(&start, target, limits), "{dist} m");
+    }
+}

@@ -293,8 +293,10 @@ async fn drive(
         }
         let now = Instant::now();
         ctl.ticks += 1;
-        if now.saturating_duration_since(expected_tick).as_secs_f64() > dt {
-            ctl.missed += 1;
+        // A tick late by k periods missed k deadlines (the ticker skips the ones in between).
+        let late = now.saturating_duration_since(expected_tick).as_secs_f64();
+        if late > dt {
+            ctl.missed += (late / dt).floor() as u64;
         }
         expected_tick = now + Duration::from_secs_f64(dt);
         let telemetry: Vec<Telemetry> = links
