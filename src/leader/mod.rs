@@ -622,9 +622,14 @@ fn hermite(start: &LeaderState, target: Option<Vector3<f64>>, dur: f64) -> [Vect
 
 /// Sampled peak speed and acceleration of a polynomial piece.
 fn peaks(piece: &Piece) -> (f64, f64) {
+    peaks_every(piece, 1)
+}
+
+/// [`peaks`] over every `stride`-th of its samples: a subset, so never above them.
+fn peaks_every(piece: &Piece, stride: usize) -> (f64, f64) {
     let mut v: f64 = 0.0;
     let mut a: f64 = 0.0;
-    for i in 0..=PEAK_SAMPLES {
+    for i in (0..=PEAK_SAMPLES).step_by(stride) {
         let st = piece.eval_tau(i as f64 / PEAK_SAMPLES as f64);
         v = v.max(st.p[1].norm());
         a = a.max(st.p[2].norm());
@@ -720,17 +725,37 @@ fn timed(
     } else {
         0.0
     };
-    let mut best: Option<(f64, Piece)> = None;
-    let mut t = t_floor;
-    while t <= t_hi * 1.0001 {
-        if t < skip_below {
-            t *= 1.03;
-            continue;
-        }
+    let violation = |piece: &Piece, stride: usize| {
+        let (v, a) = peaks_every(piece, stride);
+        (v / v_lim).max(a / a_lim)
+    };
+    let piece_at = |t: f64| {
         let mut piece = Piece::poly(t_now, t, hermite(start, target, t));
         if let Some(goal) = target {
             piece.end = goal; // exact (the coefficient sum equals it to rounding)
         }
+        piece
+    };
+    // First pass: the first grid point that meets the limits. One sample in ten already over
+    // them rejects a point (the samples' peak is at least theirs), so most points cost a tenth.
+    let mut t = t_floor;
+    while t <= t_hi * 1.0001 {
+        if t >= skip_below {
+            let piece = piece_at(t);
+            if violation(&piece, 10) <= 1.0 {
+                let v = violation(&piece, 1);
+                if v <= 1.0 {
+                    return Some((v, piece));
+                }
+            }
+        }
+        t *= 1.03;
+    }
+    // None does: the least-violating point of the whole grid.
+    let mut best: Option<(f64, Piece)> = None;
+    let mut t = t_floor;
+    while t <= t_hi * 1.0001 {
+        let piece = piece_at(t);
         let (v, a) = peaks(&piece);
         let violation = (v / v_lim).max(a / a_lim);
         if violation <= 1.0 {

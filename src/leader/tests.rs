@@ -469,36 +469,61 @@ fn goto_from_moving_waypoint_states_respects_limits() {
     assert!(two_piece > 0, "the brake-then-step plan was never needed");
 }
 
-/// The grid search of `timed` without the shortcut from rest: every grid point checked.
+/// The grid search of `timed` without its shortcuts: every grid point checked on every sample.
 fn timed_by_full_scan(start: &LeaderState, target: Vector3<f64>, limits: Limits) -> Piece {
+    let v_lim = limits.speed.max(start.p[1].norm());
+    let a_lim = limits.accel.max(start.p[2].norm());
     let t_rr = smooth_step_duration((target - start.p[0]).norm(), limits);
-    let t_hi = 4.0 * t_rr + 2.0;
+    let t_hi = 4.0 * (t_rr + 4.0 * start.p[1].norm() / limits.accel) + 2.0;
     let mut t = (limits.speed / limits.accel).min(t_hi);
+    let mut best: Option<(f64, Piece)> = None;
     while t <= t_hi * 1.0001 {
         let mut piece = Piece::poly(0.0, t, hermite(start, Some(target), t));
         piece.end = target;
         let (v, a) = peaks(&piece);
-        if (v / limits.speed).max(a / limits.accel) <= 1.0 {
+        let violation = (v / v_lim).max(a / a_lim);
+        if violation <= 1.0 {
             return piece;
+        }
+        if best.as_ref().is_none_or(|(b, _)| violation < *b) {
+            best = Some((violation, piece));
         }
         t *= 1.03;
     }
-    panic!("no grid point meets the limits");
+    best.expect("a grid point").1
 }
 
 #[test]
-fn a_transition_from_rest_is_the_one_the_full_grid_search_finds() {
-    for (dist, speed, accel) in [
-        (0.3, 1.0, 1.0),
-        (2.0, 2.0, 1.5),
-        (10.0, 1.0, 1.0),
-        (25.0, 3.0, 1.5),
-        (400.0, 5.0, 0.5),
+fn a_transition_is_the_one_the_full_grid_search_finds() {
+    let moving = |p: Vector3<f64>, vel: Vector3<f64>, acc: Vector3<f64>| {
+        let mut s = LeaderState::at_rest(p);
+        s.p[1] = vel;
+        s.p[2] = acc;
+        s
+    };
+    for (dist, speed, accel, vel, acc) in [
+        (0.3, 1.0, 1.0, 0.0, 0.0),
+        (2.0, 2.0, 1.5, 0.0, 0.0),
+        (10.0, 1.0, 1.0, 0.0, 0.0),
+        (25.0, 3.0, 1.5, 0.0, 0.0),
+        (400.0, 5.0, 0.5, 0.0, 0.0),
+        // Moving starts: towards, across and away from the target, and one that cannot meet
+        // the limits in one piece (the least-violating point).
+        (10.0, 3.0, 1.5, 2.5, 0.3),
+        (4.0, 2.0, 1.5, -1.8, 0.0),
+        (30.0, 3.0, 1.5, 3.0, -1.0),
+        (0.5, 1.0, 1.0, 4.0, 2.0),
     ] {
-        let start = LeaderState::at_rest(v(1.0, -2.0, 0.5));
-        let target = start.p[0] + v(dist * 0.6, -dist * 0.8, 0.0);
+        let p0 = v(1.0, -2.0, 0.5);
+        let dir = v(0.6, -0.8, 0.0);
+        let start = moving(p0, v(vel * 0.6, vel * 0.2, 0.1 * vel), v(0.0, acc, 0.0));
+        let target = p0 + dir * dist;
         let limits = Limits { speed, accel };
         let got = timed(0.0, &start, Some(target), limits).expect("a piece").1;
-        assert_eq!(got, timed_by_full_scan(&start, target, limits), "{dist} m");
+        assert_eq!(
+            got,
+            timed_by_full_scan(&start, target, limits),
+            "{dist} m, {vel} m/s"
+        );
     }
 }
