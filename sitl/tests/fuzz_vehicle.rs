@@ -34,6 +34,7 @@ fn vehicle(spawn: SpawnKind) -> Vehicle {
             g: 9.8,
             max_thrust_n: 98.0,
         },
+        origin: None,
     };
     let p = SitlParams {
         spawn,
