@@ -7,7 +7,8 @@
 //! The CI test flies the N = 100 seed-0 random show of `swarmctl show` (`configs/show100.toml`:
 //! 1.31 m closest with the former defaults, for d_safe 1.5 m).
 //! The sweep over seeds, assignments and N is `#[ignore]`d (minutes):
-//! `SHOW_N=100 cargo test --release --test safe_show -- --ignored --nocapture`.
+//! `SHOW_N=100 cargo test --release --test safe_show -- --ignored --nocapture`; `SHOW_APPROACH`
+//! sets the generator's `--approach` (default 3 m), `SHOW_DIAG=1` prints every late drone.
 
 use std::path::Path;
 
@@ -27,6 +28,8 @@ fn show_config(n: usize, seed: Option<u64>, speed: f64, accel: f64) -> String {
         speed,
         accel,
         seed: seed.unwrap_or(0),
+        approach: std::env::var("SHOW_APPROACH")
+            .map_or(ShowOptions::DEFAULT.approach, |s| s.parse().unwrap()),
         assign: if seed.is_some() {
             Assign::Random
         } else {
@@ -79,6 +82,39 @@ impl ShowReport {
     }
 }
 
+/// `SHOW_DIAG`: a drone late at its deadline, and its three nearest neighbours with their own
+/// distance from their slots (a large one is a drone in transit pushing it).
+fn late_line(
+    i: usize,
+    t: f64,
+    pos: &[Vector3<f64>],
+    slot: &[Vector3<f64>],
+    start: Vector3<f64>,
+) -> String {
+    let mut nb: Vec<(f64, usize)> = (0..pos.len())
+        .filter(|&j| j != i)
+        .map(|j| ((pos[j] - pos[i]).norm(), j))
+        .collect();
+    nb.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let nb: Vec<String> = nb[..nb.len().min(3)]
+        .iter()
+        .map(|&(d, j)| {
+            format!(
+                "{j} at {d:.2} m (off its slot {:.2} m)",
+                (pos[j] - slot[j]).norm()
+            )
+        })
+        .collect();
+    format!(
+        "late {i} at t = {t:.1} s: {:.2} m off, at {:.1?}, slot {:.1?}, start {:.1?}; nearest {}",
+        (pos[i] - slot[i]).norm(),
+        pos[i].as_slice(),
+        slot[i].as_slice(),
+        start.as_slice(),
+        nb.join(", ")
+    )
+}
+
 /// Fly a show config until 10 s past the last drone's deadline (1.5 × arrival + 10 s).
 fn fly(text: &str) -> ShowReport {
     let cfg = config::from_str(text, Path::new("show.toml")).expect("show config loads");
@@ -92,6 +128,11 @@ fn fly(text: &str) -> ShowReport {
         .leader_of
         .iter()
         .map(|&l| sc.leaders[l].final_position())
+        .collect();
+    let start: Vec<Vector3<f64>> = sc
+        .leader_of
+        .iter()
+        .map(|&l| sc.leaders[l].eval(0.0).position())
         .collect();
     let t_end = deadline.iter().copied().fold(0.0, f64::max) + 10.0;
     sc.t_end = t_end;
@@ -129,6 +170,9 @@ fn fly(text: &str) -> ShowReport {
             if !checked[i] && t >= deadline[i] {
                 checked[i] = true;
                 let miss = (pos[i] - slot[i]).norm();
+                if miss > 0.05 && std::env::var("SHOW_DIAG").is_ok() {
+                    eprintln!("{}", late_line(i, t, &pos, &slot, start[i]));
+                }
                 rep.worst_miss = rep.worst_miss.max(miss);
                 rep.late += (miss > 0.05) as usize;
             }

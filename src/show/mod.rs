@@ -2,7 +2,11 @@
 //!
 //! `n` drones stand on a square grid (`spacing` m, row-major, `ceil(√n)` per row, centred on the
 //! origin) at `height` m. Each has a leader of its own (`kind = "waypoints"`, `hold = 0`) from its
-//! grid point to a slot of the same grid `rise` m higher, rest to rest within `speed` and `accel`.
+//! grid point to a slot of the same grid `rise` m higher, rest to rest within `speed` and `accel`,
+//! ending with a vertical `approach` leg (default 3 m = 2 d_safe) into the slot from the start
+//! grid's side: in transit a drone then stays that far below (or above) the slot layer, so it does
+//! not push drones that have already arrived. With straight paths (`--approach 0`) the 1000-drone
+//! random show kept separation but left 80 arrived drones pushed off their slots past their deadline.
 //! Slots are assigned
 //! - `random`: a seeded ChaCha8 shuffle, so a seed always gives the same file;
 //! - `optimal`: the least total squared distance (Hungarian method, [`assign::hungarian`]). On a
@@ -55,6 +59,11 @@ pub struct ShowOptions {
     /// Leader acceleration limit (m/s²).
     #[arg(long, default_value_t = Self::DEFAULT.accel)]
     pub accel: f64,
+    /// Final approach (m): each path ends with a vertical leg of this length into its slot, from
+    /// the start grid's side, so traffic in transit keeps this far from the slot layer and does not
+    /// push drones that have arrived (the default is 2 d_safe). 0 flies straight to the slot.
+    #[arg(long, default_value_t = Self::DEFAULT.approach)]
+    pub approach: f64,
     /// Seed of the random assignment.
     #[arg(long, default_value_t = Self::DEFAULT.seed)]
     pub seed: u64,
@@ -81,6 +90,7 @@ impl ShowOptions {
         rise: 10.0,
         speed: 3.0,
         accel: 1.5,
+        approach: 3.0,
         seed: 0,
         assign: Assign::Random,
         sitl: false,
@@ -186,6 +196,16 @@ fn check(o: &ShowOptions) -> Result<(), ShowError> {
             ),
         ));
     }
+    if !(o.approach.is_finite() && o.approach >= 0.0 && o.approach < o.rise.abs()) {
+        return Err(invalid(
+            "approach",
+            format!(
+                "must be finite, >= 0 and shorter than the rise ({} m), got {} (0: straight paths)",
+                o.rise.abs(),
+                o.approach
+            ),
+        ));
+    }
     if !(1..=255).contains(&o.per_network) {
         return Err(invalid(
             "per-network",
@@ -252,6 +272,9 @@ pub fn command_line(o: &ShowOptions, out: &Path) -> String {
          --assign {assign}",
         o.n, o.spacing, o.height, o.rise, o.speed, o.accel, o.seed
     );
+    if o.approach > 0.0 {
+        let _ = write!(s, " --approach {}", o.approach);
+    }
     if o.sitl {
         let _ = write!(s, " --sitl --base-port {}", o.base_port);
     }
@@ -262,24 +285,30 @@ pub fn command_line(o: &ShowOptions, out: &Path) -> String {
     s
 }
 
+/// Drone `i`'s waypoints to `slot`: its grid point, then (with an approach leg) the point
+/// `approach` m short of the slot on the start grid's side, then the slot.
+fn path(o: &ShowOptions, slot: usize, i: usize) -> Vec<[f64; 3]> {
+    let from = grid_point(i, o.n, o.spacing, o.height);
+    let to = grid_point(slot, o.n, o.spacing, o.height + o.rise);
+    if o.approach > 0.0 {
+        let short = [to[0], to[1], to[2] - o.approach * o.rise.signum()];
+        vec![from, short, to]
+    } else {
+        vec![from, to]
+    }
+}
+
 /// The config text of the show; `out` goes into the header's command line, its stem is the name.
 pub fn generate(o: &ShowOptions, out: &Path) -> Result<String, ShowError> {
     check(o)?;
     let slot = assignment(o)?;
-    let paths: Vec<[[f64; 3]; 2]> = (0..o.n)
-        .map(|i| {
-            [
-                grid_point(i, o.n, o.spacing, o.height),
-                grid_point(slot[i], o.n, o.spacing, o.height + o.rise),
-            ]
-        })
-        .collect();
+    let paths: Vec<Vec<[f64; 3]>> = (0..o.n).map(|i| path(o, slot[i], i)).collect();
     let mut arrival = 0.0f64;
     for (i, path) in paths.iter().enumerate() {
         let leader = LeaderConfig {
             name: format!("path{}", i + 1),
             trajectory: Trajectory::Waypoints {
-                points: path.to_vec(),
+                points: path.clone(),
                 speed: o.speed,
                 accel: o.accel,
                 hold: 0.0,
@@ -315,19 +344,20 @@ pub fn generate(o: &ShowOptions, out: &Path) -> Result<String, ShowError> {
     if o.sitl {
         s.push_str(SERVICE);
     }
-    for (i, [from, to]) in paths.iter().enumerate() {
+    for (i, path) in paths.iter().enumerate() {
+        let points: Vec<String> = path.iter().map(|&p| fmt3(p)).collect();
         let _ = write!(
             s,
-            "\n[[leader]]\nname = \"path{}\"\ntrajectory = {{ kind = \"waypoints\", points = [{}, {}], \
+            "\n[[leader]]\nname = \"path{}\"\ntrajectory = {{ kind = \"waypoints\", points = [{}], \
              speed = {:?}, accel = {:?}, hold = 0.0 }}\n",
             i + 1,
-            fmt3(*from),
-            fmt3(*to),
+            points.join(", "),
             o.speed,
             o.accel
         );
     }
-    for (i, [start, _]) in paths.iter().enumerate() {
+    for (i, path) in paths.iter().enumerate() {
+        let start = path[0];
         let (net, sysid) = (i / o.per_network, i % o.per_network + 1);
         let _ = write!(s, "\n[[vehicle]]\nname = \"drone{}\"\n", i + 1);
         if networked {
@@ -336,7 +366,7 @@ pub fn generate(o: &ShowOptions, out: &Path) -> Result<String, ShowError> {
         let _ = write!(
             s,
             "sysid = {sysid}\nposition = {}\nleader = \"path{}\"\n",
-            fmt3(*start),
+            fmt3(start),
             i + 1
         );
         if o.sitl {

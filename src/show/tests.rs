@@ -104,8 +104,10 @@ fn the_optimal_assignment_is_no_worse_than_any_random_one() {
 #[test]
 fn bad_flags_are_named() {
     type Spoil = fn(&mut ShowOptions);
-    let cases: [(&str, Spoil); 5] = [
+    let cases: [(&str, Spoil); 7] = [
         ("--n", |o| o.n = 0),
+        ("--approach", |o| o.approach = -1.0),
+        ("--approach", |o| o.approach = 10.0),
         ("--spacing", |o| o.spacing = -1.0),
         ("--rise", |o| o.rise = 0.0),
         ("--per-network", |o| o.per_network = 256),
@@ -143,4 +145,31 @@ fn shipped_show_configs_are_up_to_date() {
             command_line(&o, Path::new(file))
         );
     }
+}
+
+/// Every path ends with a vertical leg of `approach` m into its slot from the start grid's side,
+/// and before it the drone stays `approach` m short of the slot layer; descents mirror it.
+#[test]
+fn paths_approach_their_slot_vertically_from_the_start_side() {
+    for rise in [10.0, -6.0] {
+        let o = ShowOptions {
+            rise,
+            ..ShowOptions::new(49)
+        };
+        let slot = assignment(&o).unwrap();
+        for (i, &s) in slot.iter().enumerate() {
+            let p = path(&o, s, i);
+            assert_eq!(p.len(), 3);
+            let to = grid_point(s, o.n, o.spacing, o.height + rise);
+            assert_eq!((p[2], [p[1][0], p[1][1]]), (to, [to[0], to[1]]));
+            assert_eq!((to[2] - p[1][2]) * rise.signum(), o.approach);
+            // The straight first leg never comes nearer the slot layer than its end point.
+            assert!((to[2] - p[0][2]).abs() >= o.approach);
+        }
+    }
+    let straight = ShowOptions {
+        approach: 0.0,
+        ..ShowOptions::new(4)
+    };
+    assert_eq!(path(&straight, 3, 0).len(), 2);
 }
