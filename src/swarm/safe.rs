@@ -42,7 +42,7 @@
 //!    contact hysteresis) and that *pull* (λ > 0: the row holds the command back to its boundary
 //!    instead of pushing it off) are released, and candidate separation rows that are off but
 //!    violated by the new command are switched on; eq. 12 is solved again until the set is a
-//!    fixed point or `max_solves` (8) solves ran. The last tick's set is the warm start (rows
+//!    fixed point or `max_solves` (16) solves ran. The last tick's set is the warm start (rows
 //!    that pushed stay on), so most ticks take one solve. A released separation row is only
 //!    asked for again by the last command next tick (step 4). The stats count the solves
 //!    ([`StepStats::solves`]), the off rows still violated after the last one
