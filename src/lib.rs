@@ -19,6 +19,7 @@
 //! * [`service`]: the fixed-rate control loop over all links.
 //! * [`config`]: the validated form of `configs/*.toml`.
 //! * [`show`]: the drone-show transition generator (`swarmctl show`).
+//! * [`view`]: the operator's live 3-D view and the replay of a finished run.
 
 pub mod bench;
 pub use swarm_config as config;
@@ -31,3 +32,4 @@ pub mod service;
 pub mod show;
 pub mod sim;
 pub mod swarm;
+pub mod view;

@@ -1,12 +1,14 @@
 //! `swarmctl`: command-line entry. A thin layer: parse, call the library, map errors to exit codes.
 
+use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::time::Duration;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
 
-use swarmctl::{bench, record, service, show, sim};
+use swarmctl::{bench, record, service, show, sim, view};
 
 #[derive(Parser)]
 #[command(
@@ -84,6 +86,9 @@ enum Cmd {
         /// Output folder for summary, time series, plots and the .tlog.
         #[arg(long, default_value = "runs/run")]
         out: PathBuf,
+        /// Serve the live 3-D view at ADDR (default 127.0.0.1:8080; port 0 picks one, logged).
+        #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = swarmctl::view::DEFAULT_ADDR)]
+        view: Option<SocketAddr>,
     },
     /// Start the bundled SITL on loopback and fly a mission against it over real UDP.
     Demo {
@@ -99,6 +104,9 @@ enum Cmd {
         /// Extra arguments for swarm-sitl (repeatable), e.g. --sitl-arg=--stats --sitl-arg=5.
         #[arg(long = "sitl-arg", allow_hyphen_values = true)]
         sitl_args: Vec<String>,
+        /// Serve the live 3-D view at ADDR (default 127.0.0.1:8080; port 0 picks one, logged).
+        #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = swarmctl::view::DEFAULT_ADDR)]
+        view: Option<SocketAddr>,
     },
     /// Monte Carlo validation of a flight: N seeded runs with random start offsets (and random
     /// starts where the config asks for them), in parallel; prints the distributions and writes
@@ -141,6 +149,15 @@ enum Cmd {
         /// Config file to write (its stem is the scenario name).
         #[arg(long)]
         out: PathBuf,
+    },
+    /// Replay a finished run (the output folder of sim, run or demo) in the 3-D view, with a
+    /// time slider; serves until Ctrl-C.
+    View {
+        /// The run's output folder (timeseries.csv, or drones.csv and swarm.csv).
+        dir: PathBuf,
+        /// Address to serve on (port 0 picks one, logged).
+        #[arg(long, default_value = swarmctl::view::DEFAULT_ADDR)]
+        addr: SocketAddr,
     },
 }
 
@@ -254,20 +271,24 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
-        Cmd::Run { config, out } => {
+        Cmd::Run { config, out, view } => {
             let cfg = swarmctl::config::load(&config)?;
             std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
             let rt = tokio::runtime::Runtime::new()?;
             let signals = install_signals(&rt)?;
+            let (publisher, server) = start_view(&rt, view, &cfg)?;
             let report = rt.block_on(service::run::run(
                 &cfg,
                 service::run::RunOptions {
                     tlog: Some(out.join("flight.tlog")),
                     out: Some(out.clone()),
+                    view: publisher,
                     ..Default::default()
                 },
                 signals.landing(),
-            ))?;
+            ));
+            stop_view(&rt, server);
+            let report = report?;
             print_outcomes(&report)?;
             let summary = serde_json::to_string_pretty(&report.run_summary(&cfg.name))?;
             let path = out.join("run_summary.json");
@@ -288,18 +309,23 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             out,
             sitl,
             sitl_args,
+            view,
         } => {
             let cfg = swarmctl::config::load(&config)?;
             let bin = sitl.unwrap_or_else(service::demo::default_sitl_bin);
             let rt = tokio::runtime::Runtime::new()?;
             let signals = install_signals(&rt)?;
+            let (publisher, server) = start_view(&rt, view, &cfg)?;
             let report = rt.block_on(service::demo::demo(
                 cfg,
                 &out,
                 &bin,
                 &sitl_args,
+                publisher,
                 signals.landing(),
-            ))?;
+            ));
+            stop_view(&rt, server);
+            let report = report?;
             out!("{}", service::demo::human(&report.summary));
             outln!("outputs in {} (summary.json, timeseries.csv, *.png, truth.csv, truth_summary.json, flight.tlog)", out.display());
             Ok(if report.summary.success {
@@ -331,7 +357,55 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             outln!("wrote {} ({} drones)", out.display(), opts.n);
             Ok(ExitCode::SUCCESS)
         }
+        Cmd::View { dir, addr } => view_cmd(&dir, addr),
     }
+}
+
+/// `--view ADDR` of `run` and `demo`: the live view's server, and the publisher the run loop
+/// fills (the server stops when the run drops it).
+fn start_view(
+    rt: &tokio::runtime::Runtime,
+    addr: Option<SocketAddr>,
+    cfg: &swarmctl::config::Config,
+) -> anyhow::Result<(Option<view::Publisher>, Option<view::Server>)> {
+    let Some(addr) = addr else {
+        return Ok((None, None));
+    };
+    let (publisher, source) = view::Publisher::new(service::run::view_meta(cfg));
+    let server = rt.block_on(view::Server::start(addr, source, std::future::pending()))?;
+    Ok((Some(publisher), Some(server)))
+}
+
+/// Wait (briefly) for the live view's server to close its pages once the run is over.
+fn stop_view(rt: &tokio::runtime::Runtime, server: Option<view::Server>) {
+    if let Some(s) = server {
+        let _ = rt.block_on(async { tokio::time::timeout(Duration::from_secs(2), s.join()).await });
+    }
+}
+
+/// `swarmctl view DIR`: replay a finished run until Ctrl-C.
+fn view_cmd(dir: &std::path::Path, addr: SocketAddr) -> anyhow::Result<ExitCode> {
+    let started = std::time::Instant::now();
+    let replay = view::Replay::read(dir)?;
+    let range = replay.meta.replay.unwrap_or_default();
+    eprintln!(
+        "view: {} vehicles, {} frames from t = {:.2} to {:.2} s, read in {:.1} s",
+        replay.n(),
+        range.frames,
+        range.t0,
+        range.t1,
+        started.elapsed().as_secs_f64()
+    );
+    let rt = tokio::runtime::Runtime::new()?;
+    rt.block_on(async {
+        let stop = async {
+            let _ = tokio::signal::ctrl_c().await;
+        };
+        let source = view::Source::Replay(std::sync::Arc::new(replay));
+        view::Server::start(addr, source, stop).await?.join().await;
+        anyhow::Ok(())
+    })?;
+    Ok(ExitCode::SUCCESS)
 }
 
 /// `--shard K/S` for clap.

@@ -39,6 +39,16 @@ fi
 # Ray for the cluster sweep test (about 20 s to install from PyPI on the CI-class machine).
 "$venv/bin/python" -m pip install --quiet --disable-pip-version-check -r tests/py/requirements-ray.txt
 
+echo "== chromium (the view's page test, tests/py/test_view.py)"
+if ! command -v chromium >/dev/null 2>&1; then
+    if [ "$(id -u)" -eq 0 ] && command -v apt-get >/dev/null 2>&1; then
+        apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium \
+            || echo "chromium could not be installed: the page test will skip"
+    else
+        echo "chromium missing and not installable here (needs root and apt-get): the page test will skip"
+    fi
+fi
+
 echo "== python tests"
 export SWARMCTL_BIN="$PWD/target/release/swarmctl"
 export SWARM_SITL_BIN="$PWD/target/release/swarm-sitl"

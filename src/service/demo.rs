@@ -228,12 +228,14 @@ pub struct DemoReport {
     pub summary: DemoSummary,
 }
 
-/// Fly `cfg` against a swarm-sitl child; all outputs go to `out`.
+/// Fly `cfg` against a swarm-sitl child; all outputs go to `out`; `view` publishes the
+/// flight to the operator view.
 pub async fn demo(
     mut cfg: Config,
     out: &Path,
     sitl_bin: &Path,
     sitl_extra: &[String],
+    view: Option<crate::view::Publisher>,
     interrupt: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> Result<DemoReport, DemoError> {
     std::fs::create_dir_all(out)
@@ -253,6 +255,7 @@ pub async fn demo(
         RunOptions {
             tlog: Some(out.join("flight.tlog")),
             out: Some(out.to_path_buf()),
+            view,
             ..RunOptions::default()
         },
         interrupt,

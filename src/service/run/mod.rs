@@ -24,8 +24,10 @@ mod state;
 #[cfg(test)]
 mod tests;
 mod tick;
+mod view;
 
 pub use report::{RunReport, RunSummary, VehicleOutcome};
+pub use view::view_meta;
 
 use std::future::Future;
 use std::path::PathBuf;
@@ -91,6 +93,9 @@ pub struct RunOptions {
     /// goes (memory stays bounded however long it flies). Without it every sample is kept in
     /// [`RunReport::recorder`].
     pub out: Option<PathBuf>,
+    /// Publish snapshots for the operator view ([`crate::view`]); the view's server stops
+    /// when the run (which holds the publisher) is over.
+    pub view: Option<crate::view::Publisher>,
 }
 
 impl Default for RunOptions {
@@ -99,6 +104,7 @@ impl Default for RunOptions {
             tlog: None,
             record_hz: 50.0,
             out: None,
+            view: None,
         }
     }
 }
@@ -169,7 +175,14 @@ pub async fn run(
         _ = &mut interrupt => return Err(ServiceError::Interrupted),
     };
     let mut ctl = Control::new(cfg, settings, opts.record_hz, opts.out.as_deref(), &first_p)?;
-    drive(&mut ctl, &links, &mut gcs_link, interrupt).await?;
+    drive(
+        &mut ctl,
+        &links,
+        &mut gcs_link,
+        opts.view.as_ref(),
+        interrupt,
+    )
+    .await?;
 
     // Down: let the last acks out, stop the links and flush the log.
     if let Some(g) = gcs_link.take() {
@@ -274,6 +287,7 @@ async fn drive(
     ctl: &mut Control,
     links: &[LinkHandle],
     gcs_link: &mut Option<GcsLink>,
+    view: Option<&crate::view::Publisher>,
     interrupt: impl Future<Output = ()>,
 ) -> Result<(), ServiceError> {
     let (ev_tx, mut ev_rx) = mpsc::channel::<Event>(4 * links.len() + 4);
@@ -318,6 +332,10 @@ async fn drive(
             interrupt: interrupted,
         };
         let flow = ctl.tick(input);
+        if let Some(v) = view {
+            let t = (now - start).as_secs_f64();
+            v.publish_due(|| ctl.view_snapshot(&telemetry, t, now));
+        }
         for a in ctl.out.take() {
             execute(a, links, gcs_link.as_ref(), &ev_tx, &mut sweeps, patience);
         }
