@@ -439,7 +439,9 @@ mod tests {
             assert!((f.t - s.t).abs() < 1e-9);
             for i in 0..n {
                 for a in 0..3 {
-                    assert!((f.pos[3 * i + a] as f64 - s.pos[i][a]).abs() < 1e-5);
+                    // f32: 7 significant digits.
+                    let x = s.pos[i][a];
+                    assert!((f.pos[3 * i + a] as f64 - x).abs() <= 1e-6 * (1.0 + x.abs()));
                 }
                 assert!((f.tracking_error[i] as f64 - s.tracking_error[i]).abs() < 1e-5);
             }

@@ -11,6 +11,7 @@ const BACKGROUND = 0x10141a;
 const TRAIL_MAX_N = 200;   // trails are kept for swarms up to this size
 const TRAIL_LEN = 150;     // frames a trail keeps
 const SPHERE_MAX_N = 2000; // d_safe spheres are drawn for swarms up to this size
+const MESH_MAX_N = 2000;   // above, vehicles are points (one vertex each), not spheres
 const probe = new URLSearchParams(location.search).has('probe');
 
 const $ = (id) => document.getElementById(id);
@@ -78,15 +79,55 @@ function lineSegments(color, count) {
   return l;
 }
 
+// Vehicles as spheres: one instance each, scaled to `radius` once the swarm is framed.
+function meshMarkers(count) {
+  const mesh = new THREE.InstancedMesh(new THREE.IcosahedronGeometry(1, 1),
+    new THREE.MeshBasicMaterial(), count);
+  mesh.frustumCulled = false;
+  const a = mesh.instanceMatrix.array;
+  return {
+    obj: mesh,
+    scale(r) {
+      for (let i = 0; i < count; i++) { a[16 * i] = a[16 * i + 5] = a[16 * i + 10] = r; }
+    },
+    setPositions(pos) {
+      for (let i = 0; i < count; i++) {
+        a[16 * i + 12] = pos[3 * i]; a[16 * i + 13] = pos[3 * i + 1]; a[16 * i + 14] = pos[3 * i + 2];
+      }
+      mesh.instanceMatrix.needsUpdate = true;
+    },
+    setColor(i, c) { mesh.setColorAt(i, c); },
+    commit() { mesh.instanceColor.needsUpdate = true; },
+  };
+}
+
+// Vehicles of a large swarm as points: one vertex each, a few pixels wide.
+function pointMarkers(count) {
+  const g = new THREE.BufferGeometry();
+  g.setAttribute('position', new THREE.BufferAttribute(new Float32Array(3 * count), 3));
+  g.setAttribute('color', new THREE.BufferAttribute(new Float32Array(3 * count), 3));
+  const pts = new THREE.Points(g, new THREE.PointsMaterial({ size: 3, sizeAttenuation: false,
+    vertexColors: true }));
+  pts.frustumCulled = false;
+  return {
+    obj: pts,
+    scale() {},
+    setPositions(pos) {
+      g.getAttribute('position').array.set(pos);
+      g.getAttribute('position').needsUpdate = true;
+    },
+    setColor(i, c) { g.getAttribute('color').setXYZ(i, c.r, c.g, c.b); },
+    commit() { g.getAttribute('color').needsUpdate = true; },
+  };
+}
+
 // Build the scene's objects for `meta`'s vehicles.
 function build() {
   n = meta.names.length;
-  const detail = n > SPHERE_MAX_N ? 0 : 1;
-  vehicles = new THREE.InstancedMesh(new THREE.IcosahedronGeometry(1, detail),
-    new THREE.MeshBasicMaterial(), n);
-  vehicles.frustumCulled = false;
-  for (let i = 0; i < n; i++) vehicles.setColorAt(i, new THREE.Color(MODES[0][1]));
-  scene.add(vehicles);
+  vehicles = n > MESH_MAX_N ? pointMarkers(n) : meshMarkers(n);
+  for (let i = 0; i < n; i++) vehicles.setColor(i, new THREE.Color(MODES[0][1]));
+  vehicles.commit();
+  scene.add(vehicles.obj);
   if (meta.d_safe_m && n <= SPHERE_MAX_N) {
     spheres = new THREE.InstancedMesh(new THREE.IcosahedronGeometry(meta.d_safe_m / 2, 2),
       new THREE.MeshBasicMaterial({ color: 0x5e81ac, transparent: true, opacity: 0.15,
@@ -147,11 +188,7 @@ function fit(pos) {
   // Markers visible at this distance, yet smaller than the spacing of a dense swarm.
   const spacing = size / Math.max(Math.cbrt(n), 1);
   radius = Math.max(Math.min(size / 60, spacing / 4, (meta.d_safe_m || 1e9) / 4), 0.05);
-  const a = vehicles.instanceMatrix.array;
-  for (let i = 0; i < n; i++) {
-    a[16 * i] = a[16 * i + 5] = a[16 * i + 10] = radius;
-    a[16 * i + 15] = 1;
-  }
+  vehicles.scale(radius);
   grid = new THREE.GridHelper(size * 2, 20, 0x2e3440, 0x242a33);
   grid.rotation.x = Math.PI / 2;
   grid.position.set(orbit.target.x, orbit.target.y, Math.min(box.min.z, 0));
@@ -206,16 +243,13 @@ function onFrame(buf) {
   const states = new Uint8Array(buf, off, n); off += Math.ceil(n / 4) * 4;
   const pairs = new Uint32Array(buf, off, 2 * m);
   if (!fitted) fit(pos);
-  const a = vehicles.instanceMatrix.array;
-  for (let i = 0; i < n; i++) {
-    a[16 * i + 12] = pos[3 * i]; a[16 * i + 13] = pos[3 * i + 1]; a[16 * i + 14] = pos[3 * i + 2];
-  }
-  vehicles.instanceMatrix.needsUpdate = true;
+  vehicles.setPositions(pos);
   colour(states);
   if (spheres) {
     const b = spheres.instanceMatrix.array;
-    b.set(a);
-    for (let i = 0; i < n; i++) b[16 * i] = b[16 * i + 5] = b[16 * i + 10] = 1;
+    for (let i = 0; i < n; i++) {
+      b[16 * i + 12] = pos[3 * i]; b[16 * i + 13] = pos[3 * i + 1]; b[16 * i + 14] = pos[3 * i + 2];
+    }
     spheres.instanceMatrix.needsUpdate = true;
     spheres.visible = $('o-spheres').checked;
   }
@@ -263,11 +297,11 @@ function colour(states) {
     c.set((MODES[mode] || MODES[0])[1]);
     // A flying mode while disarmed is drawn dim.
     if (!armed && mode >= 1 && mode <= 3) c.multiplyScalar(0.55);
-    vehicles.setColorAt(i, c);
+    vehicles.setColor(i, c);
     prevStates[i] = states[i];
     changed = true;
   }
-  if (changed) vehicles.instanceColor.needsUpdate = true;
+  if (changed) vehicles.commit();
 }
 
 function fmt(x, digits) { return x == null ? '–' : x.toFixed(digits); }
