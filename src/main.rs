@@ -316,7 +316,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             let rt = tokio::runtime::Runtime::new()?;
             let signals = install_signals(&rt)?;
             let (publisher, server) = start_view(&rt, view, &cfg)?;
-            let report = rt.block_on(service::demo::demo(
+            let report = rt.block_on(service::demo::demo_viewed(
                 cfg,
                 &out,
                 &bin,

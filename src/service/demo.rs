@@ -228,9 +228,19 @@ pub struct DemoReport {
     pub summary: DemoSummary,
 }
 
-/// Fly `cfg` against a swarm-sitl child; all outputs go to `out`; `view` publishes the
-/// flight to the operator view.
+/// Fly `cfg` against a swarm-sitl child; all outputs go to `out`.
 pub async fn demo(
+    cfg: Config,
+    out: &Path,
+    sitl_bin: &Path,
+    sitl_extra: &[String],
+    interrupt: impl std::future::Future<Output = ()> + Send + 'static,
+) -> Result<DemoReport, DemoError> {
+    demo_viewed(cfg, out, sitl_bin, sitl_extra, None, interrupt).await
+}
+
+/// [`demo`], the flight published to the operator view ([`crate::view`]) through `view`.
+pub async fn demo_viewed(
     mut cfg: Config,
     out: &Path,
     sitl_bin: &Path,

@@ -29,7 +29,7 @@ pub const PUBLISH_PERIOD: Duration = Duration::from_millis(50);
 
 /// The run loop's end of a live view: [`Publisher::publish_due`] builds a snapshot only when
 /// one is due and a page is connected, and never blocks. Dropping every clone ends the
-/// server ([`Source::live`]).
+/// server of its [`Source::Live`].
 #[derive(Clone)]
 pub struct Publisher {
     tx: Arc<watch::Sender<Arc<Snapshot>>>,
