@@ -240,10 +240,11 @@ def chromium(url, tmp_path, *extra):
         CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
         "--no-first-run", "--disable-background-networking", "--disable-component-update",
         "--disable-sync", f"--user-data-dir={profile}", "--enable-unsafe-swiftshader",
-        "--use-angle=swiftshader", "--window-size=1280,800", "--virtual-time-budget=6000",
+        "--use-angle=swiftshader", "--window-size=1280,800", "--virtual-time-budget=3000",
         *extra, url,
     ]
-    return subprocess.run(args, capture_output=True, text=True, timeout=120)
+    # Minutes on a loaded 2-core machine with software WebGL; seconds otherwise.
+    return subprocess.run(args, capture_output=True, text=True, timeout=300)
 
 
 def test_the_page_draws_the_replayed_swarm(replay, tmp_path):
@@ -255,7 +256,7 @@ def test_the_page_draws_the_replayed_swarm(replay, tmp_path):
     frames, drawn, vehicles = map(int, m.groups())
     assert vehicles == 8
     assert frames >= 1, "the page received and drew no frame"
-    assert drawn > 200, f"only {drawn} pixels differ from the background"
+    assert drawn > 20, f"only {drawn} sampled pixels differ from the background"
     assert re.search(r"<title>swarm view: 8 vehicles, \d+ frames</title>", dom.stdout)
 
     shot = tmp_path / "view.png"

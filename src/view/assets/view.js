@@ -52,10 +52,12 @@ function placeCamera() {
 function render() {
   placeCamera();
   renderer.render(scene, camera);
-  if (probe) countDrawn();
+  // The probe is costly with software WebGL: the first frames, then one in 20.
+  if (probe && (frames < 3 || frames % 20 === 0)) countDrawn();
 }
 
-// Pixels of the canvas that are not the background (the test reads it from the DOM).
+// Pixels of the canvas that are not the background, one in 4 × 4 (the test reads the count
+// from the DOM).
 function countDrawn() {
   const gl = renderer.getContext();
   const w = gl.drawingBufferWidth, h = gl.drawingBufferHeight;
@@ -63,8 +65,11 @@ function countDrawn() {
   gl.readPixels(0, 0, w, h, gl.RGBA, gl.UNSIGNED_BYTE, px);
   const [r0, g0, b0] = [(BACKGROUND >> 16) & 255, (BACKGROUND >> 8) & 255, BACKGROUND & 255];
   let lit = 0;
-  for (let k = 0; k < px.length; k += 4) {
-    if (Math.abs(px[k] - r0) + Math.abs(px[k + 1] - g0) + Math.abs(px[k + 2] - b0) > 40) lit++;
+  for (let y = 0; y < h; y += 4) {
+    for (let x = 0; x < w; x += 4) {
+      const k = 4 * (y * w + x);
+      if (Math.abs(px[k] - r0) + Math.abs(px[k + 1] - g0) + Math.abs(px[k + 2] - b0) > 40) lit++;
+    }
   }
   $('stats').dataset.drawn = String(lit);
 }
