@@ -230,10 +230,22 @@ pub struct DemoReport {
 
 /// Fly `cfg` against a swarm-sitl child; all outputs go to `out`.
 pub async fn demo(
+    cfg: Config,
+    out: &Path,
+    sitl_bin: &Path,
+    sitl_extra: &[String],
+    interrupt: impl std::future::Future<Output = ()> + Send + 'static,
+) -> Result<DemoReport, DemoError> {
+    demo_viewed(cfg, out, sitl_bin, sitl_extra, None, interrupt).await
+}
+
+/// [`demo`], the flight published to the operator view ([`crate::view`]) through `view`.
+pub async fn demo_viewed(
     mut cfg: Config,
     out: &Path,
     sitl_bin: &Path,
     sitl_extra: &[String],
+    view: Option<crate::view::Publisher>,
     interrupt: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> Result<DemoReport, DemoError> {
     std::fs::create_dir_all(out)
@@ -253,6 +265,7 @@ pub async fn demo(
         RunOptions {
             tlog: Some(out.join("flight.tlog")),
             out: Some(out.to_path_buf()),
+            view,
             ..RunOptions::default()
         },
         interrupt,
