@@ -232,17 +232,23 @@ impl Csv {
     }
 }
 
-/// `timeseries.csv`: one row per tick, `x_<i>`, `y_<i>`, `z_<i>`, `tracking_error_m_<i>` per
-/// vehicle `i`.
+/// `timeseries.csv`: one row per tick, `x_<v>`, `y_<v>`, `z_<v>`, `tracking_error_m_<v>` per
+/// vehicle, `<v>` its name as the header writes it (the `x_` columns give the vehicles in order).
 fn read_wide(path: &Path) -> Result<(Meta, Vec<Frame>), ReplayError> {
     let mut csv = Csv::open(path)?;
-    let n = csv.header.iter().filter(|c| c.starts_with("x_")).count();
+    let vehicles: Vec<String> = csv
+        .header
+        .iter()
+        .filter_map(|c| c.strip_prefix("x_"))
+        .map(str::to_string)
+        .collect();
+    let n = vehicles.len();
     let t_col = csv.column("t")?;
     let closest_col = csv.column("closest_m")?;
     let mut cols = Vec::with_capacity(4 * n);
-    for i in 0..n {
+    for v in &vehicles {
         for c in ["x", "y", "z", "tracking_error_m"] {
-            cols.push(csv.column(&format!("{c}_{i}"))?);
+            cols.push(csv.column(&format!("{c}_{v}"))?);
         }
     }
     let mut frames = Vec::new();
@@ -264,7 +270,7 @@ fn read_wide(path: &Path) -> Result<(Meta, Vec<Frame>), ReplayError> {
         frames.push(f);
     }
     let meta = Meta {
-        names: (0..n).map(|i| format!("drone {i}")).collect(),
+        names: vehicles,
         networks: vec![String::new(); n],
         sysids: vec![0; n],
         ..Meta::default()

@@ -93,8 +93,9 @@ def read_wide(path):
     """timeseries.csv as {t text: [(x, y, z) per drone]}, in order."""
     lines = path.read_text().splitlines()
     header = lines[0].split(",")
-    n = sum(1 for c in header if c.startswith("x_"))
-    cols = [[header.index(f"{a}_{i}") for a in "xyz"] for i in range(n)]
+    vehicles = [c[2:] for c in header if c.startswith("x_")]
+    n = len(vehicles)
+    cols = [[header.index(f"{a}_{v}") for a in "xyz"] for v in vehicles]
     rows = {}
     for line in lines[1:]:
         f = line.split(",")
