@@ -38,6 +38,14 @@ pub fn network_path(path: &Path, network: &str) -> PathBuf {
     path.with_file_name(name)
 }
 
+/// The tlog of the GCS link beside the vehicles' `path`: `out/flight.tlog` → `out/gcs.tlog`.
+/// The GCS link is a MAVLink network of its own (swarmctl's components and the vehicles'
+/// relayed frames, as the ground station sees them), so it gets a file of its own: merged into
+/// the vehicles' tlog, the relayed frames would appear twice.
+pub fn gcs_path(path: &Path) -> PathBuf {
+    path.with_file_name("gcs.tlog")
+}
+
 /// Records queued before new ones are dropped (about 20 MB at worst).
 pub const DEFAULT_CAPACITY: usize = 65_536;
 
@@ -305,5 +313,6 @@ mod tests {
         let p = Path::new("out/flight.tlog");
         assert_eq!(network_path(p, "net1"), Path::new("out/flight.net1.tlog"));
         assert_eq!(network_path(Path::new("log"), "b"), Path::new("log.b"));
+        assert_eq!(gcs_path(p), Path::new("out/gcs.tlog"));
     }
 }

@@ -257,6 +257,7 @@ impl Face {
             settings,
             links: Vec::new(),
             tap: None,
+            tlog: None,
             req_tx,
             counters: Arc::new(GcsCounters::default()),
             start: Instant::now(),

@@ -39,6 +39,10 @@
 //!   only if [`crate::link::signing::Signing::check`] accepts it (`requests.rs` `on_datagram`);
 //!   `[gcs] allowed_sysids` drops commands, set-points and mission uploads of other senders there
 //!   too. Refusals are counted ([`GcsCounters::not_allowed`], [`GcsLink::signing_stats`]).
+//! * **tlog**: with [`GcsSetup::tlog`] every frame sent to the GCS (our components' frames and the
+//!   relayed vehicle frames, as sent: signed when the link is) and every frame received from it
+//!   (CRC-valid and decodable, before signing and authorization are checked) is recorded, so a
+//!   replay of that file shows what the ground station saw, in both directions.
 //!
 
 mod commands;
@@ -58,7 +62,7 @@ use tokio::sync::mpsc;
 
 use super::settings::Gcs as GcsSettings;
 use crate::config::Endpoint;
-use crate::link::LinkHandle;
+use crate::link::{LinkHandle, Tlog};
 
 /// The magic `param2` of MAV_CMD_COMPONENT_ARM_DISARM that forces a disarm in flight.
 pub const FORCE_DISARM_MAGIC: f32 = 21196.0;
@@ -85,4 +89,6 @@ pub struct GcsSetup {
     /// Raw frames of every vehicle (the links' tap): forwarded unchanged. Without it, telemetry is
     /// re-encoded from the links' snapshots.
     pub tap: Option<mpsc::Receiver<Vec<u8>>>,
+    /// Every frame that crosses the GCS link, both directions (`gcs.tlog`, [`crate::link::tlog`]).
+    pub tlog: Option<Tlog>,
 }

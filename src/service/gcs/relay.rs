@@ -1,8 +1,6 @@
 //! Vehicles → GCS: every vehicle frame relayed byte for byte (the links' tap), or without a tap
 //! each link's newest snapshot re-encoded with the vehicle's own sysid and component 1.
 
-use std::sync::atomic::Ordering;
-
 use mavlink::dialects::common::{
     MavMessage, MavVtolState, ATTITUDE_QUATERNION_DATA, EXTENDED_SYS_STATE_DATA, HEARTBEAT_DATA,
     LOCAL_POSITION_NED_DATA,
@@ -64,10 +62,7 @@ impl Task {
             split_datagram(bytes, None, |f| self.send_frame(f.header, &f.message));
             return;
         }
-        match self.sock.try_send_to(bytes, peer) {
-            Ok(_) => self.counters.sent.fetch_add(1, Ordering::Relaxed),
-            Err(_) => self.counters.dropped.fetch_add(1, Ordering::Relaxed),
-        };
+        self.send_bytes(bytes, peer);
     }
 
     fn send_vehicle(&mut self, k: usize, sysid: u8, msg: &MavMessage) {

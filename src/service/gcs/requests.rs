@@ -157,6 +157,13 @@ impl Task {
         let mut msgs = Vec::new();
         while let Ok(raw) = reader.read_any_raw_message::<MavMessage>() {
             consumed += raw_frame_bytes(&raw).len();
+            // The tlog keeps what arrived (decodable frames, refused ones included), so a
+            // replay shows what the GCS sent whatever became of it.
+            if let Some(t) = &self.tlog {
+                if MavMessage::parse(raw.version(), raw.message_id(), raw.payload()).is_ok() {
+                    t.record(raw_frame_bytes(&raw));
+                }
+            }
             // Signing refuses (and counts) before anything is decoded or learned from the frame.
             if self
                 .signing

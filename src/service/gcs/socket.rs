@@ -23,7 +23,7 @@ use super::requests::{Limits, Request, View, Waypoint};
 use super::{GcsError, GcsSettings, GcsSetup};
 use crate::config::Endpoint;
 use crate::link::signing::{self, Signing, SigningStats};
-use crate::link::{self, LinkHandle};
+use crate::link::{self, LinkHandle, Tlog};
 
 /// Open the GCS endpoint and start its task (inside a tokio runtime).
 pub fn spawn(setup: GcsSetup) -> Result<GcsLink, GcsError> {
@@ -95,6 +95,7 @@ pub fn spawn(setup: GcsSetup) -> Result<GcsLink, GcsError> {
         settings: setup.settings,
         links: setup.links,
         tap: setup.tap,
+        tlog: setup.tlog,
         req_tx,
         counters: counters.clone(),
         start: Instant::now(),
@@ -131,6 +132,8 @@ pub(super) struct Task {
     pub(super) settings: GcsSettings,
     pub(super) links: Vec<LinkHandle>,
     pub(super) tap: Option<mpsc::Receiver<Vec<u8>>>,
+    /// Where every frame sent and received is recorded (`gcs.tlog`), if anywhere.
+    pub(super) tlog: Option<Tlog>,
     pub(super) req_tx: mpsc::Sender<Request>,
     pub(super) counters: Arc<GcsCounters>,
     pub(super) start: Instant,
@@ -216,10 +219,22 @@ impl Task {
             return;
         };
         let raw = signing::frame(self.signing.as_deref(), header, msg);
-        match self.sock.try_send_to(raw.raw_bytes(), peer) {
-            Ok(_) => self.counters.sent.fetch_add(1, Ordering::Relaxed),
-            Err(_) => self.counters.dropped.fetch_add(1, Ordering::Relaxed),
-        };
+        self.send_bytes(raw.raw_bytes(), peer);
+    }
+
+    /// Send one frame to the GCS, counted, and record it in the tlog if it left.
+    pub(super) fn send_bytes(&self, frame: &[u8], peer: SocketAddr) {
+        match self.sock.try_send_to(frame, peer) {
+            Ok(_) => {
+                self.counters.sent.fetch_add(1, Ordering::Relaxed);
+                if let Some(t) = &self.tlog {
+                    t.record(frame);
+                }
+            }
+            Err(_) => {
+                self.counters.dropped.fetch_add(1, Ordering::Relaxed);
+            }
+        }
     }
 
     pub(super) fn send_own(&mut self, compid: u8, msg: &MavMessage) {

@@ -83,7 +83,8 @@ pub enum ServiceError {
 /// Options of one run.
 #[derive(Debug, Clone)]
 pub struct RunOptions {
-    /// Record every MAVLink packet to this `.tlog`.
+    /// Record every MAVLink packet to this `.tlog` (one per network, [`tlog::network_path`]),
+    /// and the GCS link's traffic to `gcs.tlog` beside it ([`tlog::gcs_path`]).
     pub tlog: Option<PathBuf>,
     /// Recording rate of the time series (Hz).
     pub record_hz: f64,
@@ -160,8 +161,16 @@ pub async fn run(
     };
     let links = spawn_links(cfg, &settings, tap_tx, &tlogs, &shutdown)?;
     // The GCS face: up before the vehicles answer, so a GCS sees swarmctl during start-up.
+    // The GCS link's own tlog beside the vehicles' ([`tlog::gcs_path`]).
+    let gcs_tlog = match (&opts.tlog, settings.gcs.enabled) {
+        (Some(p), true) => {
+            let p = tlog::gcs_path(p);
+            Some(Tlog::create(&p).map_err(|source| ServiceError::Tlog { path: p, source })?)
+        }
+        _ => None,
+    };
     let mut gcs_link = match settings.gcs.enabled {
-        true => Some(spawn_gcs(cfg, &settings, &links, tap_rx)?),
+        true => Some(spawn_gcs(cfg, &settings, &links, tap_rx, gcs_tlog.clone())?),
         false => None,
     };
     let first_p = tokio::select! {
@@ -179,7 +188,7 @@ pub async fn run(
     for l in &links {
         l.join().await;
     }
-    for (_, t) in &tlogs {
+    for t in tlogs.iter().map(|(_, t)| t).chain(&gcs_tlog) {
         if let Err(e) = t.close().await {
             warn!("tlog {}: {e}", t.path().display());
         }
@@ -247,6 +256,7 @@ fn spawn_gcs(
     settings: &ServiceSettings,
     links: &[LinkHandle],
     tap: Option<mpsc::Receiver<Vec<u8>>>,
+    tlog: Option<Tlog>,
 ) -> Result<GcsLink, ServiceError> {
     let geofence = match (settings.safety.geofence_min, settings.safety.geofence_max) {
         (Some(lo), Some(hi)) => Some((lo, hi)),
@@ -265,6 +275,7 @@ fn spawn_gcs(
         },
         links: links.to_vec(),
         tap,
+        tlog,
     })?)
 }
 
