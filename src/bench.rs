@@ -424,11 +424,16 @@ pub fn run_all(
 ) -> Result<Vec<BenchRow>, BenchError> {
     let sizes = sizes_of(&config::load(&opts.config)?, opts);
     let mut rows = Vec::with_capacity(sizes.len());
+    let pb = crate::progress::bar(sizes.len() as u64, "bench");
     for &n in &sizes {
-        let row = run_in_child(exe, opts, n)?;
-        progress(&row);
+        pb.set_message(format!("N = {n}"));
+        let row = run_in_child(exe, opts, n);
+        // The caller's line goes above the bar, not through it.
+        let row = pb.suspend(|| row.inspect(|r| progress(r)))?;
+        pb.inc(1);
         rows.push(row);
     }
+    pb.finish_and_clear();
     Ok(rows)
 }
 

@@ -19,6 +19,7 @@
 //! * [`service`]: the fixed-rate control loop over all links.
 //! * [`config`]: the validated form of `configs/*.toml`.
 //! * [`show`]: the drone-show transition generator (`swarmctl show`).
+//! * [`progress`]: the progress bars of the long commands.
 
 pub mod bench;
 pub use swarm_config as config;
@@ -26,6 +27,7 @@ pub mod ggplc;
 pub mod leader;
 pub mod link;
 pub mod model;
+pub mod progress;
 pub mod record;
 pub mod service;
 pub mod show;

@@ -17,6 +17,63 @@ use swarmctl::{bench, record, service, show, sim};
 struct Cli {
     #[command(subcommand)]
     cmd: Cmd,
+    #[command(flatten)]
+    log: LogArgs,
+}
+
+/// The global output flags (any subcommand): how much is logged to stderr, and how.
+#[derive(clap::Args)]
+struct LogArgs {
+    /// More log output: -v debug, -vv trace. RUST_LOG, when set, wins over -v and -q.
+    #[arg(short, long, global = true, action = clap::ArgAction::Count)]
+    verbose: u8,
+    /// Less output: -q warnings and errors only, and no progress bars; -qq errors only.
+    #[arg(short, long, global = true, action = clap::ArgAction::Count, conflicts_with = "verbose")]
+    quiet: u8,
+    /// Log lines on stderr as text, or as JSON objects, one per line.
+    #[arg(long, global = true, value_enum, default_value_t = LogFormat::Text)]
+    log_format: LogFormat,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum LogFormat {
+    Text,
+    Json,
+}
+
+impl LogArgs {
+    /// The level -v/-q ask for (info without either).
+    fn level(&self) -> &'static str {
+        match (self.verbose, self.quiet) {
+            (0, 0) => "info",
+            (1, _) => "debug",
+            (_, 0) => "trace",
+            (_, 1) => "warn",
+            _ => "error",
+        }
+    }
+
+    /// Start logging to stderr: RUST_LOG's filter when it is set and valid, else the level of
+    /// -v/-q; text or JSON lines. `-q` also turns the progress bars off.
+    fn init(&self) {
+        swarmctl::progress::set_quiet(self.quiet > 0);
+        let from_env = tracing_subscriber::EnvFilter::try_from_default_env().ok();
+        let by_env = from_env.is_some();
+        let filter = from_env.unwrap_or_else(|| self.level().into());
+        let fmt = tracing_subscriber::fmt()
+            .with_env_filter(filter)
+            .with_writer(std::io::stderr);
+        match self.log_format {
+            LogFormat::Text => fmt.init(),
+            LogFormat::Json => fmt.json().init(),
+        }
+        tracing::debug!(
+            version = env!("CARGO_PKG_VERSION"),
+            level = self.level(),
+            rust_log = by_env,
+            "logging to stderr"
+        );
+    }
 }
 
 #[derive(Subcommand)]
@@ -160,13 +217,9 @@ macro_rules! out {
 }
 
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
-        )
-        .with_writer(std::io::stderr)
-        .init();
-    match run(Cli::parse()) {
+    let cli = Cli::parse();
+    cli.log.init();
+    match run(cli) {
         Ok(code) => code,
         // The reader of stdout went away (`| head`): stop quietly, as the usual tools do.
         Err(e)

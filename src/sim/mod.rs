@@ -245,7 +245,8 @@ impl Simulation {
 /// How [`run`] and [`fly`] report progress.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct RunOptions {
-    /// Print progress to stderr when the run takes more than a few seconds.
+    /// A progress bar on stderr ([`crate::progress`]: only on a terminal, not with `-q`) and
+    /// an info log line at the start.
     pub progress: bool,
 }
 
@@ -265,11 +266,16 @@ fn fly_with(
     mut tick: impl FnMut(&Sample) -> Result<(), SimError>,
 ) -> Result<(Sample, Option<Halt>), SimError> {
     let steps = scenario.steps();
+    let pb = match opts.progress {
+        true => {
+            tracing::info!(scenario = %scenario.name, drones = scenario.n(), steps, "sim: flying");
+            crate::progress::bar(steps as u64, &format!("sim {}", scenario.name))
+        }
+        false => indicatif::ProgressBar::hidden(),
+    };
     let mut sim = Simulation::new(scenario);
     let mut closest = ClosestPair::new();
     let mut sample = Sample::default();
-    let wall = Instant::now();
-    let mut last_print = 0.0;
     for _ in 0..steps {
         let stats = sim.control()?;
         sim.fill_sample(&mut sample, stats, &mut closest);
@@ -282,19 +288,9 @@ fn fly_with(
             }
             Err(e) => return Err(e),
         }
-        if opts.progress {
-            let el = wall.elapsed().as_secs_f64();
-            if el > 3.0 && el - last_print > 2.0 {
-                last_print = el;
-                eprintln!(
-                    "  t = {:6.2} / {:.2} s  ({:.0}%)",
-                    sim.t,
-                    sim.scenario.t_end,
-                    100.0 * sim.t / sim.scenario.t_end
-                );
-            }
-        }
+        pb.inc(1);
     }
+    pb.finish_and_clear();
     let stats = sim.control()?;
     sim.fill_sample(&mut sample, stats, &mut closest);
     tick(&sample)?;

@@ -309,10 +309,18 @@ pub fn sweep(cfg: &Config, opts: SweepOptions) -> SweepReport {
 /// Run the seeds `seeds` only (`opts.seeds` is not read), in parallel; the runs come in seed
 /// order, and each is the run [`sweep`] flies for that seed.
 pub fn sweep_seeds(cfg: &Config, seeds: Range<u64>, opts: SweepOptions) -> SweepReport {
+    // Runs finish out of order on the pool: the bar counts them, the last seed done is its message.
+    let pb = crate::progress::bar(seeds.end.saturating_sub(seeds.start), "sweep");
     let runs: Vec<SweepRun> = seeds
         .into_par_iter()
-        .map(|seed| run_one(cfg, seed, opts.offset, opts.safety_distance_m))
+        .map(|seed| {
+            let run = run_one(cfg, seed, opts.offset, opts.safety_distance_m);
+            pb.set_message(format!("seed {seed} done"));
+            pb.inc(1);
+            run
+        })
         .collect();
+    pb.finish_and_clear();
     let summary = summarize(cfg, &runs, opts);
     SweepReport {
         runs,
