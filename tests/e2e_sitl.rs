@@ -315,7 +315,7 @@ fn a_cut_link_mid_flight_is_flown_around_and_its_vehicle_fails_safe() {
             }
         }
     }
-    let s = truth::summarize(&tracks, 0.5);
+    let s = truth::summarize(&tracks, 0.5, &Default::default());
     println!(
         "closest approach to the lost vehicle {closest_to_lost:.2} m; closest pair overall {:?} between {:?}",
         s.min_pair_distance_m, s.pair

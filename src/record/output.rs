@@ -10,7 +10,8 @@ use std::fmt::Write as _;
 use std::io::Write;
 use std::path::Path;
 
-use super::plot;
+use super::names::column_names;
+use super::plot::{self, DistanceSeries, Separation};
 use super::recorder::{Recorder, Sample};
 use super::summary::Summary;
 
@@ -26,7 +27,8 @@ pub(crate) fn io(e: impl std::fmt::Display, what: &Path) -> OutputError {
 /// Largest swarm written as the wide `timeseries.csv`; larger ones get the long tables.
 pub const WIDE_MAX: usize = 100;
 
-/// Per-drone columns of `timeseries.csv` (suffixed `_<index>`) and of `drones.csv`.
+/// Per-drone columns of `timeseries.csv` (suffixed `_<name>`, the config's vehicle name made
+/// safe for a header by [`column_names`]) and of `drones.csv`.
 pub const STATE_COLUMNS: [&str; 14] = [
     "x",
     "y",
@@ -68,17 +70,18 @@ pub const SWARM_COLUMNS: [&str; 17] = [
 /// `drones.csv`'s columns before [`STATE_COLUMNS`].
 pub const DRONE_COLUMNS: [&str; 4] = ["t", "drone", "network", "sysid"];
 
-/// Header of `timeseries.csv`: t, then per drone (suffix `_<index>`) position, velocity,
+/// Header of `timeseries.csv`: t, then per drone (suffix `_<name>`: `x_drone1`, with the
+/// drones' `names` in config order made safe by [`column_names`]) position, velocity,
 /// roll/pitch/yaw in degrees, body rates, thrust and tracking error; then [`SWARM_COLUMNS`]: the
 /// active collision rows, the closest pair's distance and |Δx|, |Δy|, |Δz|, the same minima over
 /// active pairs only, the active envelope rows in total and per class (thrust, tilt, rate), the
 /// rows switched on/off since the last tick, and the smallest envelope margins over the drones
 /// (thrust in m g, tilt in degrees, roll/pitch rate in rad/s; NaN without `[envelope]`).
-pub fn wide_header(n: usize) -> String {
+pub fn wide_header(names: &[String]) -> String {
     let mut header = vec!["t".to_string()];
-    for i in 0..n {
+    for name in column_names(names) {
         for c in STATE_COLUMNS {
-            header.push(format!("{c}_{i}"));
+            header.push(format!("{c}_{name}"));
         }
     }
     header.extend(SWARM_COLUMNS.iter().map(|c| c.to_string()));
@@ -185,7 +188,7 @@ pub fn swarm_header() -> String {
 pub fn write_timeseries(rec: &Recorder, path: &Path) -> Result<(), OutputError> {
     let f = std::fs::File::create(path).map_err(|e| io(e, path))?;
     let mut w = std::io::BufWriter::new(f);
-    writeln!(w, "{}", wide_header(rec.n)).map_err(|e| io(e, path))?;
+    writeln!(w, "{}", wide_header(&rec.names)).map_err(|e| io(e, path))?;
     let mut line = String::new();
     for s in &rec.samples {
         wide_line(&mut line, s);
@@ -222,12 +225,17 @@ pub struct PlotTrace {
     pub n: usize,
     pub r: [f64; 3],
     pub hover_n: Option<f64>,
+    /// The sphere rows' `d_safe` (m); `None` with the paper's cuboid rows.
+    pub d_safe: Option<f64>,
+    /// The config's names of the plotted drones.
+    names: Vec<String>,
     drones: Vec<usize>,
     leaders: Vec<usize>,
     t: Vec<f64>,
     pos: Vec<Vec<[f64; 3]>>,
     thrust: Vec<Vec<f64>>,
     leader_pos: Vec<Vec<[f64; 3]>>,
+    closest: Vec<f64>,
     active_min: Vec<f64>,
     active_min_dxyz: Vec<[f64; 3]>,
     /// Most samples kept (`None`: every one); see [`PlotTrace::bounded`].
@@ -237,6 +245,7 @@ pub struct PlotTrace {
     /// Samples seen since the last one kept, and the closest active pair over them.
     skipped: usize,
     skipped_min: (f64, [f64; 3]),
+    skipped_closest: f64,
 }
 
 impl PlotTrace {
@@ -276,6 +285,7 @@ impl PlotTrace {
             leaders,
             stride: 1,
             skipped_min: (f64::NAN, [f64::NAN; 3]),
+            skipped_closest: f64::NAN,
             ..Default::default()
         }
     }
@@ -286,6 +296,23 @@ impl PlotTrace {
     /// the closest approach.
     pub fn bounded(mut self, max: usize) -> Self {
         self.bound = Some(max.max(2));
+        self
+    }
+
+    /// Name the drones (`names` of every drone, config order) and give the sphere rows'
+    /// `d_safe` (`None`: the cuboid rows, drawn against `r`).
+    pub fn labelled(mut self, names: &[String], d_safe: Option<f64>) -> Self {
+        self.names = self
+            .drones
+            .iter()
+            .map(|&i| {
+                names
+                    .get(i)
+                    .cloned()
+                    .unwrap_or_else(|| format!("drone{}", i + 1))
+            })
+            .collect();
+        self.d_safe = d_safe;
         self
     }
 
@@ -303,6 +330,11 @@ impl PlotTrace {
             .collect();
         self.active_min = mins.iter().map(|m| m.0).collect();
         self.active_min_dxyz = mins.iter().map(|m| m.1).collect();
+        self.closest = self
+            .closest
+            .chunks(2)
+            .map(|c| nan_min(c[0], c.get(1).copied()))
+            .collect();
         every_other(&mut self.t);
         self.pos.iter_mut().for_each(every_other);
         self.thrust.iter_mut().for_each(every_other);
@@ -320,7 +352,8 @@ impl PlotTrace {
             rec.n,
             plotted_drones(rec.n),
             (0..n_leaders).collect(),
-        );
+        )
+        .labelled(&rec.names, rec.d_safe);
         for s in &rec.samples {
             tr.push(s);
         }
@@ -329,13 +362,16 @@ impl PlotTrace {
 
     pub fn push(&mut self, s: &Sample) {
         let mut active = (s.active_min, s.active_min_dxyz);
+        let mut closest = s.closest;
         if self.stride > 1 {
             self.skipped_min = closer(self.skipped_min, Some(active));
+            self.skipped_closest = nan_min(self.skipped_closest, Some(closest));
             self.skipped += 1;
             if self.skipped < self.stride {
                 return;
             }
             active = std::mem::replace(&mut self.skipped_min, (f64::NAN, [f64::NAN; 3]));
+            closest = std::mem::replace(&mut self.skipped_closest, f64::NAN);
             self.skipped = 0;
         }
         self.t.push(s.t);
@@ -346,6 +382,7 @@ impl PlotTrace {
         for (k, &l) in self.leaders.iter().enumerate() {
             self.leader_pos[k].push(s.leaders[l]);
         }
+        self.closest.push(closest);
         self.active_min.push(active.0);
         self.active_min_dxyz.push(active.1);
         if self.bound.is_some_and(|m| self.t.len() >= m) {
@@ -371,6 +408,14 @@ fn closer(a: (f64, [f64; 3]), b: Option<(f64, [f64; 3])>) -> (f64, [f64; 3]) {
     }
 }
 
+/// The smaller of two distances; NaN (none) loses.
+fn nan_min(a: f64, b: Option<f64>) -> f64 {
+    match b {
+        Some(b) if a.is_nan() || b < a => b,
+        _ => a,
+    }
+}
+
 /// `trajectories.png`, `min_distance.png`, `thrust.png`.
 pub fn write_plots(tr: &PlotTrace, dir: &Path) -> Result<(), OutputError> {
     let p = dir.join("trajectories.png");
@@ -378,18 +423,26 @@ pub fn write_plots(tr: &PlotTrace, dir: &Path) -> Result<(), OutputError> {
         &p,
         &format!("{}: trajectories{}", tr.name, tr.subset()),
         &tr.pos,
+        &tr.names,
         &tr.leader_pos,
     )
     .map_err(|e| io(e, &p))?;
     let p = dir.join("min_distance.png");
+    let sep = match tr.d_safe {
+        Some(d_safe) => Separation::Sphere { d_safe },
+        None => Separation::Cuboid { r: tr.r },
+    };
+    let series = DistanceSeries {
+        t: &tr.t,
+        closest: &tr.closest,
+        active: &tr.active_min,
+        active_dxyz: &tr.active_min_dxyz,
+    };
     plot::min_distance_png(
         &p,
-        &format!("{}: closest active pair", tr.name),
-        &tr.t,
-        &tr.active_min,
-        &tr.active_min_dxyz,
-        Some(tr.r),
-        None,
+        &format!("{}: closest pair", tr.name),
+        &series,
+        Some(sep),
     )
     .map_err(|e| io(e, &p))?;
     let p = dir.join("thrust.png");
@@ -398,6 +451,7 @@ pub fn write_plots(tr: &PlotTrace, dir: &Path) -> Result<(), OutputError> {
         &format!("{}: thrust{}", tr.name, tr.subset()),
         &tr.t,
         &tr.thrust,
+        &tr.names,
         tr.hover_n,
     )
     .map_err(|e| io(e, &p))?;

@@ -6,16 +6,28 @@
 //! finite samples only, and empty or all-`NaN` inputs give an empty, labelled chart rather than
 //! an error or a panic.
 //!
-//! * [`trajectories_png`]: x-y, x-z, y-z projections side by side, equal scale in each panel.
-//! * [`min_distance_png`]: the closest pair's distance and its |Δx|, |Δy|, |Δz| (paper Fig. 2/4).
-//! * [`thrust_png`]: every drone's thrust over time (paper Fig. 5).
+//! * [`trajectories_png`]: x-y, x-z, y-z projections side by side, with a legend of the
+//!   drones' names (a colour bar above [`LEGEND_MAX`] drones); see [`trajectories`].
+//! * [`min_distance_png`]: the closest pair's distance against `d_safe` (sphere model), or
+//!   against the cuboid `r` with the closest active pair's |Δx|, |Δy|, |Δz| (paper Fig. 2/4);
+//!   see [`distance`].
+//! * [`thrust_png`]: every drone's thrust over time (paper Fig. 5), named as in the legend.
 //! * [`histogram_png`]: a histogram of one figure of merit (Monte Carlo sweeps).
+//!
+//! Every line is clipped to its chart's frame (nothing is drawn over the tick labels), and the
+//! drawing functions return the frames they drew, in pixels, so tests can check that.
 
 use std::path::Path;
 
 use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::prelude::*;
+
+mod distance;
+mod trajectories;
+
+pub use distance::{min_distance_png, DistanceSeries, Separation};
+pub use trajectories::{trajectories_png, LEGEND_MAX};
 
 /// What can go wrong drawing a plot.
 #[derive(Debug, thiserror::Error)]
@@ -27,6 +39,9 @@ pub enum PlotError {
 }
 
 type Area<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
+
+type Chart2d<'a, 'b> =
+    ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
 
 /// Tableau-10 colours for drones (then plotters' 99-colour palette).
 const TAB10: [RGBColor; 10] = [
@@ -42,13 +57,128 @@ const TAB10: [RGBColor; 10] = [
     RGBColor(23, 190, 207),
 ];
 
-fn color(i: usize) -> RGBColor {
-    if i < TAB10.len() {
+/// The colour of drone `i` of `n` drawn: Tableau-10, then plotters' palette, up to
+/// [`LEGEND_MAX`] drones; beyond, a ramp from dark blue to yellow along the drones' order
+/// (the colour bar of the trajectory plot reads it).
+fn color(i: usize, n: usize) -> RGBColor {
+    if n > LEGEND_MAX {
+        ramp(i as f64 / (n.max(2) - 1) as f64)
+    } else if i < TAB10.len() {
         TAB10[i]
     } else {
         let c = Palette99::pick(i).to_rgba();
         RGBColor(c.0, c.1, c.2)
     }
+}
+
+/// A viridis-like ramp at `s` in [0, 1] (linear between five anchors).
+fn ramp(s: f64) -> RGBColor {
+    const A: [(f64, f64, f64); 5] = [
+        (68.0, 1.0, 84.0),
+        (59.0, 82.0, 139.0),
+        (33.0, 145.0, 140.0),
+        (94.0, 201.0, 98.0),
+        (253.0, 231.0, 37.0),
+    ];
+    let s = if s.is_finite() {
+        s.clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    let x = s * (A.len() - 1) as f64;
+    let k = (x.floor() as usize).min(A.len() - 2);
+    let f = x - k as f64;
+    let lerp = |a: f64, b: f64| (a + f * (b - a)).round() as u8;
+    let (a, b) = (A[k], A[k + 1]);
+    RGBColor(lerp(a.0, b.0), lerp(a.1, b.1), lerp(a.2, b.2))
+}
+
+/// A chart's frame (its plotting area) in pixels: `x0..x1` × `y0..y1`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Frame {
+    pub x0: i32,
+    pub x1: i32,
+    pub y0: i32,
+    pub y1: i32,
+}
+
+impl Frame {
+    fn of(area: &DrawingArea<BitMapBackend<'_>, Shift>) -> Frame {
+        let (x, y) = area.get_pixel_range();
+        Frame {
+            x0: x.start,
+            x1: x.end,
+            y0: y.start,
+            y1: y.end,
+        }
+    }
+
+    /// Whether pixel (x, y) is inside the frame grown by `margin` pixels.
+    pub fn contains(&self, x: i32, y: i32, margin: i32) -> bool {
+        x >= self.x0 - margin
+            && x < self.x1 + margin
+            && y >= self.y0 - margin
+            && y < self.y1 + margin
+    }
+}
+
+/// The parts of a polyline inside the box `x` × `y` (segments cut at its edges, Liang–Barsky):
+/// a line that leaves the box ends at its edge, and comes back where it re-enters.
+fn clip(points: &[(f64, f64)], x: (f64, f64), y: (f64, f64)) -> Vec<Vec<(f64, f64)>> {
+    let inside = |p: (f64, f64)| p.0 >= x.0 && p.0 <= x.1 && p.1 >= y.0 && p.1 <= y.1;
+    let mut out: Vec<Vec<(f64, f64)>> = Vec::new();
+    let mut cur: Vec<(f64, f64)> = Vec::new();
+    if let [p] = points {
+        if inside(*p) {
+            return vec![vec![*p]];
+        }
+    }
+    for w in points.windows(2) {
+        let (a, b) = (w[0], w[1]);
+        let (dx, dy) = (b.0 - a.0, b.1 - a.1);
+        let (mut t0, mut t1) = (0.0f64, 1.0f64);
+        let mut keep = true;
+        for (p, q) in [
+            (-dx, a.0 - x.0),
+            (dx, x.1 - a.0),
+            (-dy, a.1 - y.0),
+            (dy, y.1 - a.1),
+        ] {
+            if p == 0.0 {
+                if q < 0.0 {
+                    keep = false;
+                }
+            } else {
+                let r = q / p;
+                if p < 0.0 {
+                    t0 = t0.max(r);
+                } else {
+                    t1 = t1.min(r);
+                }
+            }
+        }
+        if !keep || t0 > t1 {
+            if !cur.is_empty() {
+                out.push(std::mem::take(&mut cur));
+            }
+            continue;
+        }
+        let at = |t: f64| (a.0 + t * dx, a.1 + t * dy);
+        if cur.is_empty() || t0 > 0.0 {
+            if !cur.is_empty() {
+                out.push(std::mem::take(&mut cur));
+            }
+            cur.push(at(t0));
+        }
+        cur.push(at(t1));
+        if t1 < 1.0 {
+            out.push(std::mem::take(&mut cur));
+        }
+    }
+    if !cur.is_empty() {
+        out.push(cur);
+    }
+    out
 }
 
 const FONT: &str = "sans-serif";
@@ -117,268 +247,8 @@ fn stationary(path: &[[f64; 3]]) -> Option<[f64; 3]> {
         .then_some(first)
 }
 
-/// Drone trajectories in three projections (x-y, x-z, y-z), each drone a coloured line with a
-/// circle at its start and a square at its end; leader paths in black, stationary leaders
-/// (goals) as black crosses. Each panel has equal scale on both axes.
-pub fn trajectories_png(
-    path: &Path,
-    title: &str,
-    drones: &[Vec<[f64; 3]>],
-    leaders: &[Vec<[f64; 3]>],
-) -> Result<(), PlotError> {
-    let cx = Ctx { path };
-    let root = BitMapBackend::new(path, (1800, 680)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| cx.draw(e))?;
-    let body = root
-        .titled(title, (FONT, 30).into_font())
-        .map_err(|e| cx.draw(e))?;
-    let panels = body.split_evenly((1, 3));
-    let proj: [(usize, usize, &str); 3] = [(0, 1, "x-y (top)"), (0, 2, "x-z"), (1, 2, "y-z")];
-    let names = ["x [m]", "y [m]", "z [m]"];
-    for (panel, &(a, b, name)) in panels.iter().zip(proj.iter()) {
-        let all = || {
-            drones
-                .iter()
-                .chain(leaders.iter())
-                .flat_map(|d| d.iter())
-                .filter(|p| finite3(p))
-        };
-        let (xa0, xa1) = range(all().map(|p| p[a]), 0.06, 1.0);
-        let (xb0, xb1) = range(all().map(|p| p[b]), 0.06, 1.0);
-        // Equal scale: give both axes the larger span (the panel is about square).
-        let half = 0.5 * (xa1 - xa0).max(xb1 - xb0);
-        let (ca, cb) = (0.5 * (xa0 + xa1), 0.5 * (xb0 + xb1));
-        let mut chart = ChartBuilder::on(panel)
-            .caption(name, (FONT, 22))
-            .margin(12)
-            .x_label_area_size(45)
-            .y_label_area_size(55)
-            .build_cartesian_2d((ca - half)..(ca + half), (cb - half)..(cb + half))
-            .map_err(|e| cx.draw(e))?;
-        chart
-            .configure_mesh()
-            .x_desc(names[a])
-            .y_desc(names[b])
-            .label_style((FONT, 15))
-            .axis_desc_style((FONT, 17))
-            .light_line_style(RGBColor(235, 235, 235))
-            .draw()
-            .map_err(|e| cx.draw(e))?;
-        for (i, d) in drones.iter().enumerate() {
-            let col = color(i);
-            let style = ShapeStyle::from(&col).stroke_width(2);
-            for r in runs(d.iter().map(|p| (p[a], p[b]))) {
-                chart
-                    .draw_series(LineSeries::new(r, style))
-                    .map_err(|e| cx.draw(e))?;
-            }
-            let fin: Vec<&[f64; 3]> = d.iter().filter(|p| finite3(p)).collect();
-            if let (Some(s), Some(e)) = (fin.first(), fin.last()) {
-                chart
-                    .draw_series(std::iter::once(Circle::new((s[a], s[b]), 5, col.filled())))
-                    .map_err(|e| cx.draw(e))?;
-                chart
-                    .draw_series(std::iter::once(
-                        EmptyElement::at((e[a], e[b]))
-                            + Rectangle::new([(-5, -5), (5, 5)], col.filled()),
-                    ))
-                    .map_err(|e| cx.draw(e))?;
-            }
-        }
-        for l in leaders {
-            if let Some(p) = stationary(l) {
-                chart
-                    .draw_series(std::iter::once(Cross::new(
-                        (p[a], p[b]),
-                        7,
-                        BLACK.stroke_width(2),
-                    )))
-                    .map_err(|e| cx.draw(e))?;
-                continue;
-            }
-            let style = BLACK.stroke_width(2);
-            for r in runs(l.iter().map(|p| (p[a], p[b]))) {
-                chart
-                    .draw_series(DashedLineSeries::new(r, 8, 4, style))
-                    .map_err(|e| cx.draw(e))?;
-            }
-            if let Some(e) = l.iter().rev().find(|p| finite3(p)) {
-                chart
-                    .draw_series(std::iter::once(Cross::new(
-                        (e[a], e[b]),
-                        7,
-                        BLACK.stroke_width(2),
-                    )))
-                    .map_err(|e| cx.draw(e))?;
-            }
-        }
-        // Legend of the markers in the first panel only.
-        if a == 0 && b == 1 {
-            legend_markers(&mut chart, !drones.is_empty(), !leaders.is_empty())
-                .map_err(|e| cx.draw(e))?;
-        }
-    }
-    root.present().map_err(|e| cx.draw(e))
-}
-
-type Chart2d<'a, 'b> =
-    ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
-
-/// Legend entries for the start/end markers and the leader glyphs (errors as text).
-fn legend_markers<'a, 'b: 'a>(
-    chart: &mut Chart2d<'a, 'b>,
-    drones: bool,
-    leaders: bool,
-) -> Result<(), String> {
-    legend_inner(chart, drones, leaders).map_err(|e| e.to_string())
-}
-
-fn legend_inner<'a, 'b: 'a>(
-    chart: &mut Chart2d<'a, 'b>,
-    drones: bool,
-    leaders: bool,
-) -> Result<(), DrawingAreaErrorKind<<BitMapBackend<'b> as DrawingBackend>::ErrorType>> {
-    let grey = RGBColor(90, 90, 90);
-    // Anchor far outside the plot so only the legend glyphs show.
-    let off = std::iter::empty::<(f64, f64)>();
-    if drones {
-        chart
-            .draw_series(LineSeries::new(off.clone(), grey))?
-            .label("start")
-            .legend(move |(x, y)| Circle::new((x + 10, y), 5, grey.filled()));
-        chart
-            .draw_series(LineSeries::new(off.clone(), grey))?
-            .label("end")
-            .legend(move |(x, y)| Rectangle::new([(x + 5, y - 5), (x + 15, y + 5)], grey.filled()));
-    }
-    if leaders {
-        chart
-            .draw_series(LineSeries::new(off.clone(), BLACK))?
-            .label("leader path")
-            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.stroke_width(2)));
-        chart
-            .draw_series(LineSeries::new(off, BLACK))?
-            .label("leader goal")
-            .legend(|(x, y)| Cross::new((x + 10, y), 6, BLACK.stroke_width(2)));
-    }
-    if drones || leaders {
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(RGBColor(180, 180, 180))
-            .label_font((FONT, 15))
-            .draw()?;
-    }
-    Ok(())
-}
-
-/// Minimum pair distance and its components over time (paper Fig. 2/4): top panel the
-/// Euclidean distance (and the safety distance, dashed), bottom panel |Δx|, |Δy|, |Δz| with the
-/// collision thresholds r (dashed, same colours). `NaN` samples (no active pair) are gaps.
-pub fn min_distance_png(
-    path: &Path,
-    title: &str,
-    t: &[f64],
-    dist: &[f64],
-    comp: &[[f64; 3]],
-    thresholds: Option<[f64; 3]>,
-    safety_m: Option<f64>,
-) -> Result<(), PlotError> {
-    let cx = Ctx { path };
-    let root = BitMapBackend::new(path, (1200, 900)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| cx.draw(e))?;
-    let body = root
-        .titled(title, (FONT, 28).into_font())
-        .map_err(|e| cx.draw(e))?;
-    let (top, bottom) = body.split_vertically(body.dim_in_pixel().1 / 2);
-    let (t0, t1) = range(t.iter().copied(), 0.0, 1e-6);
-
-    // Top: Euclidean distance.
-    let y_hi = dist
-        .iter()
-        .copied()
-        .chain(safety_m)
-        .filter(|x| x.is_finite())
-        .fold(0.0f64, f64::max);
-    let y_hi = if y_hi > 0.0 { y_hi * 1.1 } else { 1.0 };
-    let series = vec![("min pair distance".to_string(), BLACK, dist.to_vec())];
-    let lines: Vec<(String, RGBColor, f64)> = safety_m
-        .filter(|s| s.is_finite())
-        .map(|s| (format!("safety {s:.2} m"), RGBColor(200, 0, 0), s))
-        .into_iter()
-        .collect();
-    time_panel(
-        &cx,
-        &top,
-        "closest pair",
-        "distance [m]",
-        t,
-        (t0, t1),
-        (0.0, y_hi),
-        &series,
-        &lines,
-    )?;
-
-    // Bottom: components.
-    let comp_cols = [
-        RGBColor(214, 39, 40),
-        RGBColor(44, 160, 44),
-        RGBColor(31, 119, 180),
-    ];
-    let axes = ["|Δx|", "|Δy|", "|Δz|"];
-    let series: Vec<(String, RGBColor, Vec<f64>)> = (0..3)
-        .map(|k| {
-            (
-                axes[k].to_string(),
-                comp_cols[k],
-                comp.iter().map(|c| c[k]).collect(),
-            )
-        })
-        .collect();
-    let lines: Vec<(String, RGBColor, f64)> = match thresholds {
-        // Equal thresholds would hide each other: one grey line.
-        Some(r) if r[0].is_finite() && r[0] == r[1] && r[1] == r[2] => {
-            vec![(
-                format!("r = {} (all axes)", r[0]),
-                RGBColor(90, 90, 90),
-                r[0],
-            )]
-        }
-        Some(r) => (0..3)
-            .filter(|&k| r[k].is_finite())
-            .map(|k| {
-                (
-                    format!("r{} = {}", ["x", "y", "z"][k], r[k]),
-                    comp_cols[k],
-                    r[k],
-                )
-            })
-            .collect(),
-        None => Vec::new(),
-    };
-    let y_hi = comp
-        .iter()
-        .flat_map(|c| c.iter().copied())
-        .chain(lines.iter().map(|l| l.2))
-        .filter(|x| x.is_finite())
-        .fold(0.0f64, f64::max);
-    let y_hi = if y_hi > 0.0 { y_hi * 1.1 } else { 1.0 };
-    time_panel(
-        &cx,
-        &bottom,
-        "its components",
-        "|Δ| [m]",
-        t,
-        (t0, t1),
-        (0.0, y_hi),
-        &series,
-        &lines,
-    )?;
-    root.present().map_err(|e| cx.draw(e))
-}
-
-/// One time-series chart: `series` as solid lines broken at NaN, `hlines` dashed.
+/// One time-series chart: `series` as solid lines broken at NaN, `hlines` dashed, all clipped
+/// to the frame; returns the frame.
 #[allow(clippy::too_many_arguments)]
 fn time_panel(
     cx: &Ctx,
@@ -390,7 +260,7 @@ fn time_panel(
     (y0, y1): (f64, f64),
     series: &[(String, RGBColor, Vec<f64>)],
     hlines: &[(String, RGBColor, f64)],
-) -> Result<(), PlotError> {
+) -> Result<Frame, PlotError> {
     let mut chart = ChartBuilder::on(area)
         .caption(caption, (FONT, 20))
         .margin(12)
@@ -411,10 +281,10 @@ fn time_panel(
     for (name, col, ys) in series {
         let col = *col;
         let style = ShapeStyle::from(&col).stroke_width(2);
-        let rs = runs(t.iter().copied().zip(ys.iter().copied()));
-        if rs.is_empty() {
-            continue;
-        }
+        let rs: Vec<Vec<(f64, f64)>> = runs(t.iter().copied().zip(ys.iter().copied()))
+            .iter()
+            .flat_map(|r| clip(r, (t0, t1), (y0, y1)))
+            .collect();
         for (k, r) in rs.into_iter().enumerate() {
             let s = chart
                 .draw_series(LineSeries::new(r, style))
@@ -427,7 +297,7 @@ fn time_panel(
             }
         }
     }
-    for (name, col, y) in hlines {
+    for (name, col, y) in hlines.iter().filter(|h| h.2 >= y0 && h.2 <= y1) {
         let col = *col;
         chart
             .draw_series(DashedLineSeries::new(
@@ -458,23 +328,33 @@ fn time_panel(
             .draw()
             .map_err(|e| cx.draw(e))?;
     }
-    Ok(())
+    Ok(Frame::of(&chart.plotting_area().strip_coord_spec()))
 }
 
+/// Most drones named in the thrust plot's legend; more are coloured as in the trajectory plot.
+const THRUST_LEGEND_MAX: usize = 12;
+
 /// Every drone's collective thrust over time (paper Fig. 5), with the hover thrust `m g`
-/// dashed. `thrust[i][k]` is drone i at `t[k]`.
+/// dashed. `thrust[i][k]` is drone `names[i]` at `t[k]`; the legend names them (up to 12, else
+/// the colours are those of the trajectory plot's legend or colour bar).
 pub fn thrust_png(
     path: &Path,
     title: &str,
     t: &[f64],
     thrust: &[Vec<f64>],
+    names: &[String],
     hover_n: Option<f64>,
-) -> Result<(), PlotError> {
+) -> Result<Frame, PlotError> {
     let cx = Ctx { path };
     let root = BitMapBackend::new(path, (1200, 600)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| cx.draw(e))?;
+    let title = if thrust.len() > THRUST_LEGEND_MAX {
+        format!("{title} (colours as in trajectories.png)")
+    } else {
+        title.to_string()
+    };
     let body = root
-        .titled(title, (FONT, 28).into_font())
+        .titled(&title, (FONT, 28).into_font())
         .map_err(|e| cx.draw(e))?;
     let (t0, t1) = range(t.iter().copied(), 0.0, 1e-6);
     let (y0, y1) = range(
@@ -482,16 +362,16 @@ pub fn thrust_png(
         0.05,
         1.0,
     );
+    let n = thrust.len();
     let series: Vec<(String, RGBColor, Vec<f64>)> = thrust
         .iter()
         .enumerate()
         .map(|(i, s)| {
-            let name = if thrust.len() <= 12 {
-                format!("drone {i}")
-            } else {
-                String::new()
+            let name = match n <= THRUST_LEGEND_MAX {
+                true => label(names, i),
+                false => String::new(),
             };
-            (name, color(i), s.clone())
+            (name, color(i, n), s.clone())
         })
         .collect();
     let lines: Vec<(String, RGBColor, f64)> = hover_n
@@ -499,7 +379,7 @@ pub fn thrust_png(
         .map(|h| (format!("m g = {h:.2} N"), BLACK, h))
         .into_iter()
         .collect();
-    time_panel(
+    let frame = time_panel(
         &cx,
         &body,
         "",
@@ -510,7 +390,16 @@ pub fn thrust_png(
         &series,
         &lines,
     )?;
-    root.present().map_err(|e| cx.draw(e))
+    root.present().map_err(|e| cx.draw(e))?;
+    Ok(frame)
+}
+
+/// Drone `i`'s name, or the config's default (`drone{i+1}`) when none is given.
+fn label(names: &[String], i: usize) -> String {
+    names
+        .get(i)
+        .cloned()
+        .unwrap_or_else(|| format!("drone{}", i + 1))
 }
 
 /// Histogram of the finite `values` in `bins` equal bins, with n, mean, median and min in the

@@ -49,6 +49,13 @@ pub struct Recorder {
     pub samples: Vec<Sample>,
     /// Safe mode is on (`[collision] model = "sphere"` or an `[envelope]`).
     pub safe_mode: bool,
+    /// The config's vehicle names, config order ([`super::names`]).
+    pub names: Vec<String>,
+    /// The sphere rows' `d_safe` (m); `None` with the cuboid rows ([`Scenario::d_safe`]).
+    pub d_safe: Option<f64>,
+    /// Index of the last sample of the tracking phase, when it ended before the last sample
+    /// (a MAVLink flight that went on to land; [`SummaryAcc::end_tracking`]).
+    pub tracking_end: Option<usize>,
 }
 
 impl Recorder {
@@ -61,6 +68,9 @@ impl Recorder {
             r: [sc.law.r.x, sc.law.r.y, sc.law.r.z],
             samples: Vec::with_capacity(sc.steps() + 1),
             safe_mode: sc.safe.is_some(),
+            names: sc.names.clone(),
+            d_safe: sc.d_safe(),
+            tracking_end: None,
         }
     }
 
@@ -72,6 +82,7 @@ impl Recorder {
             dt: self.dt,
             mg: self.mg.clone(),
             safe_mode: self.safe_mode,
+            names: self.names.clone(),
             ticks,
             t_last,
         }
@@ -84,8 +95,11 @@ impl Recorder {
             .last()
             .expect("a run records at least the initial and final state");
         let mut acc = SummaryAcc::new(self.summary_head(self.samples.len(), last.t));
-        for x in &self.samples {
+        for (k, x) in self.samples.iter().enumerate() {
             acc.add(x);
+            if self.tracking_end == Some(k) {
+                acc.end_tracking(x);
+            }
         }
         acc.finish(last, leader_of)
     }

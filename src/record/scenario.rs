@@ -90,6 +90,16 @@ impl Scenario {
         })
     }
 
+    /// The separation the sphere rows keep (`[collision] d_safe`, m); `None` with the paper's
+    /// cuboid rows (paper mode, or an `[envelope]` over the cuboid).
+    pub fn d_safe(&self) -> Option<f64> {
+        use crate::swarm::collision::CollisionModel;
+        self.safe
+            .as_ref()
+            .filter(|s| s.collision.model == CollisionModel::Sphere)
+            .map(|s| s.collision.d_safe)
+    }
+
     pub fn n(&self) -> usize {
         self.initial.len()
     }

@@ -102,6 +102,7 @@ impl Streamer {
             dt: sc.dt,
             mg,
             safe_mode: sc.safe.is_some(),
+            names: sc.names.clone(),
             ticks,
             t_last: sc.steps() as f64 * sc.dt,
         };
@@ -123,6 +124,7 @@ impl Streamer {
             dt: record_dt,
             mg,
             safe_mode: sc.safe.is_some(),
+            names: sc.names.clone(),
             ticks: 0,
             t_last: f64::INFINITY,
         };
@@ -147,7 +149,7 @@ impl Streamer {
         std::fs::create_dir_all(dir).map_err(|e| io(e, dir))?;
         let n = sc.n();
         let tables = if n <= WIDE_MAX {
-            let (w, p) = create(dir.join("timeseries.csv"), &output::wide_header(n))?;
+            let (w, p) = create(dir.join("timeseries.csv"), &output::wide_header(&sc.names))?;
             Tables::Wide(w, p)
         } else {
             let (drones, drones_path) = create(dir.join("drones.csv"), &output::drones_header())?;
@@ -161,9 +163,10 @@ impl Streamer {
         };
         let mg: Vec<f64> = sc.params.iter().map(|p| p.mass * p.g).collect();
         let r = [sc.law.r.x, sc.law.r.y, sc.law.r.z];
-        let trace = opts
-            .plots
-            .then(|| PlotTrace::new(&sc.name, r, mg.first().copied(), &sc.leader_of));
+        let trace = opts.plots.then(|| {
+            PlotTrace::new(&sc.name, r, mg.first().copied(), &sc.leader_of)
+                .labelled(&sc.names, sc.d_safe())
+        });
         Ok(Streamer {
             dir: dir.to_path_buf(),
             acc: acc(mg),
@@ -236,6 +239,12 @@ impl Streamer {
                 writeln!(swarm, "{line}").map_err(|e| io(e, swarm_path))
             }
         }
+    }
+
+    /// The tracking phase ended with `last`, the last tick taken in it
+    /// ([`SummaryAcc::end_tracking`]): the summary's final figures are taken there.
+    pub fn end_tracking(&mut self, last: &Sample) {
+        self.acc.end_tracking(last);
     }
 
     /// Close the tables, write `summary.json` (and the plots) and return the summary; `last` is

@@ -19,6 +19,9 @@ use crate::swarm::StepStats;
 pub struct Summary {
     pub scenario: String,
     pub n: usize,
+    /// The config's vehicle names: the order of every per-drone list below, as in the CSV
+    /// columns and the plots ([`super::names`]).
+    pub drones: Vec<String>,
     pub dt: f64,
     pub steps: usize,
     pub t_end: f64,
@@ -26,9 +29,17 @@ pub struct Summary {
     pub t_min_pair_distance_s: Option<f64>,
     pub last_collision_active_s: Option<f64>,
     pub tracking_settled_1cm_s: Option<f64>,
+    /// Tracking error and thrust per drone, and the centroid error, at the end of the last
+    /// tracking phase: the flight's last tick in the simulator, the last sample of the mission
+    /// before the approach to land in a MAVLink flight (not after landing, when the drones sit
+    /// on the ground away from their leaders); when and which in the two keys that follow.
     pub final_tracking_error_m: Vec<f64>,
     pub centroid_tracking_error_m: f64,
     pub final_thrust_n: Vec<f64>,
+    /// The time of the sample the `final_*` and centroid figures are taken at (s)...
+    pub final_figures_at_s: f64,
+    /// ... and what it is: `"end of flight"` or `"end of mission, before landing"`.
+    pub final_figures_at: &'static str,
     pub max_tilt_deg: f64,
     pub min_thrust_n: f64,
     pub max_thrust_n: f64,
@@ -116,6 +127,8 @@ pub struct SummaryHead {
     /// Hover thrust m g of every drone (N).
     pub mg: Vec<f64>,
     pub safe_mode: bool,
+    /// The config's vehicle names.
+    pub names: Vec<String>,
     /// How many ticks will be added, and the time of the last one (s).
     pub ticks: usize,
     pub t_last: f64,
@@ -149,6 +162,8 @@ pub struct SummaryAcc {
     changes_5: usize,
     second_solves: usize,
     margin: [Option<f64>; 3],
+    /// The last sample of the tracking phase, once it ended ([`SummaryAcc::end_tracking`]).
+    tracking_end: Option<Sample>,
     /// Set when the number of ticks is not known up front (a flight over MAVLink).
     open: Option<OpenEnded>,
 }
@@ -188,6 +203,7 @@ impl SummaryAcc {
             changes_5: 0,
             second_solves: 0,
             margin: [None; 3],
+            tracking_end: None,
             open: None,
         }
     }
@@ -246,7 +262,7 @@ impl SummaryAcc {
         if rows > 0 {
             self.last_active = Some(x.t);
         }
-        if x.tracking_error.iter().any(|e| *e > 0.01) {
+        if self.tracking_end.is_none() && x.tracking_error.iter().any(|e| *e > 0.01) {
             self.last_unsettled = Some(x.t);
         }
         self.max_tilt = self.max_tilt.max(x.max_tilt_deg);
@@ -263,6 +279,14 @@ impl SummaryAcc {
         self.max_rows = self.max_rows.max(rows);
         self.sum_rows += rows;
         self.control += x.control_s;
+    }
+
+    /// The tracking phase ended with `last` (the last sample added in it): the `final_*`
+    /// figures are taken there, and settling is judged up to it. Later calls are ignored.
+    pub fn end_tracking(&mut self, last: &Sample) {
+        if self.tracking_end.is_none() {
+            self.tracking_end = Some(last.clone());
+        }
     }
 
     /// The summary, given the last tick added; `leader_of` maps drones to leaders for the
@@ -284,20 +308,24 @@ impl SummaryAcc {
         }
         let h = self.head;
         let count = h.ticks as f64;
+        let (at, at_what) = match &self.tracking_end {
+            Some(s) => (s, "end of mission, before landing"),
+            None => (last, "end of flight"),
+        };
         let settled = match self.last_unsettled {
             None => Some(0.0),
-            Some(t) if t < last.t => Some(t + h.dt),
+            Some(t) if t < at.t => Some(t + h.dt),
             Some(_) => None,
         };
         // Centroid error: mean position vs mean of the tracked leaders.
         let n = h.n as f64;
         let mut c = Vector3::zeros();
         let mut cl = Vector3::zeros();
-        for (p, &k) in last.pos.iter().zip(leader_of) {
+        for (p, &k) in at.pos.iter().zip(leader_of) {
             c += Vector3::from(*p) / n;
-            cl += Vector3::from(last.leaders[k]) / n;
+            cl += Vector3::from(at.leaders[k]) / n;
         }
-        let max_final_thrust_error_n = last
+        let max_final_thrust_error_n = at
             .thrust
             .iter()
             .zip(&h.mg)
@@ -306,6 +334,7 @@ impl SummaryAcc {
         Summary {
             scenario: h.scenario,
             n: h.n,
+            drones: h.names,
             dt: h.dt,
             steps: h.ticks - 1,
             t_end: last.t,
@@ -313,9 +342,11 @@ impl SummaryAcc {
             t_min_pair_distance_s: self.min_d.map(|x| x.1),
             last_collision_active_s: self.last_active,
             tracking_settled_1cm_s: settled,
-            final_tracking_error_m: last.tracking_error.clone(),
+            final_tracking_error_m: at.tracking_error.clone(),
             centroid_tracking_error_m: (c - cl).norm(),
-            final_thrust_n: last.thrust.clone(),
+            final_thrust_n: at.thrust.clone(),
+            final_figures_at_s: at.t,
+            final_figures_at: at_what,
             max_tilt_deg: self.max_tilt,
             min_thrust_n: self.min_f,
             max_thrust_n: self.max_f,

@@ -213,8 +213,8 @@ pub struct DemoSummary {
     pub sim_min_pair_distance_m: Option<f64>,
     /// ... and from the positions the vehicles actually had when the leaders started.
     pub sim_from_actual_start_min_pair_distance_m: Option<f64>,
-    /// Per vehicle: the closest the true track came to its goal (m).
-    pub truth_goal_error_m: BTreeMap<u8, f64>,
+    /// Per vehicle (by the config's name): the closest the true track came to its goal (m).
+    pub truth_goal_error_m: BTreeMap<String, f64>,
     pub ticks: u64,
     pub missed_ticks: u64,
     pub loop_us_p50: f64,
@@ -274,7 +274,12 @@ pub async fn demo(
         .map(|v| v.spawn[2])
         .fold(f64::NEG_INFINITY, f64::max)
         + 0.5;
-    let ts = truth::summarize(&tracks, min_h);
+    let names: BTreeMap<u8, String> = cfg
+        .vehicles
+        .iter()
+        .map(|v| (v.sysid, v.name.clone()))
+        .collect();
+    let ts = truth::summarize(&tracks, min_h, &names);
     let mut goal_err = BTreeMap::new();
     for v in &cfg.vehicles {
         if let (Some(tr), Ok(l)) = (
@@ -286,7 +291,7 @@ pub async fn demo(
                 .iter()
                 .map(|(_, p)| (p - goal).norm())
                 .fold(f64::INFINITY, f64::min);
-            goal_err.insert(v.sysid, e);
+            goal_err.insert(v.name.clone(), e);
         }
     }
     let summary = DemoSummary {
@@ -303,7 +308,7 @@ pub async fn demo(
         loop_us_p99: report.loop_us_p99,
         outcomes: report.outcomes.clone(),
     };
-    write_outputs(&report, &summary, &tracks, out)?;
+    write_outputs(&report, &summary, &tracks, &names, out)?;
     if let Some(e) = &report.output_error {
         return Err(DemoError::Output(format!(
             "the flight ended, but its outputs are incomplete: {e}"
@@ -336,6 +341,7 @@ pub fn write_outputs(
     report: &RunReport,
     summary: &DemoSummary,
     tracks: &BTreeMap<u8, truth::Track>,
+    names: &BTreeMap<u8, String>,
     out: &Path,
 ) -> Result<(), DemoError> {
     let e = |x: String| DemoError::Output(x);
@@ -350,10 +356,12 @@ pub fn write_outputs(
         .values()
         .map(|tr| tr.iter().map(|(_, p)| [p.x, p.y, p.z]).collect())
         .collect();
+    let labels: Vec<String> = tracks.keys().map(|&k| truth::name_of(names, k)).collect();
     crate::record::plot::trajectories_png(
         &out.join("truth_trajectories.png"),
         &format!("{}: ground truth", summary.scenario),
         &drones,
+        &labels,
         &[],
     )
     .map_err(|x| e(x.to_string()))?;
@@ -378,7 +386,7 @@ pub fn human(s: &DemoSummary) -> String {
     for o in &s.outcomes {
         let goal = s
             .truth_goal_error_m
-            .get(&o.sysid)
+            .get(&o.name)
             .map_or("n/a".into(), |e| format!("{:.3} m", e));
         out.push_str(&format!(
             "  {:<10} sysid {:>3}: closest to goal {goal}, landed {}, disarmed {}{}\n",

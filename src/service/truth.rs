@@ -58,22 +58,37 @@ pub fn read(path: &Path) -> Result<BTreeMap<u8, Track>, TruthError> {
     Ok(out)
 }
 
-/// What the truth says of a flight.
+/// What the truth says of a flight. Vehicles are named by the config's names, as in every other
+/// output ([`crate::record::names`]).
 #[derive(Debug, Clone, Serialize)]
 pub struct TruthSummary {
     /// Closest approach of any two vehicles while both were above `min_height_m`.
     pub min_pair_distance_m: Option<f64>,
     pub t_min_pair_distance_s: Option<f64>,
-    pub pair: Option<(u8, u8)>,
+    pub pair: Option<(String, String)>,
     /// Highest altitude reached per vehicle (m, ENU z).
-    pub max_height_m: BTreeMap<u8, f64>,
+    pub max_height_m: BTreeMap<String, f64>,
     /// Final position per vehicle (ENU).
-    pub final_position: BTreeMap<u8, [f64; 3]>,
+    pub final_position: BTreeMap<String, [f64; 3]>,
+}
+
+/// The name of the vehicle with `sysid` in `names`, else `sysid N`.
+pub fn name_of(names: &BTreeMap<u8, String>, sysid: u8) -> String {
+    names
+        .get(&sysid)
+        .cloned()
+        .unwrap_or_else(|| format!("sysid {sysid}"))
 }
 
 /// Closest approach among airborne vehicles (samples matched by time; tracks are written at a
-/// common rate by one process, so equal indices are equal times up to a tick).
-pub fn summarize(tracks: &BTreeMap<u8, Track>, min_height_m: f64) -> TruthSummary {
+/// common rate by one process, so equal indices are equal times up to a tick). `names` maps the
+/// sysids to the config's vehicle names.
+pub fn summarize(
+    tracks: &BTreeMap<u8, Track>,
+    min_height_m: f64,
+    names: &BTreeMap<u8, String>,
+) -> TruthSummary {
+    let name = |k: &u8| name_of(names, *k);
     let ids: Vec<u8> = tracks.keys().copied().collect();
     let mut best: Option<(f64, f64, (u8, u8))> = None;
     for (a, &i) in ids.iter().enumerate() {
@@ -98,14 +113,14 @@ pub fn summarize(tracks: &BTreeMap<u8, Track>, min_height_m: f64) -> TruthSummar
     TruthSummary {
         min_pair_distance_m: best.map(|b| b.0),
         t_min_pair_distance_s: best.map(|b| b.1),
-        pair: best.map(|b| b.2),
+        pair: best.map(|b| (name(&b.2 .0), name(&b.2 .1))),
         max_height_m: tracks
             .iter()
-            .map(|(k, tr)| (*k, tr.iter().map(|x| x.1.z).fold(f64::MIN, f64::max)))
+            .map(|(k, tr)| (name(k), tr.iter().map(|x| x.1.z).fold(f64::MIN, f64::max)))
             .collect(),
         final_position: tracks
             .iter()
-            .filter_map(|(k, tr)| tr.last().map(|x| (*k, [x.1.x, x.1.y, x.1.z])))
+            .filter_map(|(k, tr)| tr.last().map(|x| (name(k), [x.1.x, x.1.y, x.1.z])))
             .collect(),
     }
 }

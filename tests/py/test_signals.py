@@ -144,7 +144,7 @@ def test_sigterm_mid_swap_lands_every_vehicle_and_exits_1(tmp_path):
     for sysid, row in last.items():
         assert row["armed"] == "0", row
         assert abs(float(row["z"])) < 0.05, row
-        assert summary["truth"]["max_height_m"][str(sysid)] > 4.0
+        assert summary["truth"]["max_height_m"][f"drone{sysid}"] > 4.0
 
 
 def test_a_second_sigterm_while_landing_exits_at_once_and_kills_the_sitl(tmp_path):

@@ -238,6 +238,8 @@ impl Control {
 
     /// Approach transfers to the landing slots (the spawn points, assigned nearest first).
     pub(super) fn start_approach(&mut self, t: f64, t0: f64) -> Result<(), ServiceError> {
+        // The mission's tracking ends here: the summary's final figures are taken now.
+        self.record.end_tracking();
         let m = &self.settings.mission;
         let slots: Vec<Vector3<f64>> = self
             .vehicles

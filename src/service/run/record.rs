@@ -71,6 +71,17 @@ impl Record {
         self.last = Some(s);
     }
 
+    /// The tracking phase is over (the approach to land starts): the summary's final figures
+    /// are those of the newest sample, not of the drones after landing.
+    pub fn end_tracking(&mut self) {
+        let Some(last) = &self.last else { return };
+        if let Some(st) = self.stream.as_mut() {
+            st.end_tracking(last);
+        } else if !self.streaming && self.recorder.tracking_end.is_none() {
+            self.recorder.tracking_end = self.recorder.samples.len().checked_sub(1);
+        }
+    }
+
     /// Distance of the closest pair in the newest sample (NaN before the first).
     pub fn closest(&self) -> f64 {
         self.last.as_ref().map_or(f64::NAN, |s| s.closest)
