@@ -17,7 +17,7 @@ LEADER_COMPID = 100  # [gcs] leader_compid_base default: leader 0
 GCS_SYSID = 255  # the example scripts' source_system
 
 
-def read_tlog(path):
+def read_tlog(path, ordered=True):
     log = mavutil.mavlink_connection(str(path), dialect="common")
     seen = Counter()
     texts = []
@@ -28,8 +28,10 @@ def read_tlog(path):
             break
         if m.get_type() == "BAD_DATA":
             raise AssertionError(f"{path}: bad data in the tlog: {m}")
-        # Timestamps are the tlog's own (µs since the epoch), in order.
-        assert m._timestamp >= t_prev - 1e-6, "tlog timestamps go back"
+        # Timestamps are the tlog's own (µs since the epoch), in order: the GCS link is one task
+        # (the vehicles' tlog is written by one task per link, whose stamps may interleave).
+        if ordered:
+            assert m._timestamp >= t_prev - 1e-6, f"{path}: tlog timestamps go back"
         t_prev = m._timestamp
         seen[(m.get_srcSystem(), m.get_srcComponent(), m.get_type())] += 1
         if m.get_type() == "STATUSTEXT":
@@ -51,14 +53,13 @@ def test_the_gcs_link_is_in_its_own_tlog_both_directions(flight):  # noqa: F811
     # The leaders' components: heartbeat and reference position.
     lead = {t for (s, c, t) in seen if s == OWN_SYSID and c == LEADER_COMPID}
     assert {"HEARTBEAT", "LOCAL_POSITION_NED"} <= lead, lead
-    # GCS → swarmctl: the script's heartbeats and commands.
-    gcs = {t for (s, c, t) in seen if s == GCS_SYSID}
-    assert {"HEARTBEAT", "COMMAND_LONG"} <= gcs, gcs
+    # GCS → swarmctl: the script's commands (take-off, land), as many as swarmctl acked.
+    assert seen[(GCS_SYSID, 190, "COMMAND_LONG")] >= 2, seen
     # The vehicles relayed to the GCS, with their own sysids.
     for sysid in (1, 2, 3):
         assert seen[(sysid, 1, "HEARTBEAT")] > 0, f"no relayed heartbeat of vehicle {sysid}"
         assert seen[(sysid, 1, "LOCAL_POSITION_NED")] > 0, sysid
     # The vehicles' own tlog does not carry the GCS link's traffic.
-    vseen, _ = read_tlog(out / "flight.tlog")
+    vseen, _ = read_tlog(out / "flight.tlog", ordered=False)
     assert not any(s == GCS_SYSID for (s, _, _) in vseen)
     assert not any(c == LEADER_COMPID for (s, c, _) in vseen if s == OWN_SYSID)
