@@ -326,7 +326,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             let path = out.join("run_summary.json");
             std::fs::write(&path, summary + "\n")
                 .with_context(|| format!("writing {}", path.display()))?;
-            outln!("outputs in {} (run_summary.json, summary.json, timeseries.csv, *.png, flight.tlog)", out.display());
+            outln!("outputs in {} (run_summary.json, summary.json, timeseries.csv, *.png, flight.tlog, gcs.tlog)", out.display());
             if let Some(e) = &report.output_error {
                 anyhow::bail!("the flight ended, but its outputs are incomplete: {e}");
             }
@@ -354,7 +354,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 signals.landing(),
             ))?;
             out!("{}", service::demo::human(&report.summary));
-            outln!("outputs in {} (summary.json, timeseries.csv, *.png, truth.csv, truth_summary.json, flight.tlog)", out.display());
+            outln!("outputs in {} (summary.json, timeseries.csv, *.png, truth.csv, truth_summary.json, flight.tlog, gcs.tlog)", out.display());
             Ok(if report.summary.success {
                 ExitCode::SUCCESS
             } else {

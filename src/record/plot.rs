@@ -122,6 +122,17 @@ impl Frame {
     }
 }
 
+/// A thick polyline as separate two-point segments: plotters mitres the corners of a thick path,
+/// and at a sharp turn (a closest pair that changes, a drone that stops to land) the mitre sticks
+/// out far past the points, out of the frame and over the tick labels.
+fn segments(
+    points: Vec<(f64, f64)>,
+    style: ShapeStyle,
+) -> impl Iterator<Item = PathElement<(f64, f64)>> {
+    let n = points.len();
+    (1..n).map(move |k| PathElement::new(vec![points[k - 1], points[k]], style))
+}
+
 /// The parts of a polyline inside the box `x` × `y` (segments cut at its edges, Liang–Barsky):
 /// a line that leaves the box ends at its edge, and comes back where it re-enters.
 fn clip(points: &[(f64, f64)], x: (f64, f64), y: (f64, f64)) -> Vec<Vec<(f64, f64)>> {
@@ -287,7 +298,7 @@ fn time_panel(
             .collect();
         for (k, r) in rs.into_iter().enumerate() {
             let s = chart
-                .draw_series(LineSeries::new(r, style))
+                .draw_series(segments(r, style))
                 .map_err(|e| cx.draw(e))?;
             if k == 0 && !name.is_empty() {
                 s.label(name.as_str()).legend(move |(x, y)| {

@@ -206,7 +206,14 @@ fn distance_data() -> (Vec<f64>, Vec<f64>, Vec<f64>, Vec<[f64; 3]>) {
             comp.push([f64::NAN; 3]);
         } else {
             let spike = if (8.0..8.05).contains(&tt) { 40.0 } else { 1.0 };
-            comp.push([a * spike, 0.8 * a, 1.2 * a]);
+            // |Δy| drops to 0 and back every other sample from 10 s on: the sharp turns of a
+            // closest pair that keeps changing (a thick line's mitred corners would stick out).
+            let flicker = if tt >= 10.0 && (tt * 100.0).round() as i64 % 2 == 0 {
+                0.0
+            } else {
+                1.0
+            };
+            comp.push([a * spike, 0.8 * a * flicker, 1.2 * a]);
             dist.push((a * a * (1.0 + 0.64 + 1.44)).sqrt());
         }
     }

@@ -13,7 +13,7 @@ use std::path::Path;
 use plotters::prelude::*;
 
 use super::{color, finite3, label, ramp, range, runs, stationary, Area, Ctx, Frame, PlotError};
-use super::{Chart2d, FONT};
+use super::{segments, Chart2d, FONT};
 
 /// Most drones named one by one in the legend; more get a colour bar.
 pub const LEGEND_MAX: usize = 24;
@@ -112,7 +112,7 @@ fn projection(
         let style = ShapeStyle::from(&col).stroke_width(2);
         for r in runs(d.iter().map(|p| (p[a], p[b]))) {
             chart
-                .draw_series(LineSeries::new(r, style))
+                .draw_series(segments(r, style))
                 .map_err(|e| cx.draw(e))?;
         }
         let fin: Vec<&[f64; 3]> = d.iter().filter(|p| finite3(p)).collect();
