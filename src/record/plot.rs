@@ -7,10 +7,10 @@
 //! an error or a panic.
 //!
 //! * [`trajectories_png`]: x-y, x-z, y-z projections side by side, with a legend of the
-//!   drones' names (a colour bar above [`LEGEND_MAX`] drones); see [`trajectories`].
+//!   drones' names (a colour bar above [`LEGEND_MAX`] drones); module `trajectories`.
 //! * [`min_distance_png`]: the closest pair's distance against `d_safe` (sphere model), or
 //!   against the cuboid `r` with the closest active pair's |Δx|, |Δy|, |Δz| (paper Fig. 2/4);
-//!   see [`distance`].
+//!   module `distance`.
 //! * [`thrust_png`]: every drone's thrust over time (paper Fig. 5), named as in the legend.
 //! * [`histogram_png`]: a histogram of one figure of merit (Monte Carlo sweeps).
 //!
