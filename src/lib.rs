@@ -20,6 +20,7 @@
 //! * [`config`]: the validated form of `configs/*.toml`.
 //! * [`show`]: the drone-show transition generator (`swarmctl show`).
 //! * [`view`]: the operator's live 3-D view and the replay of a finished run.
+//! * [`progress`]: the progress bars of the long commands.
 
 pub mod bench;
 pub use swarm_config as config;
@@ -27,6 +28,7 @@ pub mod ggplc;
 pub mod leader;
 pub mod link;
 pub mod model;
+pub mod progress;
 pub mod record;
 pub mod service;
 pub mod show;
