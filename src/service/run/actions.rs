@@ -5,6 +5,7 @@
 
 use mavlink::dialects::common::{MavMessage, MavSeverity};
 
+use super::plan::{ApproachJob, Planned};
 use crate::link::{LinkError, MavCmd, MavResult, RateSetpoint, Snapshot};
 use crate::service::gcs::View;
 
@@ -23,6 +24,8 @@ pub(super) enum Event {
     LandSent(usize, Result<(), LinkError>),
     /// A disarm sweep ([`Action::AbortBringUp`]) is over.
     Aborted,
+    /// The transitions of an [`Action::Plan`], planned off the tick.
+    Planned(Planned),
 }
 
 /// Which of swarmctl's GCS components speaks.
@@ -64,6 +67,8 @@ pub(super) enum Action {
     /// A message from leader `k`'s component.
     LeaderMsg(usize, Box<MavMessage>),
     View(View),
+    /// Plan these transitions on a blocking thread; answered by [`Event::Planned`].
+    Plan(Box<ApproachJob>),
 }
 
 /// The actions of one tick, in order.

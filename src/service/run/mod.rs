@@ -17,6 +17,7 @@
 mod actions;
 mod commands;
 mod phases;
+mod plan;
 mod record;
 mod report;
 mod startup;
@@ -381,6 +382,15 @@ fn execute(
                 disarm_armed(links).await;
                 let _ = tx.send(Event::Aborted).await;
             }));
+        }
+        Action::Plan(job) => {
+            let tx = ev_tx.clone();
+            tokio::spawn(async move {
+                let id = job.id;
+                let planned = tokio::task::spawn_blocking(move || job.run()).await;
+                let planned = planned.unwrap_or_else(|e| plan::Planned::failed(id, &e));
+                let _ = tx.send(Event::Planned(planned)).await;
+            });
         }
         a => to_gcs(a, gcs_link),
     }

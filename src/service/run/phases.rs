@@ -9,6 +9,7 @@ use nalgebra::Vector3;
 use tracing::{info, warn};
 
 use super::actions::Action;
+use super::plan::{plan_ahead_s, ApproachJob, PendingPlan, PlanItem, Planned, LATE_S};
 use super::state::{Control, Status, Vehicle};
 use super::ServiceError;
 use crate::leader::Leader;
@@ -156,6 +157,9 @@ impl Control {
     }
 
     fn approach(&mut self, t: f64) {
+        if self.pending_approach(t) {
+            return; // the vehicles fly on as they flew until the switch
+        }
         for i in 0..self.vehicles.len() {
             let v = &mut self.vehicles[i];
             if v.status != Status::Controlled {
@@ -236,7 +240,10 @@ impl Control {
         Ok(())
     }
 
-    /// Approach transfers to the landing slots (the spawn points, assigned nearest first).
+    /// Approach transfers to the landing slots (the spawn points, assigned nearest first),
+    /// planned off the tick ([`super::plan`]): this queues the [`ApproachJob`]
+    /// ([`Action::Plan`]); the vehicles switch to its transfers at its join time, once they are
+    /// back. Until then every vehicle flies on as it flew, and [`Phase::Approach`] waits.
     pub(super) fn start_approach(&mut self, t: f64, t0: f64) -> Result<(), ServiceError> {
         let m = &self.settings.mission;
         let slots: Vec<Vector3<f64>> = self
@@ -246,18 +253,83 @@ impl Control {
             .collect();
         let here: Vec<Vector3<f64>> = self.vehicles.iter().map(|v| v.last_p).collect();
         let slot_of = assign_slots(&here, &slots);
+        let mut items = Vec::with_capacity(self.vehicles.len());
         for (i, v) in self.vehicles.iter_mut().enumerate() {
-            let (cur, off) = match &v.transfer {
+            let (from, offset) = match &v.transfer {
                 Some(tr) => (tr.leader.clone(), tr.offset),
                 None => (self.leaders[v.cfg.leader].clone(), t0),
             };
             let s = slots[slot_of[i]];
             let goal = Vector3::new(s.x, s.y, s.z + m.land_approach_height_m);
             v.approach_done_at = None;
-            let tr = Transfer::from_leader(&cur, t, off, goal, m.takeoff_speed, m.takeoff_accel);
-            v.transfer = Some(tr.map_err(transfer_error(v))?);
+            let name = v.cfg.name.clone();
+            items.push(PlanItem {
+                vehicle: i,
+                name,
+                from,
+                offset,
+                goal,
+            });
         }
+        self.plan_seq += 1;
+        let job = ApproachJob {
+            id: self.plan_seq,
+            t: t + plan_ahead_s(items.len()),
+            ahead: plan_ahead_s(items.len()),
+            speed: m.takeoff_speed,
+            accel: m.takeoff_accel,
+            items,
+        };
+        self.out.push(Action::Plan(Box::new(job.clone())));
+        self.planning = Some(PendingPlan {
+            job,
+            mission_t0: self.mission_t0(),
+            ready: None,
+        });
         Ok(())
+    }
+
+    /// The planned approach is back ([`Event::Planned`](super::actions::Event::Planned)): kept
+    /// for the switch at its join time. A stale plan (an interrupt landed the swarm, or it was
+    /// planned again) is dropped; a failed one fails the flight, naming the vehicle.
+    pub(super) fn pick_up_plan(&mut self, planned: Planned) -> Result<(), ServiceError> {
+        let Some(p) = self.planning.as_mut().filter(|p| p.job.id == planned.id) else {
+            return Ok(());
+        };
+        let transfers = planned
+            .transfers
+            .map_err(|(who, e)| ServiceError::Leader(who, e))?;
+        p.ready = Some(transfers);
+        Ok(())
+    }
+
+    /// While an approach is planned: switch to it at the first tick at or after its join time,
+    /// or plan it again further ahead if it came back too late. True while it is pending.
+    fn pending_approach(&mut self, t: f64) -> bool {
+        let Some(p) = self.planning.as_mut() else {
+            return false;
+        };
+        let Some(ready) = p.ready.take_if(|_| t >= p.job.t) else {
+            return true;
+        };
+        if t > p.job.t + LATE_S {
+            self.plan_seq += 1;
+            p.job.id = self.plan_seq;
+            p.job.ahead *= 2.0;
+            p.job.t = t + p.job.ahead;
+            let ahead_s = p.job.ahead;
+            warn!(
+                t_s = t,
+                ahead_s, "approach planned too late: planning it again"
+            );
+            self.out.push(Action::Plan(Box::new(p.job.clone())));
+            return true;
+        }
+        for (i, tr) in ready {
+            self.vehicles[i].transfer = Some(tr);
+        }
+        self.planning = None;
+        false
     }
 
     /// Advance every running waypoint mission: a waypoint is reached once the leader's plan has

@@ -6,6 +6,7 @@ use std::path::Path;
 use nalgebra::Vector3;
 
 use super::actions::Actions;
+use super::plan::PendingPlan;
 use super::ServiceError;
 use crate::config::{Config, Trajectory, VehicleConfig};
 use crate::leader::{Leader, LeaderState};
@@ -157,6 +158,9 @@ pub(super) struct Control {
     pub transfers_done_at: Option<f64>,
     pub mission_started_at: Option<f64>,
     pub interrupted: bool,
+    /// The approach being planned off the tick ([`super::plan`]), and the last plan's id.
+    pub planning: Option<PendingPlan>,
+    pub plan_seq: u64,
     pub law: LawState,
     pub record: Record,
     pub next: Schedule,
@@ -313,6 +317,8 @@ impl Control {
             transfers_done_at: None,
             mission_started_at: None,
             interrupted: false,
+            planning: None,
+            plan_seq: 0,
             law: LawState {
                 law,
                 settings: law_settings,
@@ -336,10 +342,12 @@ impl Control {
         })
     }
 
-    /// The mission clock's origin, in the mission phase.
+    /// The mission clock's origin, in the mission phase (and while the approach that ends it is
+    /// planned: the vehicles keep following their leaders until then).
     pub fn mission_t0(&self) -> Option<f64> {
         match self.phase {
             Phase::Mission { t0 } => Some(t0),
+            Phase::Approach { .. } => self.planning.as_ref().and_then(|p| p.mission_t0),
             _ => None,
         }
     }

@@ -7,6 +7,7 @@ use nalgebra::{UnitQuaternion, Vector3};
 use tokio::time::Instant;
 
 use super::actions::{Action, Event, From, Telemetry};
+use super::plan::plan_ahead_s;
 use super::state::{Control, Flow, Status};
 use super::tick::TickInput;
 use crate::link::{HeartbeatInfo, LinkError, LinkId, MavCmd, MavLandedState, MavResult, Snapshot};
@@ -60,6 +61,17 @@ fn texts(a: &[Action]) -> Vec<String> {
             _ => None,
         })
         .collect()
+}
+
+/// Run the plans queued in `a` as the driver does (off the tick) and hand them back.
+fn run_plans(c: &mut Control, a: &[Action]) {
+    for a in a {
+        if let Action::Plan(job) = a {
+            let planned = job.as_ref().clone().run();
+            c.on_event(Event::Planned(planned), Instant::now())
+                .expect("the plan is picked up");
+        }
+    }
 }
 
 fn command(c: &mut Control, cmd: SwarmCommand, t: f64) -> Vec<Action> {
@@ -144,6 +156,10 @@ fn land_depends_on_the_phase() {
     assert_eq!(acks(&a), [(land, MAV_RESULT_IN_PROGRESS)]);
     assert_eq!(c.phase, Phase::Approach { t0: 9.0 });
     assert!(c.pending.land);
+    run_plans(&mut c, &a);
+    c.advance_phase(9.0 + plan_ahead_s(c.vehicles.len()))
+        .unwrap();
+    assert!(c.planning.is_none());
     assert!(c.vehicles.iter().all(|v| v.transfer.is_some()));
 }
 
@@ -322,6 +338,10 @@ fn takeoff_ends_at_the_start_points_and_approach_lands_each_vehicle() {
     let end = 1e3 + c.duration;
     c.advance_phase(end).unwrap();
     assert_eq!(c.phase, Phase::Approach { t0: end });
+    let a = actions(&mut c);
+    run_plans(&mut c, &a);
+    c.advance_phase(end + plan_ahead_s(c.vehicles.len()))
+        .unwrap();
     for v in c.vehicles.iter_mut().skip(1) {
         v.last_p = v.transfer.as_ref().unwrap().goal;
     }
@@ -671,4 +691,137 @@ fn a_vehicle_that_leaves_offboard_is_released_not_fought() {
         .any(|a| matches!(a, Action::Setpoint(3, _) | Action::Land(3))));
     assert!(a.iter().any(|a| matches!(a, Action::Setpoint(0, _))));
     assert_eq!(c.vehicles[0].status, Status::Controlled);
+}
+
+/// The 100-vehicle show in mid-mission (every leader moving), each vehicle on its leader.
+fn show_in_mid_mission() -> (Control, f64, f64) {
+    let mut c = control("show100-sitl.toml");
+    let t0 = 30.0;
+    flying(&mut c, Phase::Mission { t0 });
+    let tm = 0.5 * c.leaders[0].end_time();
+    for v in c.vehicles.iter_mut() {
+        v.transfer = None;
+    }
+    for i in 0..c.vehicles.len() {
+        let k = c.vehicles[i].cfg.leader;
+        c.vehicles[i].last_p = c.leaders[k].eval(tm).p[0];
+    }
+    (c, t0, t0 + tm)
+}
+
+#[test]
+fn the_approach_is_planned_off_the_tick_and_equals_the_tick_s_own_plan() {
+    use crate::service::mission::{assign_slots, Transfer};
+    let (mut c, t0, t) = show_in_mid_mission();
+    let n = c.vehicles.len();
+    assert_eq!(n, 100);
+    let moving = c
+        .leaders
+        .iter()
+        .filter(|l| l.eval(t - t0).p[1].norm() > 0.5)
+        .count();
+    assert!(moving > 50, "the leaders move ({moving} of {n})");
+    // What the tick would plan synchronously, from the same state, joining at `tj`.
+    let tj = t + plan_ahead_s(n);
+    let m = &c.settings.mission;
+    let here: Vec<_> = c.vehicles.iter().map(|v| v.last_p).collect();
+    let slots: Vec<_> = c
+        .vehicles
+        .iter()
+        .map(|v| Vector3::from(v.cfg.spawn))
+        .collect();
+    let slot_of = assign_slots(&here, &slots);
+    let expected: Vec<Transfer> = (0..n)
+        .map(|i| {
+            let s = slots[slot_of[i]];
+            let goal = Vector3::new(s.x, s.y, s.z + m.land_approach_height_m);
+            let leader = &c.leaders[c.vehicles[i].cfg.leader];
+            Transfer::from_leader(leader, tj, t0, goal, m.takeoff_speed, m.takeoff_accel).unwrap()
+        })
+        .collect();
+
+    // The tick that starts the approach plans nothing: it queues one job for every vehicle,
+    // and the vehicles keep following their leaders on the mission clock.
+    let a = command(&mut c, SwarmCommand::Land, t);
+    assert_eq!(c.phase, Phase::Approach { t0: t });
+    assert!(c.vehicles.iter().all(|v| v.transfer.is_none()));
+    assert_eq!(c.mission_t0(), Some(t0));
+    let jobs: Vec<_> = a
+        .iter()
+        .filter_map(|a| match a {
+            Action::Plan(job) => Some(job.as_ref().clone()),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(jobs.len(), 1);
+    assert_eq!((jobs[0].items.len(), jobs[0].t), (n, tj));
+    // Ticks while it plans: nobody lands, nothing is re-planned.
+    c.advance_phase(t + 0.5).unwrap();
+    let later = actions(&mut c);
+    assert!(!later
+        .iter()
+        .any(|a| matches!(a, Action::Land(_) | Action::Plan(_))));
+
+    // Planned off the tick and back before the join: the switch waits for the join time.
+    run_plans(&mut c, &a);
+    c.advance_phase(tj - 0.01).unwrap();
+    assert!(c.vehicles.iter().all(|v| v.transfer.is_none()));
+    assert_eq!(c.mission_t0(), Some(t0));
+    c.advance_phase(tj + 0.01).unwrap();
+    assert!(c.planning.is_none());
+    assert_eq!(c.mission_t0(), None);
+    // The same transitions, piece for piece, joining each leader C⁴ where the vehicle is.
+    for (v, e) in c.vehicles.iter().zip(&expected) {
+        let tr = v.transfer.as_ref().expect("approach transfer");
+        assert_eq!(tr.leader, e.leader, "{}", v.cfg.name);
+        assert_eq!(tr.goal, e.goal);
+        assert_eq!(tr.offset.to_bits(), e.offset.to_bits());
+        let (ours, lead) = (tr.eval(tj), c.leaders[v.cfg.leader].eval(tj - t0));
+        for k in 0..5 {
+            assert!((ours.p[k] - lead.p[k]).norm() < 1e-9, "{} d{k}", v.cfg.name);
+        }
+    }
+}
+
+#[test]
+fn an_approach_back_too_late_is_planned_again_further_ahead() {
+    let (mut c, _, t) = show_in_mid_mission();
+    let a = command(&mut c, SwarmCommand::Land, t);
+    let ahead = plan_ahead_s(c.vehicles.len());
+    run_plans(&mut c, &a);
+    let late = t + ahead + 2.0 * super::plan::LATE_S;
+    c.advance_phase(late).unwrap();
+    assert!(c.vehicles.iter().all(|v| v.transfer.is_none()));
+    let again: Vec<_> = actions(&mut c)
+        .into_iter()
+        .filter(|a| matches!(a, Action::Plan(_)))
+        .collect();
+    match again.as_slice() {
+        [Action::Plan(job)] => assert_eq!(job.t, late + 2.0 * ahead),
+        other => panic!("one new plan expected, got {other:?}"),
+    }
+    // The first plan's answer is stale now; the second one is switched to at its join.
+    run_plans(&mut c, &a);
+    c.advance_phase(late + 2.0 * ahead).unwrap();
+    assert!(c.planning.is_some());
+    run_plans(&mut c, &again);
+    c.advance_phase(late + 2.0 * ahead).unwrap();
+    assert!(c.planning.is_none());
+    assert!(c.vehicles.iter().all(|v| v.transfer.is_some()));
+}
+
+#[test]
+fn an_approach_planned_when_an_interrupt_lands_the_swarm_is_dropped() {
+    let (mut c, _, t) = show_in_mid_mission();
+    let a = command(&mut c, SwarmCommand::Land, t);
+    c.on_interrupt(t + 0.1);
+    assert_eq!(c.phase, Phase::Landing);
+    run_plans(&mut c, &a);
+    c.advance_phase(t + 10.0).unwrap();
+    assert!(c.vehicles.iter().all(|v| v.transfer.is_none()));
+    // A second NAV_LAND while the first is planned does not queue another plan.
+    let (mut c, _, t) = show_in_mid_mission();
+    command(&mut c, SwarmCommand::Land, t);
+    let again = command(&mut c, SwarmCommand::Land, t + 0.1);
+    assert!(!again.iter().any(|a| matches!(a, Action::Plan(_))));
 }

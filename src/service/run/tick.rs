@@ -95,7 +95,7 @@ impl Control {
         Ok(false)
     }
 
-    fn on_event(&mut self, ev: Event, now: Instant) -> Result<(), ServiceError> {
+    pub(super) fn on_event(&mut self, ev: Event, now: Instant) -> Result<(), ServiceError> {
         match ev {
             Event::BroughtUp(i, Ok(())) => {
                 self.brought_up += 1;
@@ -117,13 +117,15 @@ impl Control {
             }
             Event::LandSent(_, Ok(())) => {}
             Event::Aborted => self.aborting = self.aborting.saturating_sub(1),
+            Event::Planned(p) => self.pick_up_plan(p)?,
         }
         Ok(())
     }
 
     /// Interrupt: land everything that flies (or disarm during bring-up).
-    fn on_interrupt(&mut self, t: f64) {
+    pub(super) fn on_interrupt(&mut self, t: f64) {
         self.interrupted = true;
+        self.planning = None; // an approach being planned comes too late
         warn!("interrupted: landing every flying vehicle");
         if matches!(self.phase, Phase::BringUp | Phase::Idle | Phase::Ready) {
             self.abort_bring_up();
