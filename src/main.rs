@@ -269,6 +269,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 signals.landing(),
             ))?;
             print_outcomes(&report)?;
+            outln!("{}", report.verdict.human());
             let summary = serde_json::to_string_pretty(&report.run_summary(&cfg.name))?;
             let path = out.join("run_summary.json");
             std::fs::write(&path, summary + "\n")
@@ -277,11 +278,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             if let Some(e) = &report.output_error {
                 anyhow::bail!("the flight ended, but its outputs are incomplete: {e}");
             }
-            Ok(if report.success() {
-                ExitCode::SUCCESS
-            } else {
-                ExitCode::from(1)
-            })
+            Ok(verdict_code(report.passed()))
         }
         Cmd::Demo {
             config,
@@ -302,11 +299,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             ))?;
             out!("{}", service::demo::human(&report.summary));
             outln!("outputs in {} (summary.json, timeseries.csv, *.png, truth.csv, truth_summary.json, flight.tlog)", out.display());
-            Ok(if report.summary.success {
-                ExitCode::SUCCESS
-            } else {
-                ExitCode::from(1)
-            })
+            Ok(verdict_code(report.run.passed()))
         }
         Cmd::Sweep {
             config,

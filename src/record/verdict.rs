@@ -140,6 +140,14 @@ impl Limits {
             names,
         }
     }
+
+    /// These limits without the thrust checks, for a real flight (`swarmctl run`): its samples
+    /// carry the thrust swarmctl commanded, which the autopilot clamps, not a measured one.
+    pub fn without_thrust(mut self) -> Limits {
+        self.max_thrust_n.fill(f64::INFINITY);
+        self.thrust_band_n.fill([f64::NEG_INFINITY, f64::INFINITY]);
+        self
+    }
 }
 
 /// Whether reason `a` is worse than `b` of the same check: a closer pair, an earlier stop, or
@@ -148,6 +156,11 @@ pub fn worse(a: &Reason, b: &Reason) -> bool {
     match a.check {
         Check::Separation => a.value < b.value,
         Check::NonFinite | Check::Error => a.t_s < b.t_s,
+        Check::VehicleLost
+        | Check::Released
+        | Check::Geofence
+        | Check::SlotNotReached
+        | Check::NotDown => a.t_s < b.t_s,
         _ => a.value / a.limit > b.value / b.limit,
     }
 }
@@ -164,6 +177,17 @@ pub enum Check {
     Divergence,
     /// The simulator stopped on an error of the law (the message says which).
     Error,
+    /// A real flight (`swarmctl run`, `demo`) only: a vehicle's link was lost.
+    VehicleLost,
+    /// A real flight only: a vehicle left OFFBOARD (pilot or failsafe) or rebooted, and was
+    /// released to its autopilot.
+    Released,
+    /// A real flight only: a vehicle left the geofence and was landed where it was.
+    Geofence,
+    /// A real flight only: a vehicle did not reach its landing slot and landed where it was.
+    SlotNotReached,
+    /// A real flight only: a vehicle did not report landed and disarmed at the end.
+    NotDown,
 }
 
 impl Check {

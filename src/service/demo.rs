@@ -220,6 +220,8 @@ pub struct DemoSummary {
     pub loop_us_p50: f64,
     pub loop_us_p99: f64,
     pub outcomes: Vec<super::run::VehicleOutcome>,
+    /// The run's verdict (telemetry and outcomes), which decides the exit code.
+    pub verdict: crate::record::Verdict,
 }
 
 /// Everything `demo` did.
@@ -302,6 +304,7 @@ pub async fn demo(
         loop_us_p50: report.loop_us_p50,
         loop_us_p99: report.loop_us_p99,
         outcomes: report.outcomes.clone(),
+        verdict: report.verdict.clone(),
     };
     write_outputs(&report, &summary, &tracks, out)?;
     if let Some(e) = &report.output_error {
@@ -389,5 +392,7 @@ pub fn human(s: &DemoSummary) -> String {
             o.flags()
         ));
     }
+    out.push_str(&s.verdict.human());
+    out.push('\n');
     out
 }

@@ -444,7 +444,7 @@ where
 }
 
 fn report(mut ctl: Control) -> RunReport {
-    let outcomes = ctl
+    let outcomes: Vec<VehicleOutcome> = ctl
         .vehicles
         .iter_mut()
         .map(|v| {
@@ -457,6 +457,7 @@ fn report(mut ctl: Control) -> RunReport {
     let leader_of: Vec<usize> = ctl.cfg.vehicles.iter().map(|v| v.leader).collect();
     let mission_start = ctl.record.mission_start.take();
     let rec = ctl.record.finish(&leader_of);
+    let verdict = report::run_verdict(rec.verdict.as_ref(), &outcomes);
     RunReport {
         leader_of,
         outcomes,
@@ -470,5 +471,6 @@ fn report(mut ctl: Control) -> RunReport {
         summary: rec.summary,
         mission_start,
         output_error: rec.error,
+        verdict,
     }
 }

@@ -6,7 +6,7 @@ use std::path::Path;
 use tracing::error;
 
 use crate::record::stream::Streamer;
-use crate::record::{Recorder, Sample, Scenario, Summary};
+use crate::record::{verdict, Limits, Recorder, Sample, Scenario, Summary, Verdict};
 
 pub(super) struct Record {
     /// The flight's layout; its samples are kept only when nothing is streamed.
@@ -21,6 +21,8 @@ pub(super) struct Record {
     pub mission_start: Option<Vec<[f64; 3]>>,
     /// The first write error, if any.
     error: Option<String>,
+    /// What the flight is judged against (the stream judges as it goes; in memory, at the end).
+    limits: Limits,
 }
 
 /// What a finished recording gives the report.
@@ -30,11 +32,19 @@ pub(super) struct Recorded {
     /// The streamed flight's summary (already written to `summary.json`).
     pub summary: Option<Summary>,
     pub error: Option<String>,
+    /// The verdict of the recorded telemetry (none if the stream failed before the end).
+    pub verdict: Option<Verdict>,
 }
 
 impl Record {
-    /// Samples every `record_dt` s of `sc`'s flight; streamed into `out` if given.
-    pub fn new(sc: &Scenario, record_dt: f64, out: Option<&Path>) -> Result<Record, String> {
+    /// Samples every `record_dt` s of `sc`'s flight, judged against `limits`; streamed into
+    /// `out` if given.
+    pub fn new(
+        sc: &Scenario,
+        record_dt: f64,
+        out: Option<&Path>,
+        limits: Limits,
+    ) -> Result<Record, String> {
         let mut recorder = Recorder::new(sc);
         recorder.dt = record_dt;
         let stream = match out {
@@ -42,7 +52,7 @@ impl Record {
                 recorder.samples = Vec::new();
                 let s = Streamer::create_open_ended(sc, dir, record_dt, true)
                     .map_err(|e| e.to_string())?;
-                Some(s)
+                Some(s.with_verdict(limits.clone()))
             }
             None => None,
         };
@@ -53,6 +63,7 @@ impl Record {
             last: None,
             mission_start: None,
             error: None,
+            limits,
         })
     }
 
@@ -86,10 +97,16 @@ impl Record {
                 .ok(),
             _ => None,
         };
+        let verdict = match (self.streaming, &summary) {
+            (true, Some(s)) => s.verdict.clone(),
+            (true, None) => None,
+            (false, _) => Some(verdict::of_samples(self.limits, &self.recorder.samples)),
+        };
         Recorded {
             recorder: self.recorder,
             summary,
             error,
+            verdict,
         }
     }
 }

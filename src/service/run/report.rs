@@ -1,5 +1,13 @@
-//! What a run did: each vehicle's outcome, the loop's timing, and `run_summary.json`.
+//! What a run did: each vehicle's outcome, the loop's timing, its verdict and
+//! `run_summary.json`.
+//!
+//! The verdict of a real flight is the one `sim` applies ([`crate::record::verdict`]) to the
+//! recorded telemetry (separation, tilt, divergence from each vehicle's own reference; not the
+//! thrust, which is only the command sent), plus one reason per vehicle that was lost, released
+//! (left OFFBOARD, rebooted), landed by the geofence, did not reach its landing slot, or did not
+//! report landed and disarmed.
 
+use crate::record::verdict::{Check, Reason, Verdict};
 use crate::record::{Recorder, Summary};
 
 /// What became of one vehicle.
@@ -61,6 +69,8 @@ pub struct RunReport {
     pub loop_us_p99: f64,
     /// When the leaders started (run clock, s), if they did.
     pub mission_t0: Option<f64>,
+    /// Pass or fail, and why (module docs).
+    pub verdict: Verdict,
 }
 
 impl RunReport {
@@ -71,6 +81,11 @@ impl RunReport {
             None if self.recorder.samples.is_empty() => None,
             None => Some(self.recorder.summary(&self.leader_of)),
         }
+    }
+
+    /// The mission completed ([`RunReport::success`]) and the verdict passed: exit code 0.
+    pub fn passed(&self) -> bool {
+        self.success() && self.verdict.passed()
     }
 
     /// Every vehicle flew the mission and is down and disarmed, nobody was lost.
@@ -96,6 +111,8 @@ pub struct RunSummary {
     pub loop_us_p99: f64,
     pub mission_t0_s: Option<f64>,
     pub outcomes: Vec<VehicleOutcome>,
+    /// Pass or fail, and why (module docs); exit code 1 on fail.
+    pub verdict: Verdict,
 }
 
 impl RunReport {
@@ -111,6 +128,58 @@ impl RunReport {
             loop_us_p99: self.loop_us_p99,
             mission_t0_s: self.mission_t0,
             outcomes: self.outcomes.clone(),
+            verdict: self.verdict.clone(),
         }
     }
+}
+
+/// The verdict of a real flight: the reasons of its telemetry's verdict (`flight`, if it was
+/// judged) and, per kind of failed outcome, one reason naming the first such vehicle and
+/// counting them all (`value` vehicles, `limit` 0) (module docs).
+pub fn run_verdict(flight: Option<&Verdict>, outcomes: &[VehicleOutcome]) -> Verdict {
+    let mut own: Vec<Reason> = Vec::new();
+    let mut note = |check: Check, o: &VehicleOutcome, what: &str| match own
+        .iter_mut()
+        .find(|x| x.check == check)
+    {
+        Some(x) => x.value += 1.0,
+        None => own.push(Reason {
+            check,
+            who: o.name.clone(),
+            t_s: f64::NAN,
+            first_t_s: f64::NAN,
+            value: 1.0,
+            limit: 0.0,
+            unit: "vehicles".into(),
+            message: format!("{}: {what}", o.label()),
+        }),
+    };
+    for o in outcomes {
+        let landed_by = |why: &str| o.events.iter().any(|e| *e == format!("land ({why})"));
+        if o.was_lost {
+            note(Check::VehicleLost, o, "link lost in flight");
+        }
+        if o.rebooted {
+            note(Check::Released, o, "rebooted in flight, released");
+        } else if o.left_offboard {
+            let what = "left OFFBOARD (pilot or failsafe), released";
+            note(Check::Released, o, what);
+        }
+        if landed_by("geofence") {
+            note(Check::Geofence, o, "left the geofence, landed where it was");
+        }
+        if landed_by("approach timeout") {
+            let what = "landing slot not reached, landed where it was";
+            note(Check::SlotNotReached, o, what);
+        }
+        if !(o.landed && o.disarmed) && !o.lost_at_end {
+            note(Check::NotDown, o, "did not report landed and disarmed");
+        }
+    }
+    for r in own.iter_mut().filter(|r| r.value > 1.0) {
+        r.message = format!("{} (and {} more)", r.message, r.value - 1.0);
+    }
+    let mut reasons: Vec<Reason> = flight.map_or(Vec::new(), |v| v.reasons.clone());
+    reasons.extend(own);
+    Verdict::from_reasons(reasons)
 }

@@ -273,7 +273,9 @@ impl Control {
         let scenario = scenario_of(cfg)?;
         let law_settings = LawSettings::from_config(&cfg.control);
         let law = SwarmLaw::new(law_settings.clone()).with_safe(scenario.safe.clone());
-        let record = Record::new(&scenario, 1.0 / record_hz, out).map_err(ServiceError::Output)?;
+        let limits = crate::record::Limits::new(cfg, &scenario, settings.safety.safety_distance_m);
+        let record = Record::new(&scenario, 1.0 / record_hz, out, limits.without_thrust())
+            .map_err(ServiceError::Output)?;
         let mut vehicles: Vec<Vehicle> = cfg
             .vehicles
             .iter()

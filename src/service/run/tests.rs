@@ -825,3 +825,85 @@ fn an_approach_planned_when_an_interrupt_lands_the_swarm_is_dropped() {
     let again = command(&mut c, SwarmCommand::Land, t + 0.1);
     assert!(!again.iter().any(|a| matches!(a, Action::Plan(_))));
 }
+
+/// swap8-sitl on the ground at its spawn points, ticked from 0.5 s to 2.5 s (the verdict judges
+/// separation from 1 s on); `moved` puts vehicle 1 this far from vehicle 0 from `at` on.
+fn judged_run(moved: Option<(f64, f64)>) -> super::RunReport {
+    let mut c = control("swap8-sitl.toml");
+    let mut tel = telemetry(&c, Instant::now(), false);
+    for k in 0..40 {
+        let t = 0.5 + 0.05 * k as f64;
+        if let Some((d, _)) = moved.filter(|(_, at)| t >= *at) {
+            let p0 = tel[0].snap.position.unwrap();
+            tel[1].snap.position = Some(p0 + Vector3::new(d, 0.0, 0.0));
+        }
+        tick(&mut c, t, &tel, vec![]);
+    }
+    super::report(c)
+}
+
+#[test]
+fn a_run_is_judged_by_the_verdict_of_sim_on_its_telemetry() {
+    let clean = judged_run(None);
+    assert!(clean.success());
+    assert_eq!(clean.verdict.result, "pass", "{:?}", clean.verdict);
+    assert!(clean.passed());
+    // Closer than half of d_safe (3 m) after the first second: fail, naming the pair.
+    let close = judged_run(Some((1.0, 1.5)));
+    assert!(close.success(), "the mission itself completed");
+    assert!(!close.passed());
+    let r = &close.verdict.reasons;
+    assert_eq!(r.len(), 1, "{r:?}");
+    assert_eq!(r[0].check, crate::record::verdict::Check::Separation);
+    assert!(
+        r[0].who.contains("drone1") && r[0].who.contains("drone2"),
+        "{}",
+        r[0].who
+    );
+    assert!((r[0].value - 1.0).abs() < 1e-9);
+    let json = serde_json::to_value(close.run_summary("swap8")).unwrap();
+    assert_eq!(json["verdict"]["result"], "fail");
+    assert_eq!(json["verdict"]["reasons"][0]["check"], "separation");
+    // Separation is judged from the first second on, as in `sim`.
+    let early = judged_run(Some((1.0, 0.5)));
+    assert!(early.verdict.reasons[0].t_s >= 1.0);
+}
+
+#[test]
+fn a_run_s_failed_outcomes_are_verdict_reasons_counted_per_check() {
+    use crate::record::verdict::Check;
+    let c = control("swap8-sitl.toml");
+    let mut o: Vec<super::VehicleOutcome> = c.vehicles.iter().map(|v| v.outcome.clone()).collect();
+    for x in o.iter_mut() {
+        (x.landed, x.disarmed) = (true, true);
+    }
+    assert!(super::report::run_verdict(None, &o).passed());
+    o[1].was_lost = true;
+    o[2].rebooted = true;
+    o[3].left_offboard = true;
+    o[4].events.push("land (approach timeout)".into());
+    o[5].events.push("land (geofence)".into());
+    o[6].landed = false;
+    o[7].events.push("land (interrupt)".into());
+    let v = super::report::run_verdict(None, &o);
+    let checks: Vec<Check> = v.reasons.iter().map(|r| r.check).collect();
+    assert_eq!(
+        checks,
+        [
+            Check::VehicleLost,
+            Check::Released,
+            Check::Geofence,
+            Check::SlotNotReached,
+            Check::NotDown
+        ]
+    );
+    let released = &v.reasons[1];
+    assert_eq!((released.who.as_str(), released.value), ("drone3", 2.0));
+    assert!(
+        released.message.contains("and 1 more"),
+        "{}",
+        released.message
+    );
+    assert!(v.reasons[4].message.contains("drone7"));
+    assert_eq!(v.result, "fail");
+}

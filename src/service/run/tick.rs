@@ -432,11 +432,17 @@ impl Control {
                 .map(|s| s.rates_flu.map_or([f64::NAN; 3], |w| [w.x, w.y, w.z]))
                 .collect(),
             thrust: vs.iter().map(|v| v.follower.ft).collect(),
+            // None for a vehicle lost or released: it no longer follows its last reference.
             tracking_error: vs
                 .iter()
                 .map(|v| {
-                    v.target_now
-                        .map_or(f64::NAN, |tg| (v.last_p - tg.p[0]).norm())
+                    let gone = matches!(v.status, Status::Lost { .. })
+                        || v.outcome.rebooted
+                        || v.outcome.left_offboard;
+                    match v.target_now {
+                        Some(tg) if !gone => (v.last_p - tg.p[0]).norm(),
+                        _ => f64::NAN,
+                    }
                 })
                 .collect(),
             leaders: self
