@@ -172,3 +172,95 @@ fn a_vehicle_link_with_the_wrong_key_stops_the_start_with_a_clear_error() {
         .and_then(|t| t.trim().parse::<u64>().ok());
     assert!(refused.is_some_and(|n| n > 0), "{sitl_log}");
 }
+
+/// swap8 keyed `fleet.key` on both sides, but drone3 (`[[vehicle]] signing_key_file`) keyed
+/// `own.key`, another key; `listen` as in [`wrong_key_run`] (the SITL sends from the start).
+fn own_key_swap8(out: &Path, listen: Option<u16>) -> Config {
+    key_file(out, "fleet.key", 0x42);
+    key_file(out, "own.key", 0x77);
+    let extra = if listen.is_some() {
+        "heartbeat_timeout_s = 2.0\n"
+    } else {
+        ""
+    };
+    let cfg = signed_swap8(out, "fleet.key", "fleet.key", extra);
+    let mut text = std::fs::read_to_string(&cfg.file).unwrap();
+    let drone3 = "name = \"drone3\"\n";
+    assert!(text.contains(drone3));
+    text = text.replace(drone3, &format!("{drone3}signing_key_file = \"own.key\"\n"));
+    if let Some(base) = listen {
+        text = text.replace("[sitl]\n", &format!("[sitl]\nsend_to_base_port = {base}\n"));
+    }
+    std::fs::write(&cfg.file, text).unwrap();
+    config::load(&cfg.file).expect("edited config is valid")
+}
+
+#[test]
+fn a_vehicle_with_its_own_key_flies_beside_the_fleet_key() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let out = scratch("sign", "own-key");
+    let cfg = own_key_swap8(&out, None);
+    assert!(cfg.vehicles[2].signing_key.is_some());
+    assert!(
+        cfg.vehicles
+            .iter()
+            .filter(|v| v.signing_key.is_some())
+            .count()
+            == 1
+    );
+    let r = rt()
+        .block_on(demo(cfg, &out, &sitl_bin(), &[], std::future::pending()))
+        .expect("demo runs");
+    let s = &r.summary;
+    println!("{}", swarmctl::service::demo::human(s));
+    assert!(
+        s.success,
+        "every vehicle flew, landed and disarmed: {:?}",
+        s.outcomes
+    );
+    let recs = swarmctl::link::tlog::read_file(out.join("flight.tlog")).expect("tlog parses");
+    let unsigned = recs.iter().filter(|r| r.frame[2] & 0x01 == 0).count();
+    assert_eq!(unsigned, 0, "unsigned frames on the tlog");
+    let drone3 = recs.iter().filter(|r| r.header.system_id == 3).count();
+    assert!(drone3 > 1000, "{drone3} frames of drone3");
+}
+
+#[test]
+fn a_link_without_the_vehicle_s_own_key_refuses_that_vehicle_only() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let out = scratch("sign", "own-key-missing");
+    let base = free_port_block();
+    let mut cfg = own_key_swap8(&out, Some(base));
+    let truth_csv = out.join("truth.csv");
+    let log = out.join("sitl.log");
+    let err = rt().block_on(async {
+        let sitl = SitlProcess::start(&sitl_bin(), &cfg.file, Some(&truth_csv), &[], &log)
+            .await
+            .unwrap();
+        sitl.wire(&mut cfg).unwrap();
+        for v in cfg.vehicles.iter_mut() {
+            let a = std::net::SocketAddr::from(([127, 0, 0, 1], base + v.index as u16));
+            v.endpoint = Some(config::Endpoint::UdpIn(a));
+        }
+        // swarmctl keys drone3's link with the fleet key: the SITL's drone3 signs with its own.
+        cfg.vehicles[2].signing_key = None;
+        let r = run(&cfg, RunOptions::default(), std::future::pending()).await;
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        sitl.stop().await;
+        r.expect_err("the run must not start")
+    });
+    println!("{err}");
+    let ServiceError::NoHeartbeat(failures) = &err else {
+        panic!("not a heartbeat failure: {err}");
+    };
+    assert_eq!(failures.len(), 1, "{err}");
+    let LinkError::SigningRefused { stats, .. } = &failures[0] else {
+        panic!("not a signing refusal: {}", failures[0]);
+    };
+    assert!(stats.bad_signature > 0, "{}", failures[0]);
+    assert!(
+        failures[0].to_string().contains("drone3"),
+        "{}",
+        failures[0]
+    );
+}

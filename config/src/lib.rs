@@ -118,6 +118,9 @@ pub struct VehicleConfig {
     /// Address the SITL binds for this vehicle.
     pub bind: Option<SocketAddr>,
     pub physical: Physical,
+    /// `[[vehicle]] signing_key_file`, read: this vehicle's own MAVLink 2 signing key, which
+    /// replaces the global one (`[link]` in swarmctl, `[sitl]` in swarm-sitl) for it.
+    pub signing_key: Option<SigningKey>,
 }
 
 #[derive(Debug, Clone)]
@@ -503,6 +506,7 @@ fn generate_swarm(cx: &Ctx, s: &RawSwarm) -> Result<Vec<RawVehicle>, ConfigError
             mass: None,
             inertia: None,
             max_thrust_n: None,
+            signing_key_file: None,
         })
         .collect())
 }
@@ -546,6 +550,15 @@ fn validate_vehicle(
         cx.positive(&format!("{field}.inertia[{kk}]"), *x)?;
     }
     let physical = model.physical(cx, m, i, v.max_thrust_n, &format!("{field}."))?;
+    let signing_key = match &v.signing_key_file {
+        Some(f) => {
+            let dir = cx.file.parent().unwrap_or(Path::new(""));
+            let key = SigningKey::load(&dir.join(f))
+                .map_err(|e| cx.err(format!("{field}.signing_key_file"), e.to_string()))?;
+            Some(key)
+        }
+        None => None,
+    };
     Ok(VehicleConfig {
         index: id.index,
         name: id.name,
@@ -557,6 +570,7 @@ fn validate_vehicle(
         endpoint,
         bind,
         physical,
+        signing_key,
     })
 }
 

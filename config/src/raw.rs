@@ -195,4 +195,7 @@ pub struct RawVehicle {
     pub mass: Option<f64>,
     pub inertia: Option<[f64; 3]>,
     pub max_thrust_n: Option<f64>,
+    /// This vehicle's MAVLink 2 signing key file (relative to the config; the forms of
+    /// [`crate::SigningKey`]): overrides `[link]` and `[sitl] signing_key_file` for it.
+    pub signing_key_file: Option<String>,
 }

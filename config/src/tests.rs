@@ -169,3 +169,53 @@ fn random_cube_is_seeded_and_inside() {
     assert_ne!(a, random_cube(50, 7.0, 4));
     assert!(a.iter().flatten().all(|x| x.abs() <= 3.5));
 }
+
+#[test]
+fn a_vehicle_key_is_read_relative_to_the_config_and_its_errors_name_the_vehicle() {
+    let dir = std::env::temp_dir().join(format!("swarm-vkey-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let key = dir.join("own.key");
+    std::fs::write(&key, format!("{}\n", "5a".repeat(32))).unwrap();
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o600)).unwrap();
+    }
+    let two = |key_line: &str| {
+        format!(
+            "{MINIMAL}\n[[vehicle]]\nname = \"b\"\nposition = [9, 2, 3]\n\
+             endpoint = \"udpout:127.0.0.1:14542\"\n{key_line}\n"
+        )
+    };
+    let file = dir.join("c.toml");
+    let c = from_str(&two("signing_key_file = \"own.key\""), &file).unwrap();
+    assert!(c.vehicles[0].signing_key.is_none());
+    assert_eq!(
+        c.vehicles[1].signing_key.as_ref().unwrap().secret(),
+        [0x5a; 32]
+    );
+
+    let e = from_str(&two("signing_key_file = \"missing.key\""), &file)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("c.toml")
+            && e.contains("vehicle[1] (b).signing_key_file")
+            && e.contains("missing.key"),
+        "{e}"
+    );
+    std::fs::write(dir.join("short.key"), "abcd").unwrap();
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        let p = std::fs::Permissions::from_mode(0o600);
+        std::fs::set_permissions(dir.join("short.key"), p).unwrap();
+    }
+    let e = from_str(&two("signing_key_file = \"short.key\""), &file)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("(b).signing_key_file") && e.contains("64 hex"),
+        "{e}"
+    );
+}

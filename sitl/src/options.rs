@@ -280,6 +280,17 @@ pub struct Options {
     /// The key of `[sitl] signing_key_file` (or `--signing-key-file`): every vehicle requires
     /// signing. None: unsigned, like PX4 by default.
     pub signing_key: Option<swarm_config::SigningKey>,
+    /// Per vehicle (in `vehicles` order; empty for none), its own key
+    /// (`[[vehicle]] signing_key_file`), which replaces `signing_key` for it.
+    pub vehicle_keys: Vec<Option<swarm_config::SigningKey>>,
+}
+
+impl Options {
+    /// The key vehicle `k` requires, if any: its own, else the SITL's.
+    pub fn key_of(&self, k: usize) -> Option<&swarm_config::SigningKey> {
+        let own = self.vehicle_keys.get(k).and_then(|key| key.as_ref());
+        own.or(self.signing_key.as_ref())
+    }
 }
 
 /// ENU (config) → NED vector.
@@ -347,6 +358,7 @@ impl Options {
             truth: None,
             stats_every_s: None,
             signing_key,
+            vehicle_keys: cfg.vehicles.iter().map(|v| v.signing_key.clone()).collect(),
         })
     }
 
@@ -414,6 +426,7 @@ impl Options {
             truth: None,
             stats_every_s: None,
             signing_key: None,
+            vehicle_keys: Vec::new(),
         })
     }
 }

@@ -163,10 +163,8 @@ pub async fn run_with_ready(
         .map(|(k, spec)| Vehicle::new(spec, &opts.sitl, k))
         .collect();
     let send_to: Vec<Option<SocketAddr>> = opts.vehicles.iter().map(|v| v.send_to).collect();
-    let signing = opts
-        .vehicles
-        .iter()
-        .map(|_| opts.signing_key.as_ref().map(VehicleSigning::new))
+    let signing = (0..opts.vehicles.len())
+        .map(|k| opts.key_of(k).map(VehicleSigning::new))
         .collect();
     let loop_state = SimLoop {
         signing,

@@ -217,12 +217,12 @@ fn spawn_links(
             endpoint,
         };
         let tlog = tlogs.iter().find(|(n, _)| *n == v.network).map(|(_, t)| t);
-        let l = link::spawn(
-            target,
-            link_settings.clone(),
-            tlog.cloned(),
-            shutdown.subscribe(),
-        )?;
+        // The vehicle's own key, if it has one, replaces `[link]`'s for its link.
+        let mut own = link_settings.clone();
+        if let Some(k) = &v.signing_key {
+            own.signing = Some(k.clone());
+        }
+        let l = link::spawn(target, own, tlog.cloned(), shutdown.subscribe())?;
         links.push(l);
     }
     Ok(links)
