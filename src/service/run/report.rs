@@ -172,7 +172,8 @@ pub fn run_verdict(flight: Option<&Verdict>, outcomes: &[VehicleOutcome]) -> Ver
             let what = "landing slot not reached, landed where it was";
             note(Check::SlotNotReached, o, what);
         }
-        if !(o.landed && o.disarmed) && !o.lost_at_end {
+        let down = o.landed && o.disarmed;
+        if !down && !o.lost_at_end {
             note(Check::NotDown, o, "did not report landed and disarmed");
         }
     }
