@@ -220,6 +220,8 @@ pub struct DemoSummary {
     pub loop_us_p50: f64,
     pub loop_us_p99: f64,
     pub outcomes: Vec<super::run::VehicleOutcome>,
+    /// The run's verdict (telemetry and outcomes), which decides the exit code.
+    pub verdict: crate::record::Verdict,
 }
 
 /// Everything `demo` did.
@@ -320,6 +322,7 @@ pub async fn demo_viewed(
         loop_us_p50: report.loop_us_p50,
         loop_us_p99: report.loop_us_p99,
         outcomes: report.outcomes.clone(),
+        verdict: report.verdict.clone(),
     };
     write_outputs(&report, &summary, &tracks, &names, out)?;
     if let Some(e) = &report.output_error {
@@ -410,5 +413,7 @@ pub fn human(s: &DemoSummary) -> String {
             o.flags()
         ));
     }
+    out.push_str(&s.verdict.human());
+    out.push('\n');
     out
 }

@@ -17,6 +17,7 @@
 mod actions;
 mod commands;
 mod phases;
+mod plan;
 mod record;
 mod report;
 mod startup;
@@ -238,12 +239,12 @@ fn spawn_links(
             endpoint,
         };
         let tlog = tlogs.iter().find(|(n, _)| *n == v.network).map(|(_, t)| t);
-        let l = link::spawn(
-            target,
-            link_settings.clone(),
-            tlog.cloned(),
-            shutdown.subscribe(),
-        )?;
+        // The vehicle's own key, if it has one, replaces `[link]`'s for its link.
+        let mut own = link_settings.clone();
+        if let Some(k) = &v.signing_key {
+            own.signing = Some(k.clone());
+        }
+        let l = link::spawn(target, own, tlog.cloned(), shutdown.subscribe())?;
         links.push(l);
     }
     Ok(links)
@@ -411,6 +412,17 @@ fn execute(
                 let _ = tx.send(Event::Aborted).await;
             }));
         }
+        Action::Plan(job) => {
+            let tx = ev_tx.clone();
+            tokio::spawn(async move {
+                let (id, n, started) = (job.id, job.items.len(), Instant::now());
+                let planned = tokio::task::spawn_blocking(move || job.run()).await;
+                let ms = started.elapsed().as_secs_f64() * 1e3;
+                tracing::info!(vehicles = n, ms = format!("{ms:.0}"), "approach planned");
+                let planned = planned.unwrap_or_else(|e| plan::Planned::failed(id, &e));
+                let _ = tx.send(Event::Planned(planned)).await;
+            });
+        }
         a => to_gcs(a, gcs_link),
     }
 }
@@ -463,7 +475,7 @@ where
 }
 
 fn report(mut ctl: Control) -> RunReport {
-    let outcomes = ctl
+    let outcomes: Vec<VehicleOutcome> = ctl
         .vehicles
         .iter_mut()
         .map(|v| {
@@ -476,6 +488,7 @@ fn report(mut ctl: Control) -> RunReport {
     let leader_of: Vec<usize> = ctl.cfg.vehicles.iter().map(|v| v.leader).collect();
     let mission_start = ctl.record.mission_start.take();
     let rec = ctl.record.finish(&leader_of);
+    let verdict = report::run_verdict(rec.verdict.as_ref(), &outcomes);
     RunReport {
         leader_of,
         outcomes,
@@ -489,5 +502,6 @@ fn report(mut ctl: Control) -> RunReport {
         summary: rec.summary,
         mission_start,
         output_error: rec.error,
+        verdict,
     }
 }

@@ -7,6 +7,7 @@ use nalgebra::{UnitQuaternion, Vector3};
 use tokio::time::Instant;
 
 use super::actions::{Action, Event, From, Telemetry};
+use super::plan::plan_ahead_s;
 use super::state::{Control, Flow, Status};
 use super::tick::TickInput;
 use crate::link::{HeartbeatInfo, LinkError, LinkId, MavCmd, MavLandedState, MavResult, Snapshot};
@@ -60,6 +61,17 @@ fn texts(a: &[Action]) -> Vec<String> {
             _ => None,
         })
         .collect()
+}
+
+/// Run the plans queued in `a` as the driver does (off the tick) and hand them back.
+fn run_plans(c: &mut Control, a: &[Action]) {
+    for a in a {
+        if let Action::Plan(job) = a {
+            let planned = job.as_ref().clone().run();
+            c.on_event(Event::Planned(planned), Instant::now())
+                .expect("the plan is picked up");
+        }
+    }
 }
 
 fn command(c: &mut Control, cmd: SwarmCommand, t: f64) -> Vec<Action> {
@@ -144,6 +156,10 @@ fn land_depends_on_the_phase() {
     assert_eq!(acks(&a), [(land, MAV_RESULT_IN_PROGRESS)]);
     assert_eq!(c.phase, Phase::Approach { t0: 9.0 });
     assert!(c.pending.land);
+    run_plans(&mut c, &a);
+    c.advance_phase(9.0 + plan_ahead_s(c.vehicles.len()))
+        .unwrap();
+    assert!(c.planning.is_none());
     assert!(c.vehicles.iter().all(|v| v.transfer.is_some()));
 }
 
@@ -322,6 +338,10 @@ fn takeoff_ends_at_the_start_points_and_approach_lands_each_vehicle() {
     let end = 1e3 + c.duration;
     c.advance_phase(end).unwrap();
     assert_eq!(c.phase, Phase::Approach { t0: end });
+    let a = actions(&mut c);
+    run_plans(&mut c, &a);
+    c.advance_phase(end + plan_ahead_s(c.vehicles.len()))
+        .unwrap();
     for v in c.vehicles.iter_mut().skip(1) {
         v.last_p = v.transfer.as_ref().unwrap().goal;
     }
@@ -671,4 +691,219 @@ fn a_vehicle_that_leaves_offboard_is_released_not_fought() {
         .any(|a| matches!(a, Action::Setpoint(3, _) | Action::Land(3))));
     assert!(a.iter().any(|a| matches!(a, Action::Setpoint(0, _))));
     assert_eq!(c.vehicles[0].status, Status::Controlled);
+}
+
+/// The 100-vehicle show in mid-mission (every leader moving), each vehicle on its leader.
+fn show_in_mid_mission() -> (Control, f64, f64) {
+    let mut c = control("show100-sitl.toml");
+    let t0 = 30.0;
+    flying(&mut c, Phase::Mission { t0 });
+    let tm = 0.5 * c.leaders[0].end_time();
+    for v in c.vehicles.iter_mut() {
+        v.transfer = None;
+    }
+    for i in 0..c.vehicles.len() {
+        let k = c.vehicles[i].cfg.leader;
+        c.vehicles[i].last_p = c.leaders[k].eval(tm).p[0];
+    }
+    (c, t0, t0 + tm)
+}
+
+#[test]
+fn the_approach_is_planned_off_the_tick_and_equals_the_tick_s_own_plan() {
+    use crate::service::mission::{assign_slots, Transfer};
+    let (mut c, t0, t) = show_in_mid_mission();
+    let n = c.vehicles.len();
+    assert_eq!(n, 100);
+    let moving = c
+        .leaders
+        .iter()
+        .filter(|l| l.eval(t - t0).p[1].norm() > 0.5)
+        .count();
+    assert!(moving > 50, "the leaders move ({moving} of {n})");
+    // What the tick would plan synchronously, from the same state, joining at `tj`.
+    let tj = t + plan_ahead_s(n);
+    let m = &c.settings.mission;
+    let here: Vec<_> = c.vehicles.iter().map(|v| v.last_p).collect();
+    let slots: Vec<_> = c
+        .vehicles
+        .iter()
+        .map(|v| Vector3::from(v.cfg.spawn))
+        .collect();
+    let slot_of = assign_slots(&here, &slots);
+    let expected: Vec<Transfer> = (0..n)
+        .map(|i| {
+            let s = slots[slot_of[i]];
+            let goal = Vector3::new(s.x, s.y, s.z + m.land_approach_height_m);
+            let leader = &c.leaders[c.vehicles[i].cfg.leader];
+            Transfer::from_leader(leader, tj, t0, goal, m.takeoff_speed, m.takeoff_accel).unwrap()
+        })
+        .collect();
+
+    // The tick that starts the approach plans nothing: it queues one job for every vehicle,
+    // and the vehicles keep following their leaders on the mission clock.
+    let a = command(&mut c, SwarmCommand::Land, t);
+    assert_eq!(c.phase, Phase::Approach { t0: t });
+    assert!(c.vehicles.iter().all(|v| v.transfer.is_none()));
+    assert_eq!(c.mission_t0(), Some(t0));
+    let jobs: Vec<_> = a
+        .iter()
+        .filter_map(|a| match a {
+            Action::Plan(job) => Some(job.as_ref().clone()),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(jobs.len(), 1);
+    assert_eq!((jobs[0].items.len(), jobs[0].t), (n, tj));
+    // Ticks while it plans: nobody lands, nothing is re-planned.
+    c.advance_phase(t + 0.5).unwrap();
+    let later = actions(&mut c);
+    assert!(!later
+        .iter()
+        .any(|a| matches!(a, Action::Land(_) | Action::Plan(_))));
+
+    // Planned off the tick and back before the join: the switch waits for the join time.
+    run_plans(&mut c, &a);
+    c.advance_phase(tj - 0.01).unwrap();
+    assert!(c.vehicles.iter().all(|v| v.transfer.is_none()));
+    assert_eq!(c.mission_t0(), Some(t0));
+    c.advance_phase(tj + 0.01).unwrap();
+    assert!(c.planning.is_none());
+    assert_eq!(c.mission_t0(), None);
+    // The same transitions, piece for piece, joining each leader C⁴ where the vehicle is.
+    for (v, e) in c.vehicles.iter().zip(&expected) {
+        let tr = v.transfer.as_ref().expect("approach transfer");
+        assert_eq!(tr.leader, e.leader, "{}", v.cfg.name);
+        assert_eq!(tr.goal, e.goal);
+        assert_eq!(tr.offset.to_bits(), e.offset.to_bits());
+        let (ours, lead) = (tr.eval(tj), c.leaders[v.cfg.leader].eval(tj - t0));
+        for k in 0..5 {
+            assert!((ours.p[k] - lead.p[k]).norm() < 1e-9, "{} d{k}", v.cfg.name);
+        }
+    }
+}
+
+#[test]
+fn an_approach_back_too_late_is_planned_again_further_ahead() {
+    let (mut c, _, t) = show_in_mid_mission();
+    let a = command(&mut c, SwarmCommand::Land, t);
+    let ahead = plan_ahead_s(c.vehicles.len());
+    run_plans(&mut c, &a);
+    let late = t + ahead + 2.0 * super::plan::LATE_S;
+    c.advance_phase(late).unwrap();
+    assert!(c.vehicles.iter().all(|v| v.transfer.is_none()));
+    let again: Vec<_> = actions(&mut c)
+        .into_iter()
+        .filter(|a| matches!(a, Action::Plan(_)))
+        .collect();
+    match again.as_slice() {
+        [Action::Plan(job)] => assert_eq!(job.t, late + 2.0 * ahead),
+        other => panic!("one new plan expected, got {other:?}"),
+    }
+    // The first plan's answer is stale now; the second one is switched to at its join.
+    run_plans(&mut c, &a);
+    c.advance_phase(late + 2.0 * ahead).unwrap();
+    assert!(c.planning.is_some());
+    run_plans(&mut c, &again);
+    c.advance_phase(late + 2.0 * ahead).unwrap();
+    assert!(c.planning.is_none());
+    assert!(c.vehicles.iter().all(|v| v.transfer.is_some()));
+}
+
+#[test]
+fn an_approach_planned_when_an_interrupt_lands_the_swarm_is_dropped() {
+    let (mut c, _, t) = show_in_mid_mission();
+    let a = command(&mut c, SwarmCommand::Land, t);
+    c.on_interrupt(t + 0.1);
+    assert_eq!(c.phase, Phase::Landing);
+    run_plans(&mut c, &a);
+    c.advance_phase(t + 10.0).unwrap();
+    assert!(c.vehicles.iter().all(|v| v.transfer.is_none()));
+    // A second NAV_LAND while the first is planned does not queue another plan.
+    let (mut c, _, t) = show_in_mid_mission();
+    command(&mut c, SwarmCommand::Land, t);
+    let again = command(&mut c, SwarmCommand::Land, t + 0.1);
+    assert!(!again.iter().any(|a| matches!(a, Action::Plan(_))));
+}
+
+/// swap8-sitl on the ground at its spawn points, ticked from 0.5 s to 2.5 s (the verdict judges
+/// separation from 1 s on); `moved` puts vehicle 1 this far from vehicle 0 from `at` on.
+fn judged_run(moved: Option<(f64, f64)>) -> super::RunReport {
+    let mut c = control("swap8-sitl.toml");
+    let mut tel = telemetry(&c, Instant::now(), false);
+    for k in 0..40 {
+        let t = 0.5 + 0.05 * k as f64;
+        if let Some((d, _)) = moved.filter(|(_, at)| t >= *at) {
+            let p0 = tel[0].snap.position.unwrap();
+            tel[1].snap.position = Some(p0 + Vector3::new(d, 0.0, 0.0));
+        }
+        tick(&mut c, t, &tel, vec![]);
+    }
+    super::report(c)
+}
+
+#[test]
+fn a_run_is_judged_by_the_verdict_of_sim_on_its_telemetry() {
+    let clean = judged_run(None);
+    assert!(clean.success());
+    assert_eq!(clean.verdict.result, "pass", "{:?}", clean.verdict);
+    assert!(clean.passed());
+    // Closer than half of d_safe (3 m) after the first second: fail, naming the pair.
+    let close = judged_run(Some((1.0, 1.5)));
+    assert!(close.success(), "the mission itself completed");
+    assert!(!close.passed());
+    let r = &close.verdict.reasons;
+    assert_eq!(r.len(), 1, "{r:?}");
+    assert_eq!(r[0].check, crate::record::verdict::Check::Separation);
+    assert!(
+        r[0].who.contains("drone1") && r[0].who.contains("drone2"),
+        "{}",
+        r[0].who
+    );
+    assert!((r[0].value - 1.0).abs() < 1e-9);
+    let json = serde_json::to_value(close.run_summary("swap8")).unwrap();
+    assert_eq!(json["verdict"]["result"], "fail");
+    assert_eq!(json["verdict"]["reasons"][0]["check"], "separation");
+    // Separation is judged from the first second on, as in `sim`.
+    let early = judged_run(Some((1.0, 0.5)));
+    assert!(early.verdict.reasons[0].t_s >= 1.0);
+}
+
+#[test]
+fn a_run_s_failed_outcomes_are_verdict_reasons_counted_per_check() {
+    use crate::record::verdict::Check;
+    let c = control("swap8-sitl.toml");
+    let mut o: Vec<super::VehicleOutcome> = c.vehicles.iter().map(|v| v.outcome.clone()).collect();
+    for x in o.iter_mut() {
+        (x.landed, x.disarmed) = (true, true);
+    }
+    assert!(super::report::run_verdict(None, &o).passed());
+    o[1].was_lost = true;
+    o[2].rebooted = true;
+    o[3].left_offboard = true;
+    o[4].events.push("land (approach timeout)".into());
+    o[5].events.push("land (geofence)".into());
+    o[6].landed = false;
+    o[7].events.push("land (interrupt)".into());
+    let v = super::report::run_verdict(None, &o);
+    let checks: Vec<Check> = v.reasons.iter().map(|r| r.check).collect();
+    assert_eq!(
+        checks,
+        [
+            Check::VehicleLost,
+            Check::Released,
+            Check::Geofence,
+            Check::SlotNotReached,
+            Check::NotDown
+        ]
+    );
+    let released = &v.reasons[1];
+    assert_eq!((released.who.as_str(), released.value), ("drone3", 2.0));
+    assert!(
+        released.message.contains("and 1 more"),
+        "{}",
+        released.message
+    );
+    assert!(v.reasons[4].message.contains("drone7"));
+    assert_eq!(v.result, "fail");
 }
