@@ -402,8 +402,9 @@ mod tests {
     /// The tables as the recorder writes them, `ticks` ticks of `n` drones.
     fn write_tables(d: &Path, n: usize, ticks: usize, wide: bool) {
         let mut line = String::new();
+        let names: Vec<String> = (0..n).map(|i| format!("v{i}")).collect();
         if wide {
-            let mut text = output::wide_header(n) + "\n";
+            let mut text = output::wide_header(&names) + "\n";
             for k in 0..ticks {
                 output::wide_line(&mut line, &sample(k as f64 * 0.1, n));
                 text += &line;
@@ -412,7 +413,6 @@ mod tests {
             std::fs::write(d.join("timeseries.csv"), text).unwrap();
             return;
         }
-        let names: Vec<String> = (0..n).map(|i| format!("v{i}")).collect();
         let networks = vec!["net".to_string(); n];
         let sysids: Vec<u8> = (0..n).map(|i| (i % 250 + 1) as u8).collect();
         let ids = DroneIds {
