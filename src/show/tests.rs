@@ -38,7 +38,7 @@ fn the_generated_show_loads_and_flies_as_written() {
             panic!("{}: not a waypoint leader", v.name)
         };
         assert_eq!((points[0], *hold), (v.position, 0.0), "{}", v.name);
-        assert_eq!(points[1][2], 20.0);
+        assert_eq!(points.last().map(|p| p[2]), Some(20.0));
     }
     assert_eq!(c.vehicles[0].position, [-13.5, -13.5, 10.0]);
     let safe = crate::swarm::safe::SafeSettings::from_config(&c).unwrap();
