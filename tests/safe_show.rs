@@ -222,19 +222,23 @@ fn plans_the_envelope_cannot_brake_are_refused_at_load() {
 }
 
 /// The sweep of the requirement: seeds 0-9 (`SHOW_SEEDS`), random and optimal, N from `SHOW_N`
-/// (100), leader speed and acceleration from `SHOW_SPEED` (3) and `SHOW_ACCEL` (1.5).
+/// (100), leader speed and acceleration from `SHOW_SPEED` (3) and `SHOW_ACCEL` (1.5);
+/// `SHOW_SEED_FROM` (0) is the first seed, `SHOW_OPTIMAL=0` leaves the optimal show out.
 #[test]
 #[ignore]
 fn show_sweep() {
     let env = |k: &str, d: f64| std::env::var(k).map_or(d, |s| s.parse().unwrap());
     let n = env("SHOW_N", 100.0) as usize;
     let seeds = env("SHOW_SEEDS", 10.0) as u64;
+    let from = env("SHOW_SEED_FROM", 0.0) as u64;
     let (speed, accel) = (env("SHOW_SPEED", 3.0), env("SHOW_ACCEL", 1.5));
     let mut bad = 0;
-    let mut runs: Vec<(String, Option<u64>)> = (0..seeds)
+    let mut runs: Vec<(String, Option<u64>)> = (from..from + seeds)
         .map(|s| (format!("random seed {s}"), Some(s)))
         .collect();
-    runs.push(("optimal".into(), None));
+    if env("SHOW_OPTIMAL", 1.0) != 0.0 {
+        runs.push(("optimal".into(), None));
+    }
     for (name, seed) in runs {
         let rep = fly(&show_config(n, seed, speed, accel));
         println!("N = {n} {name}: {}", rep.line());

@@ -22,9 +22,12 @@
 //!   envelope's `thrust_mg`, or the plant's `min_thrust_n` floor, i.e. free fall) for longer than
 //!   `SATURATION_TIME_S` without a break;
 //! * **non-finite state**: the simulator stopped on a NaN or infinite state ([`VerdictAcc::halt`]);
-//! * **divergence**: no drone farther from its leader than the bound `2 R + DIVERGENCE_MARGIN_M`,
-//!   where `R` is the largest distance of a drone from its leader at the start (the first tick),
-//!   and no drone faster than that bound per second.
+//! * **divergence**: no drone farther from its leader than its bound
+//!   `2 R + DIVERGENCE_MARGIN_M + DIVERGENCE_LAG_S · v`, where `R` is the largest distance of a
+//!   drone from its leader at the start (the first tick) and `v` the fastest its own leader has
+//!   moved so far (from consecutive samples), and no drone faster than its bound per second. The
+//!   speed term lets a drone held back by the crowd fall that many seconds behind a fast leader
+//!   (a 5 m/s show transition: up to 15 m) without counting as a divergence.
 
 use nalgebra::Vector3;
 use serde::{Deserialize, Deserializer, Serialize};
@@ -49,6 +52,8 @@ pub const SATURATION_TIME_S: f64 = 0.5;
 pub const SEPARATION_FROM_S: f64 = 1.0;
 /// Added to twice the largest start distance from the leader for the divergence bound (m).
 pub const DIVERGENCE_MARGIN_M: f64 = 10.0;
+/// Seconds of its leader's top speed a drone may lag behind before it counts as diverged (s).
+pub const DIVERGENCE_LAG_S: f64 = 3.0;
 
 /// The separation a flight must keep.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -282,8 +287,12 @@ struct Worst {
 pub struct VerdictAcc {
     lim: Limits,
     worst: Vec<Worst>,
-    /// Divergence bound (m), set by the first tick.
+    /// Divergence bound without the speed term (m), set by the first tick.
     bound_m: Option<f64>,
+    /// Per drone: the fastest its leader has moved so far (m/s), and the last sample's time and
+    /// leader positions it is measured from.
+    lead_speed: Vec<f64>,
+    last_leaders: Option<(f64, Vec<[f64; 3]>)>,
     /// Per drone: since when it has been at a thrust limit.
     saturated_since: Vec<Option<f64>>,
     closest: ClosestPair,
@@ -299,6 +308,8 @@ impl VerdictAcc {
             lim,
             worst: Vec::new(),
             bound_m: None,
+            lead_speed: Vec::new(),
+            last_leaders: None,
             closest: ClosestPair::new(),
             grid: Grid::default(),
             pairs: Vec::new(),
@@ -505,12 +516,32 @@ impl VerdictAcc {
         }
     }
 
+    /// Update each drone's fastest leader speed from the last sample to `x`.
+    fn leader_speeds(&mut self, x: &Sample) {
+        self.lead_speed.resize(x.leaders.len(), 0.0);
+        if let Some((t0, l0)) = &self.last_leaders {
+            let dt = x.t - t0;
+            if dt > 0.0 && l0.len() == x.leaders.len() {
+                for ((s, a), b) in self.lead_speed.iter_mut().zip(l0).zip(&x.leaders) {
+                    let v = (Vector3::from(*b) - Vector3::from(*a)).norm() / dt;
+                    if v.is_finite() {
+                        *s = s.max(v);
+                    }
+                }
+            }
+        }
+        self.last_leaders = Some((x.t, x.leaders.clone()));
+    }
+
     fn divergence(&mut self, x: &Sample) {
-        let bound = *self.bound_m.get_or_insert_with(|| {
+        let base = *self.bound_m.get_or_insert_with(|| {
             let r = x.tracking_error.iter().copied().fold(0.0, f64::max);
             2.0 * r + DIVERGENCE_MARGIN_M
         });
+        self.leader_speeds(x);
         for (i, (&e, v)) in x.tracking_error.iter().zip(&x.vel).enumerate() {
+            let lead = self.lead_speed.get(i).copied().unwrap_or(0.0);
+            let bound = base + DIVERGENCE_LAG_S * lead;
             let speed = Vector3::from(*v).norm();
             let (value, limit, what, unit) = if e > bound {
                 (e, bound, "from its leader", "m")
@@ -522,7 +553,8 @@ impl VerdictAcc {
             let who = self.lim.names[i].clone();
             let message = format!(
                 "{who} diverged at t = {t:.3} s: {value:.3} {unit} {what}, bound {limit:.3} {unit} \
-                 (2 × the largest start distance from a leader + {DIVERGENCE_MARGIN_M} m, per s for speed)",
+                 (2 × the largest start distance from a leader + {DIVERGENCE_MARGIN_M} m \
+                 + {DIVERGENCE_LAG_S} s × its leader's top speed {lead:.2} m/s; per s for speed)",
                 t = x.t
             );
             let r = reason(Check::Divergence, who, x.t, value, limit, unit, message);

@@ -154,3 +154,47 @@ fn a_non_finite_state_fails_and_names_the_drone() {
     );
     assert!(v.reasons[0].check.is_divergence());
 }
+
+/// One drone and its leader at time `t`: the leader at `lead` (x, m), the drone `behind` m behind
+/// it, both moving at `v` m/s along x.
+fn trailing(t: f64, lead: f64, behind: f64, v: f64) -> Sample {
+    Sample {
+        t,
+        pos: vec![[lead - behind, 0.0, 0.0]],
+        vel: vec![[v, 0.0, 0.0]],
+        tracking_error: vec![behind],
+        leaders: vec![[lead, 0.0, 0.0]],
+        ..Sample::default()
+    }
+}
+
+/// The samples of a leader that starts with its drone on it, then flies at `v` m/s for 10 s
+/// while the drone falls back to `behind` m by 5 s and stays there.
+fn lagging_flight(v: f64, behind: f64) -> Vec<Sample> {
+    (0..=100)
+        .map(|k| {
+            let t = k as f64 * 0.1;
+            trailing(t, v * t, behind * (t / 5.0).min(1.0), v)
+        })
+        .collect()
+}
+
+#[test]
+fn a_drone_held_back_behind_a_fast_leader_is_not_a_divergence() {
+    // 15 m behind a 5 m/s leader: the bound is 10 m + 3 s × 5 m/s = 25 m.
+    let v = of_samples(Limits::unjudged(vec!["d".into()]), &lagging_flight(5.0, 15.0));
+    assert_eq!(v.result, "pass", "{v:#?}");
+    // 26 m behind the same leader is.
+    let v = of_samples(Limits::unjudged(vec!["d".into()]), &lagging_flight(5.0, 26.0));
+    let d = reason_of(&v, Check::Divergence);
+    assert!((d.limit - 25.0).abs() < 1e-6, "{d:?}");
+    assert!(d.message.contains("top speed 5.00 m/s"), "{}", d.message);
+}
+
+#[test]
+fn a_drone_far_from_a_slow_leader_diverges() {
+    // 12 m behind a 0.5 m/s leader: the bound is 10 m + 1.5 m.
+    let v = of_samples(Limits::unjudged(vec!["d".into()]), &lagging_flight(0.5, 12.0));
+    let d = reason_of(&v, Check::Divergence);
+    assert!((d.limit - 11.5).abs() < 1e-6 && d.value > d.limit, "{d:?}");
+}
