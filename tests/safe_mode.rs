@@ -570,7 +570,8 @@ fn table1_safe_crush_does_not_diverge() {
 
 /// The release happens where it should and is a setting: in the crush (seed 3) some ticks drop
 /// pulling rows and solve again; with `release_pulling = false` no tick does, and the commands
-/// differ.
+/// differ. The iteration also switches on the envelope rows a solve violates: with it no tick
+/// ends with one violated, without it some do.
 #[test]
 fn release_of_pulling_rows_is_a_second_solve_and_a_setting() {
     let on = load("table1-safe.toml");
@@ -582,9 +583,11 @@ fn release_of_pulling_rows_is_a_second_solve_and_a_setting() {
         let sc = swarmctl::bench::scenario(cfg, 80, 3, Some(6.0)).expect("scenario");
         let mut sim = sim::Simulation::new(sc);
         let (mut ticks, mut released, mut snap_sum) = (0usize, 0usize, 0.0f64);
+        let mut env_violated = 0usize;
         while sim.t < 6.0 - 1e-9 {
             let stats = sim.control().expect("control");
             ticks += (stats.released_rows > 0) as usize;
+            env_violated += (stats.violated_envelope_rows > 0) as usize;
             released += stats.released_rows;
             let x = sim.law.xdot();
             for i in 0..x.len() / 4 {
@@ -592,12 +595,20 @@ fn release_of_pulling_rows_is_a_second_solve_and_a_setting() {
             }
             sim.integrate().expect("integrate");
         }
-        (ticks, released, snap_sum)
+        (ticks, released, snap_sum, env_violated)
     };
-    let (ticks_on, released_on, snap_on) = fly(&on);
-    let (ticks_off, released_off, snap_off) = fly(&off);
-    println!("release on: {ticks_on} ticks, {released_on} rows, sum |snap| {snap_on:.1}");
-    println!("release off: {ticks_off} ticks, {released_off} rows, sum |snap| {snap_off:.1}");
+    let (ticks_on, released_on, snap_on, env_on) = fly(&on);
+    let (ticks_off, released_off, snap_off, env_off) = fly(&off);
+    println!(
+        "release on: {ticks_on} ticks, {released_on} rows, sum |snap| {snap_on:.1}, \
+         {env_on} ticks end with an envelope row violated"
+    );
+    println!(
+        "release off: {ticks_off} ticks, {released_off} rows, sum |snap| {snap_off:.1}, \
+         {env_off} ticks end with an envelope row violated"
+    );
+    assert_eq!(env_on, 0);
+    assert!(env_off > 0);
     assert!(ticks_on > 0 && released_on >= ticks_on);
     assert_eq!((ticks_off, released_off), (0, 0));
     assert_ne!(snap_on, snap_off);

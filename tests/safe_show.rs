@@ -8,7 +8,7 @@
 //! 1.31 m closest with the former defaults, for d_safe 1.5 m).
 //! The sweep over seeds, assignments and N is `#[ignore]`d (minutes):
 //! `SHOW_N=100 cargo test --release --test safe_show -- --ignored --nocapture`; `SHOW_APPROACH`
-//! sets the generator's `--approach` (default 3 m), `SHOW_DIAG=1` prints every late drone.
+//! sets the generator's `--approach` (default 6 m), `SHOW_DIAG=1` prints every late drone.
 
 use std::path::Path;
 
@@ -29,7 +29,8 @@ fn show_config(n: usize, seed: Option<u64>, speed: f64, accel: f64) -> String {
         accel,
         seed: seed.unwrap_or(0),
         approach: std::env::var("SHOW_APPROACH")
-            .map_or(ShowOptions::DEFAULT.approach, |s| s.parse().unwrap()),
+            .ok()
+            .map(|s| s.parse().unwrap()),
         assign: if seed.is_some() {
             Assign::Random
         } else {
@@ -53,6 +54,8 @@ struct ShowReport {
     solves: Vec<usize>,
     /// Largest count of off separation rows violated after a tick's last solve.
     violated_max: usize,
+    /// Largest count of off envelope rows violated after a tick's last solve.
+    env_violated_max: usize,
     /// Largest shortfall of an on separation row (m/s⁴).
     shortfall_max: f64,
     /// Active-set changes in the last 5 s.
@@ -68,7 +71,7 @@ impl ShowReport {
         let s = &self.solves;
         format!(
             "closest after 1 s {:.4} m; late {} (worst {:.3} m); solves p50/p99/max {}/{}/{}; \
-             violated max {}, on-row shortfall max {:.3} m/s⁴; set changes last 5 s {}",
+             violated max {} (envelope {}), on-row shortfall max {:.3} m/s⁴; set changes last 5 s {}",
             self.closest_after_1s,
             self.late,
             self.worst_miss,
@@ -76,6 +79,7 @@ impl ShowReport {
             percentile(s, 0.99),
             s[s.len() - 1],
             self.violated_max,
+            self.env_violated_max,
             self.shortfall_max,
             self.late_changes
         )
@@ -146,6 +150,7 @@ fn fly(text: &str) -> ShowReport {
         worst_miss: 0.0,
         solves: Vec::with_capacity(steps),
         violated_max: 0,
+        env_violated_max: 0,
         shortfall_max: 0.0,
         late_changes: 0,
     };
@@ -156,6 +161,7 @@ fn fly(text: &str) -> ShowReport {
         let t = k as f64 * dt;
         rep.solves.push(st.solves);
         rep.violated_max = rep.violated_max.max(st.violated_rows);
+        rep.env_violated_max = rep.env_violated_max.max(st.violated_envelope_rows);
         rep.shortfall_max = rep.shortfall_max.max(st.row_shortfall);
         if t > t_end - 5.0 {
             rep.late_changes += st.set_changes;

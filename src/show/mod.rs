@@ -3,10 +3,12 @@
 //! `n` drones stand on a square grid (`spacing` m, row-major, `ceil(√n)` per row, centred on the
 //! origin) at `height` m. Each has a leader of its own (`kind = "waypoints"`, `hold = 0`) from its
 //! grid point to a slot of the same grid `rise` m higher, rest to rest within `speed` and `accel`,
-//! ending with a vertical `approach` leg (default 3 m = 2 d_safe) into the slot from the start
-//! grid's side: in transit a drone then stays that far below (or above) the slot layer, so it does
-//! not push drones that have already arrived. With straight paths (`--approach 0`) the 1000-drone
-//! random show kept separation but left 80 arrived drones pushed off their slots past their deadline.
+//! ending with a vertical `approach` leg into the slot from the start grid's side (by default
+//! 4 d_safe = 6 m, at most 60 % of the rise): in transit a drone then stays that far below (or
+//! above) the slot layer, so it does not push drones that have already arrived. Measured on the
+//! 1000-drone random show, the worst drone off its slot at its deadline (1.5 × its arrival + 10 s;
+//! 5 cm is late): straight paths (`--approach 0`) left 80 drones late (up to 0.78 m) on seed 0;
+//! on seed 1 a 3 m approach left one 0.118 m off, 4.5 m 0.045 m, 6 m 0.032 m.
 //! Slots are assigned
 //! - `random`: a seeded ChaCha8 shuffle, so a seed always gives the same file;
 //! - `optimal`: the least total squared distance (Hungarian method, [`assign::hungarian`]). On a
@@ -61,9 +63,10 @@ pub struct ShowOptions {
     pub accel: f64,
     /// Final approach (m): each path ends with a vertical leg of this length into its slot, from
     /// the start grid's side, so traffic in transit keeps this far from the slot layer and does not
-    /// push drones that have arrived (the default is 2 d_safe). 0 flies straight to the slot.
-    #[arg(long, default_value_t = Self::DEFAULT.approach)]
-    pub approach: f64,
+    /// push drones that have arrived [default: 4 d_safe = 6 m, at most 60 % of the rise]. 0 flies
+    /// straight to the slot.
+    #[arg(long)]
+    pub approach: Option<f64>,
     /// Seed of the random assignment.
     #[arg(long, default_value_t = Self::DEFAULT.seed)]
     pub seed: u64,
@@ -90,7 +93,7 @@ impl ShowOptions {
         rise: 10.0,
         speed: 3.0,
         accel: 1.5,
-        approach: 3.0,
+        approach: None,
         seed: 0,
         assign: Assign::Random,
         sitl: false,
@@ -101,6 +104,12 @@ impl ShowOptions {
     /// The defaults with `n` drones.
     pub fn new(n: usize) -> Self {
         ShowOptions { n, ..Self::DEFAULT }
+    }
+
+    /// The approach leg (m): as given, or 4 d_safe capped at 60 % of the rise.
+    pub fn approach_m(&self) -> f64 {
+        self.approach
+            .unwrap_or_else(|| (APPROACH_D_SAFE * D_SAFE).min(APPROACH_MAX_RISE * self.rise.abs()))
     }
 }
 
@@ -120,6 +129,12 @@ pub enum ShowError {
 
 /// Seconds every drone holds its slot after the last leader arrives.
 pub const SETTLE_S: f64 = 15.0;
+
+/// `d_safe` of the written `[collision]` (m).
+pub const D_SAFE: f64 = 1.5;
+/// The default approach leg in units of `d_safe`, and at most this fraction of the rise.
+pub const APPROACH_D_SAFE: f64 = 4.0;
+pub const APPROACH_MAX_RISE: f64 = 0.6;
 
 /// The gains and model of `configs/sitl-swarm-100.toml`, with its safe-mode sections reduced to
 /// what a new user writes.
@@ -196,13 +211,13 @@ fn check(o: &ShowOptions) -> Result<(), ShowError> {
             ),
         ));
     }
-    if !(o.approach.is_finite() && o.approach >= 0.0 && o.approach < o.rise.abs()) {
+    let approach = o.approach_m();
+    if !(approach.is_finite() && approach >= 0.0 && approach < o.rise.abs()) {
         return Err(invalid(
             "approach",
             format!(
-                "must be finite, >= 0 and shorter than the rise ({} m), got {} (0: straight paths)",
+                "must be finite, >= 0 and shorter than the rise ({} m), got {approach} (0: straight paths)",
                 o.rise.abs(),
-                o.approach
             ),
         ));
     }
@@ -272,8 +287,8 @@ pub fn command_line(o: &ShowOptions, out: &Path) -> String {
          --assign {assign}",
         o.n, o.spacing, o.height, o.rise, o.speed, o.accel, o.seed
     );
-    if o.approach > 0.0 {
-        let _ = write!(s, " --approach {}", o.approach);
+    if let Some(a) = o.approach {
+        let _ = write!(s, " --approach {a}");
     }
     if o.sitl {
         let _ = write!(s, " --sitl --base-port {}", o.base_port);
@@ -290,8 +305,9 @@ pub fn command_line(o: &ShowOptions, out: &Path) -> String {
 fn path(o: &ShowOptions, slot: usize, i: usize) -> Vec<[f64; 3]> {
     let from = grid_point(i, o.n, o.spacing, o.height);
     let to = grid_point(slot, o.n, o.spacing, o.height + o.rise);
-    if o.approach > 0.0 {
-        let short = [to[0], to[1], to[2] - o.approach * o.rise.signum()];
+    let approach = o.approach_m();
+    if approach > 0.0 {
+        let short = [to[0], to[1], to[2] - approach * o.rise.signum()];
         vec![from, short, to]
     } else {
         vec![from, to]

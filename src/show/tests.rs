@@ -106,8 +106,8 @@ fn bad_flags_are_named() {
     type Spoil = fn(&mut ShowOptions);
     let cases: [(&str, Spoil); 7] = [
         ("--n", |o| o.n = 0),
-        ("--approach", |o| o.approach = -1.0),
-        ("--approach", |o| o.approach = 10.0),
+        ("--approach", |o| o.approach = Some(-1.0)),
+        ("--approach", |o| o.approach = Some(10.0)),
         ("--spacing", |o| o.spacing = -1.0),
         ("--rise", |o| o.rise = 0.0),
         ("--per-network", |o| o.per_network = 256),
@@ -162,14 +162,21 @@ fn paths_approach_their_slot_vertically_from_the_start_side() {
             assert_eq!(p.len(), 3);
             let to = grid_point(s, o.n, o.spacing, o.height + rise);
             assert_eq!((p[2], [p[1][0], p[1][1]]), (to, [to[0], to[1]]));
-            assert_eq!((to[2] - p[1][2]) * rise.signum(), o.approach);
+            assert_eq!((to[2] - p[1][2]) * rise.signum(), o.approach_m());
             // The straight first leg never comes nearer the slot layer than its end point.
-            assert!((to[2] - p[0][2]).abs() >= o.approach);
+            assert!((to[2] - p[0][2]).abs() >= o.approach_m());
         }
     }
     let straight = ShowOptions {
-        approach: 0.0,
+        approach: Some(0.0),
         ..ShowOptions::new(4)
     };
     assert_eq!(path(&straight, 3, 0).len(), 2);
+    // The default: 4 d_safe = 6 m on the default 10 m rise, 60 % of a short rise.
+    assert_eq!(ShowOptions::new(4).approach_m(), 6.0);
+    let short = ShowOptions {
+        rise: -5.0,
+        ..ShowOptions::new(4)
+    };
+    assert_eq!(short.approach_m(), 3.0);
 }

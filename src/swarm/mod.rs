@@ -94,6 +94,9 @@ pub struct StepStats {
     /// Safe mode: off candidate separation rows the final command violates (0: the active-set
     /// iteration reached a fixed point).
     pub violated_rows: usize,
+    /// Safe mode: off envelope rows the final command violates (0 at a fixed point, unless an
+    /// attitude row did not fit beside the drone's two others).
+    pub violated_envelope_rows: usize,
     /// Safe mode: largest shortfall `b − a·s` of an on separation row after the last solve
     /// (m/s⁴; the regularization `α_c` lets an on row fall short by `α_c |λ|`).
     pub row_shortfall: f64,

@@ -40,13 +40,15 @@
 //! 7. **active-set iteration** (`[collision] release_pulling`, on by default): after each
 //!    solve, rows that only a predictor switched on (not pushing last tick, not held by the
 //!    contact hysteresis) and that *pull* (λ > 0: the row holds the command back to its boundary
-//!    instead of pushing it off) are released, and candidate separation rows that are off but
-//!    violated by the new command are switched on; eq. 12 is solved again until the set is a
+//!    instead of pushing it off) are released, and candidate separation rows and envelope rows
+//!    that are off but violated by the new command are switched on (attitude rows only where
+//!    they fit step 5's rule of two); eq. 12 is solved again until the set is a
 //!    fixed point or `max_solves` (16) solves ran. The last tick's set is the warm start (rows
 //!    that pushed stay on), so most ticks take one solve. A released separation row is only
 //!    asked for again by the last command next tick (step 4). The stats count the solves
 //!    ([`StepStats::solves`]), the off rows still violated after the last one
-//!    ([`StepStats::violated_rows`], 0 at a fixed point) and the on rows' shortfall (the rows are
+//!    ([`StepStats::violated_rows`] and [`StepStats::violated_envelope_rows`], 0 at a fixed
+//!    point) and the on rows' shortfall (the rows are
 //!    regularized by `α_c`). Measured before the iteration, with one release and a second solve:
 //!    in the Table I crush (80 drones onto one leader, d_safe = 0.4 m) one solve let a pulling
 //!    separation row and its neighbours and envelope rows switch on and off in turn (multipliers
@@ -79,7 +81,7 @@ use super::{active_set, neighbors, LawError, LawSettings, Obstacle, StepStats, S
 mod active_rows;
 mod settings;
 
-use active_rows::{KeyCursor, OffRow};
+use active_rows::{EnvOff, KeyCursor, OffRow};
 pub(crate) use settings::{gains_from_raw, section};
 pub use settings::{SafeConfigError, SafeSettings};
 
@@ -222,6 +224,8 @@ pub(crate) struct SafeState {
     /// Candidate separation rows that are off (the iteration switches on those the command
     /// violates).
     off: Vec<OffRow>,
+    /// Envelope rows that are off (the iteration switches on those the command violates).
+    env_off: Vec<EnvOff>,
 }
 
 impl SwarmLaw {
@@ -270,6 +274,7 @@ impl SwarmLaw {
         st.pred_on.clear();
         st.blocked_next.clear();
         st.off.clear();
+        st.env_off.clear();
         self.pairs.clear();
         if sphere {
             self.separation_rows(drones, targets, col, alpha_c, have_prev);
@@ -285,8 +290,14 @@ impl SwarmLaw {
         self.solve_kkt()?;
 
         // The active-set iteration (module docs, step 7).
-        let (solves, released_rows) = self.iterate_active_set(tracking_rows, alpha_c, col)?;
+        let alpha_e = safe
+            .envelope
+            .as_ref()
+            .map_or(s.alpha, |e| s.alpha / e.priority);
+        let (solves, released_rows) =
+            self.iterate_active_set(tracking_rows, alpha_c, alpha_e, col)?;
         let (violated_rows, row_shortfall) = self.separation_residuals(tracking_rows);
+        let violated_envelope_rows = self.envelope_residuals();
         if sphere {
             self.pairs_from_keys();
         }
@@ -311,6 +322,7 @@ impl SwarmLaw {
             released_rows,
             solves,
             violated_rows,
+            violated_envelope_rows,
             row_shortfall,
         };
         Ok(())
@@ -608,6 +620,8 @@ impl SwarmLaw {
                         st.keys.push(key(r.kind));
                         st.pred_on
                             .push(st.pushing.binary_search(&key(r.kind)).is_err());
+                    } else {
+                        st.env_off.push(EnvOff::of_env(i, &r, key(r.kind)));
                     }
                 }
             }
@@ -619,17 +633,22 @@ impl SwarmLaw {
                     if on(&r, &st.pushing).is_some() {
                         // The tilt row ranks first.
                         st.att.push((r, f64::INFINITY));
+                    } else {
+                        st.env_off.push(EnvOff::of_env(i, &r, key(r.kind)));
                     }
                 }
             }
             if let Some(w) = env.rate_max {
                 for r in envelope::rate_rows(k, par, f_ut, w, env.rate_gain) {
-                    if let Some(v) = on(&r, &st.pushing) {
-                        st.att.push((r, v));
+                    match on(&r, &st.pushing) {
+                        Some(v) => st.att.push((r, v)),
+                        None => st.env_off.push(EnvOff::of_env(i, &r, key(r.kind))),
                     }
                 }
             }
-            keep_attitude_rows(&mut st.att);
+            keep_attitude_rows(&mut st.att, |r| {
+                st.env_off.push(EnvOff::of_env(i, &r, key(r.kind)))
+            });
             for (r, _) in st.att.iter() {
                 self.rows.push(snap_row(i, &r.a, r.b, alpha_e));
                 st.keys.push(key(r.kind));
@@ -671,7 +690,8 @@ fn same_group(
 /// At most two of tilt/p/q (they all lie in span(x_B, y_B)), and only rows that are not nearly
 /// collinear with one already kept (a tilt in pitch makes the tilt row parallel to the q rows):
 /// in rank order, tilt first, then by violation.
-fn keep_attitude_rows(att: &mut Vec<(EnvRow, f64)>) {
+/// `dropped` gets each row left out.
+fn keep_attitude_rows(att: &mut Vec<(EnvRow, f64)>, mut dropped: impl FnMut(EnvRow)) {
     att.sort_by(|a, b| b.1.total_cmp(&a.1));
     let mut kept: [Vector3<f64>; 2] = [Vector3::zeros(); 2];
     let mut n_kept = 0;
@@ -682,6 +702,7 @@ fn keep_attitude_rows(att: &mut Vec<(EnvRow, f64)>) {
                 .iter()
                 .any(|k| k.dot(&u).abs() > ATT_COLLINEAR)
         {
+            dropped(*r);
             return false;
         }
         kept[n_kept] = u;

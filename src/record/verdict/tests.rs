@@ -182,10 +182,16 @@ fn lagging_flight(v: f64, behind: f64) -> Vec<Sample> {
 #[test]
 fn a_drone_held_back_behind_a_fast_leader_is_not_a_divergence() {
     // 15 m behind a 5 m/s leader: the bound is 10 m + 3 s × 5 m/s = 25 m.
-    let v = of_samples(Limits::unjudged(vec!["d".into()]), &lagging_flight(5.0, 15.0));
+    let v = of_samples(
+        Limits::unjudged(vec!["d".into()]),
+        &lagging_flight(5.0, 15.0),
+    );
     assert_eq!(v.result, "pass", "{v:#?}");
     // 26 m behind the same leader is.
-    let v = of_samples(Limits::unjudged(vec!["d".into()]), &lagging_flight(5.0, 26.0));
+    let v = of_samples(
+        Limits::unjudged(vec!["d".into()]),
+        &lagging_flight(5.0, 26.0),
+    );
     let d = reason_of(&v, Check::Divergence);
     assert!((d.limit - 25.0).abs() < 1e-6, "{d:?}");
     assert!(d.message.contains("top speed 5.00 m/s"), "{}", d.message);
@@ -194,7 +200,10 @@ fn a_drone_held_back_behind_a_fast_leader_is_not_a_divergence() {
 #[test]
 fn a_drone_far_from_a_slow_leader_diverges() {
     // 12 m behind a 0.5 m/s leader: the bound is 10 m + 1.5 m.
-    let v = of_samples(Limits::unjudged(vec!["d".into()]), &lagging_flight(0.5, 12.0));
+    let v = of_samples(
+        Limits::unjudged(vec!["d".into()]),
+        &lagging_flight(0.5, 12.0),
+    );
     let d = reason_of(&v, Check::Divergence);
     assert!((d.limit - 11.5).abs() < 1e-6 && d.value > d.limit, "{d:?}");
 }

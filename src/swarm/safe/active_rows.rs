@@ -6,7 +6,7 @@ use nalgebra::Vector3;
 
 use crate::ggplc::Row;
 
-use super::{separation_pair_row, snap_of, SafeState, K_SEP};
+use super::{separation_pair_row, snap_of, snap_row, SafeState, ATT_COLLINEAR, K_ENV, K_SEP};
 use crate::swarm::collision::CollisionSettings;
 use crate::swarm::{LawError, SwarmLaw};
 
@@ -98,18 +98,67 @@ impl OffRow {
     }
 }
 
+/// An envelope row of drone `i` that is off: `a·s_i ≥ b` (thrust, tilt or rate; its key holds
+/// the kind).
+#[derive(Debug, Clone, Copy)]
+pub(super) struct EnvOff {
+    pub(super) i: usize,
+    pub(super) a: Vector3<f64>,
+    pub(super) b: f64,
+    pub(super) key: u64,
+    /// A tilt or rate row (at most two of them per drone, not nearly collinear).
+    pub(super) attitude: bool,
+}
+
+impl EnvOff {
+    fn violated(&self, xdot: &[f64]) -> bool {
+        let shortfall = self.b - self.a.dot(&snap_of(xdot, self.i));
+        shortfall > VIOLATION_TOL * (1.0 + self.b.abs())
+    }
+
+    /// Whether it may join drone i's attitude rows that are on (`a` of each, in `on`): fewer
+    /// than two, none nearly collinear with it (the rule of the first pass).
+    fn fits(&self, on: &[Vector3<f64>]) -> bool {
+        let u = self.a / self.a.norm().max(1e-300);
+        on.len() < 2
+            && on
+                .iter()
+                .all(|k| (k / k.norm().max(1e-300)).dot(&u).abs() <= ATT_COLLINEAR)
+    }
+}
+
+/// Whether `key` is an attitude (tilt or rate) envelope row's.
+fn is_attitude_key(key: u64) -> bool {
+    key >> 60 == K_ENV >> 60 && {
+        let kind = key & 0xff;
+        kind != crate::swarm::envelope::EnvKind::ThrustMax as u64
+            && kind != crate::swarm::envelope::EnvKind::ThrustMin as u64
+    }
+}
+
+/// The `a` of drone i's attitude rows that are on (`keys` parallel to `rows`).
+fn attitude_rows_on(keys: &[u64], rows: &[Row], i: usize) -> Vec<Vector3<f64>> {
+    keys.iter()
+        .zip(rows)
+        .filter(|(key, r)| is_attitude_key(**key) && r.col[0] as usize == 4 * i)
+        .map(|(_, r)| Vector3::new(r.val[0], r.val[1], r.val[2]))
+        .collect()
+}
+
 /// A row counts as violated when `a·s < b − VIOLATION_TOL (1 + |b|)`.
 const VIOLATION_TOL: f64 = 1e-6;
 
 impl SwarmLaw {
     /// The active-set iteration after the first solve: rows that only a predictor switched on
     /// and that pull (λ > 0) are released, candidate separation rows the command violates are
-    /// switched on, and eq. 12 is solved again, until nothing changes or
-    /// `max_solves` solves ran. Returns (solves, rows released).
+    /// switched on, and so are the envelope rows it violates (`alpha_e`: their regularization);
+    /// eq. 12 is solved again, until nothing changes or `max_solves` solves ran. Returns
+    /// (solves, rows released).
     pub(super) fn iterate_active_set(
         &mut self,
         tracking_rows: usize,
         alpha_c: f64,
+        alpha_e: f64,
         col: &CollisionSettings,
     ) -> Result<(usize, usize), LawError> {
         let (mut solves, mut released) = (1, 0);
@@ -117,6 +166,7 @@ impl SwarmLaw {
             let st = &mut self.safe;
             let n_off = st.off.len();
             // Release pulling rows (the separation rows among them become off rows again).
+            let n_env_off = st.env_off.len();
             let mut w = 0;
             for k in 0..st.keys.len() {
                 let r = self.rows[tracking_rows + k];
@@ -126,6 +176,8 @@ impl SwarmLaw {
                         // pulled when on).
                         st.blocked_next.push(st.keys[k]);
                         st.off.push(OffRow::of_row(&r, st.keys[k]));
+                    } else if st.keys[k] >> 60 == K_ENV >> 60 {
+                        st.env_off.push(EnvOff::of_row(&r, st.keys[k]));
                     }
                     continue;
                 }
@@ -155,6 +207,7 @@ impl SwarmLaw {
                 added += 1;
                 false
             });
+            added += self.switch_on_envelope(tracking_rows, n_env_off, alpha_e);
             if dropped == 0 && added == 0 {
                 break;
             }
@@ -162,6 +215,43 @@ impl SwarmLaw {
             solves += 1;
         }
         Ok((solves, released))
+    }
+
+    /// Switch on the off envelope rows (the first `n_env_off`, of before this pass) that the
+    /// command violates, attitude rows only where they fit beside the drone's attitude rows that
+    /// are on ([`EnvOff::fits`]). Returns how many were switched on.
+    fn switch_on_envelope(
+        &mut self,
+        tracking_rows: usize,
+        n_env_off: usize,
+        alpha_e: f64,
+    ) -> usize {
+        let st = &mut self.safe;
+        let (xdot, rows, keys, pred_on) =
+            (&self.xdot, &mut self.rows, &mut st.keys, &mut st.pred_on);
+        let (mut added, mut idx) = (0, 0);
+        st.env_off.retain(|o| {
+            idx += 1;
+            if idx > n_env_off || !o.violated(xdot) {
+                return true;
+            }
+            if o.attitude && !o.fits(&attitude_rows_on(keys, &rows[tracking_rows..], o.i)) {
+                return true;
+            }
+            rows.push(snap_row(o.i, &o.a, o.b, alpha_e));
+            keys.push(o.key);
+            pred_on.push(true);
+            added += 1;
+            false
+        });
+        added
+    }
+
+    /// After the last solve: the off envelope rows the command violates (0 at a fixed point,
+    /// unless an attitude row did not fit beside two others).
+    pub(super) fn envelope_residuals(&self) -> usize {
+        let st = &self.safe;
+        st.env_off.iter().filter(|o| o.violated(&self.xdot)).count()
     }
 
     /// After the last solve: the off candidate separation rows the command violates (0 at a
@@ -180,6 +270,30 @@ impl SwarmLaw {
             })
             .fold(0.0, f64::max);
         (off, on)
+    }
+}
+
+impl EnvOff {
+    /// Drone i's envelope row `r` under `key`, off.
+    pub(super) fn of_env(i: usize, r: &crate::swarm::envelope::EnvRow, key: u64) -> EnvOff {
+        EnvOff {
+            i,
+            a: r.a,
+            b: r.b,
+            key,
+            attitude: r.kind.is_attitude(),
+        }
+    }
+
+    /// The off row of an on envelope row (its first three entries are `a` on i's snap).
+    fn of_row(r: &Row, key: u64) -> EnvOff {
+        EnvOff {
+            i: r.col[0] as usize / 4,
+            a: Vector3::new(r.val[0], r.val[1], r.val[2]),
+            b: r.b_hat,
+            key,
+            attitude: is_attitude_key(key),
+        }
     }
 }
 
