@@ -219,6 +219,18 @@ fn plans_the_envelope_cannot_brake_are_refused_at_load() {
         "{msg}"
     );
     assert!(msg.contains("leader[") && msg.contains("at most"), "{msg}");
+    // A separation row capped at 10 m/s⁴ brakes only about 4 m/s of closing: 3 m/s plans
+    // (6 m/s head on) are refused, naming the cap.
+    let text = show_config(100, Some(1), 3.0, 1.5)
+        .replace("d_safe = 1.5", "d_safe = 1.5\nmax_snap = 10.0");
+    let msg = Scenario::from_config(&config::from_str(&text, Path::new("show.toml")).unwrap())
+        .err()
+        .map(|e| e.to_string())
+        .expect("capped snap");
+    assert!(
+        msg.contains("max_snap = 10 m/s⁴") && msg.contains("trajectory.speed"),
+        "{msg}"
+    );
     // 8 m/s² is more than a drone can follow inside the envelope.
     let msg = load(20.0, 8.0).expect("too hard");
     assert!(

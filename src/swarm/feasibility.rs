@@ -41,10 +41,28 @@ pub fn braking_accel(env: &EnvelopeSettings, g: f64) -> Option<f64> {
     (a.is_finite() && (env.thrust_mg.is_some() || env.tilt_max.is_some())).then_some(a.max(0.0))
 }
 
+/// What the barrier's zero-input response asks of a pair ([`barrier_response`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BarrierResponse {
+    /// Peak relative deceleration along the line of centres (m/s²).
+    pub peak_decel: f64,
+    /// Smallest `h = D² − d_safe²` on the way (≥ 0 up to round-off: it does not cross `d_safe`).
+    pub h_min: f64,
+    /// Peak relative snap `|D⁗|` (m/s⁴): what the separation row asks, against `max_snap`.
+    pub peak_snap: f64,
+}
+
 /// Peak relative deceleration (m/s²) along the barrier's zero-input response for a pair that
 /// switches on closing at `v` m/s (its cruise switch-on distance, no margin), and the smallest
 /// `h` on the way (≥ 0 up to round-off: the response does not cross `d_safe`).
 pub fn barrier_peak_decel(gains: &Baumgarte, d_safe: f64, v: f64) -> (f64, f64) {
+    let r = barrier_response(gains, d_safe, v);
+    (r.peak_decel, r.h_min)
+}
+
+/// The barrier's zero-input response for a pair that switches on closing head on at `v` m/s
+/// (its cruise switch-on distance, no margin): peak deceleration, smallest `h`, peak snap.
+pub fn barrier_response(gains: &Baumgarte, d_safe: f64, v: f64) -> BarrierResponse {
     let [b0, b1, b2, b3] = gains.beta;
     let d = super::collision::barrier_reach(gains, d_safe, [v, 0.0, 0.0])
         / super::collision::REACH_MARGIN;
@@ -62,7 +80,7 @@ pub fn barrier_peak_decel(gains: &Baumgarte, d_safe: f64, v: f64) -> (f64, f64) 
     let horizon = 12.0 * b1 / b0;
     let steps = 4000;
     let dt = horizon / steps as f64;
-    let (mut peak, mut h_min) = (0.0f64, x[0]);
+    let (mut peak, mut h_min, mut snap) = (0.0f64, x[0], 0.0f64);
     for _ in 0..steps {
         let add = |x: &[f64; 4], k: &[f64; 4], s: f64| std::array::from_fn(|i| x[i] + s * k[i]);
         let k1 = f(&x);
@@ -74,16 +92,34 @@ pub fn barrier_peak_decel(gains: &Baumgarte, d_safe: f64, v: f64) -> (f64, f64) 
         let dist = (x[0] + d_safe * d_safe).max(1e-12).sqrt();
         let d1 = x[1] / (2.0 * dist);
         let d2 = (x[2] - 2.0 * d1 * d1) / (2.0 * dist);
+        // h‴ = 6 D′D″ + 2 D D‴, h⁗ = 6 D″² + 8 D′D‴ + 2 D D⁗ (head on: D⁗ is the relative snap).
+        let d3 = (x[3] - 6.0 * d1 * d2) / (2.0 * dist);
+        let d4 = (f(&x)[3] - 6.0 * d2 * d2 - 8.0 * d1 * d3) / (2.0 * dist);
         peak = peak.max(d2.abs());
+        snap = snap.max(d4.abs());
         h_min = h_min.min(x[0]);
     }
-    (peak, h_min)
+    BarrierResponse {
+        peak_decel: peak,
+        h_min,
+        peak_snap: snap,
+    }
 }
 
 /// Largest closing speed (m/s) whose barrier braking fits in `a_brake` (bisection on the
 /// nearly linear [`barrier_peak_decel`]).
 pub fn max_closing_speed(gains: &Baumgarte, d_safe: f64, a_brake: f64) -> f64 {
-    let fits = |v: f64| barrier_peak_decel(gains, d_safe, v).0 <= a_brake;
+    largest_fitting(|v| barrier_peak_decel(gains, d_safe, v).0 <= a_brake)
+}
+
+/// Largest closing speed (m/s) whose barrier response asks at most `max_snap` m/s⁴ (the cap of
+/// the separation row's demand).
+pub fn max_closing_speed_for_snap(gains: &Baumgarte, d_safe: f64, max_snap: f64) -> f64 {
+    largest_fitting(|v| barrier_response(gains, d_safe, v).peak_snap <= max_snap)
+}
+
+/// The largest `v ≥ 0` with `fits(v)`, for a predicate that holds below some speed (bisection).
+fn largest_fitting(fits: impl Fn(f64) -> bool) -> f64 {
     let mut hi = 1.0;
     while fits(hi) && hi < 1e4 {
         hi *= 2.0;
@@ -105,6 +141,7 @@ pub fn check_plans(
     c: &Config,
     gains: &Baumgarte,
     d_safe: f64,
+    max_snap: f64,
     env: &EnvelopeSettings,
 ) -> Result<(), SafeConfigError> {
     let g = c.vehicles.first().map_or(9.81, |v| v.physical.g);
@@ -149,7 +186,14 @@ pub fn check_plans(
             ));
         }
     }
-    let v_max = max_closing_speed(gains, d_safe, a_brake);
+    let v_env = max_closing_speed(gains, d_safe, a_brake);
+    let v_snap = max_closing_speed_for_snap(gains, d_safe, max_snap);
+    let v_max = v_env.min(v_snap);
+    let limit = if v_snap < v_env {
+        format!("with its demand capped at [collision] max_snap = {max_snap} m/s⁴")
+    } else {
+        format!("inside the envelope ({a_brake:.2} m/s² braking)")
+    };
     for (k, p) in peaks.iter().enumerate() {
         let Some((v, _)) = p else { continue };
         let other = peaks
@@ -164,8 +208,8 @@ pub fn check_plans(
                 format!(
                     "peak speed {v:.2} m/s: with the fastest other leader ({other:.2} m/s) drones \
                      close at {:.2} m/s, but the separation barrier brakes pairs closing at most \
-                     {v_max:.2} m/s inside the envelope ({a_brake:.2} m/s² braking); slow the \
-                     plans to at most {:.2} m/s each, or raise [envelope] tilt/thrust limits",
+                     {v_max:.2} m/s {limit}; slow the plans to at most {:.2} m/s each, or raise \
+                     [envelope] tilt/thrust limits (or max_snap)",
                     v + other,
                     v_max / 2.0
                 ),
@@ -206,5 +250,16 @@ mod tests {
         assert!((barrier_peak_decel(&show_gains(), 1.5, v).0 - 6.87).abs() < 1e-3);
         // 5 m/s plans (10 m/s closing) fit the 35° envelope, 8 m/s ones do not.
         assert!(v > 10.0 && v < 16.0, "{v}");
+    }
+
+    #[test]
+    fn the_snap_cap_limits_the_closing_speed() {
+        // The show gains ask 7.9 m/s⁴ at 3 m/s closing, 22.6 at 10 and 31.3 at 14: the default
+        // cap (500) never binds; a cap of 15 m/s⁴ allows a little over 6 m/s.
+        let r = |v| barrier_response(&show_gains(), 1.5, v).peak_snap;
+        assert!(r(3.0) < r(10.0) && r(10.0) < r(14.0) && r(14.0) < 40.0);
+        let v = max_closing_speed_for_snap(&show_gains(), 1.5, 15.0);
+        assert!((r(v) - 15.0).abs() < 1e-3 && v > 6.0 && v < 7.0, "{v}");
+        assert!(max_closing_speed_for_snap(&show_gains(), 1.5, 500.0) > 100.0);
     }
 }

@@ -100,7 +100,13 @@ impl SafeSettings {
             (_, None) => return Ok(None),
         };
         if let (CollisionModel::Sphere, Some(env)) = (collision.model, &envelope) {
-            crate::swarm::feasibility::check_plans(c, &collision.gains, collision.d_safe, env)?;
+            crate::swarm::feasibility::check_plans(
+                c,
+                &collision.gains,
+                collision.d_safe,
+                collision.max_snap,
+                env,
+            )?;
         }
         Ok(Some(SafeSettings {
             collision,
