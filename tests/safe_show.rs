@@ -8,7 +8,7 @@
 //! 1.31 m closest with the former defaults, for d_safe 1.5 m).
 //! The sweep over seeds, assignments and N is `#[ignore]`d (minutes):
 //! `SHOW_N=100 cargo test --release --test safe_show -- --ignored --nocapture`; `SHOW_APPROACH`
-//! sets the generator's `--approach` (default 6 m), `SHOW_DIAG=1` prints every late drone.
+//! sets the generator's `--approach` (default 4.5 m), `SHOW_DIAG=1` prints every late drone.
 
 use std::path::Path;
 

@@ -4,11 +4,13 @@
 //! origin) at `height` m. Each has a leader of its own (`kind = "waypoints"`, `hold = 0`) from its
 //! grid point to a slot of the same grid `rise` m higher, rest to rest within `speed` and `accel`,
 //! ending with a vertical `approach` leg into the slot from the start grid's side (by default
-//! 4 d_safe = 6 m, at most 60 % of the rise): in transit a drone then stays that far below (or
+//! 3 d_safe = 4.5 m, at most 60 % of the rise): in transit a drone then stays that far below (or
 //! above) the slot layer, so it does not push drones that have already arrived. Measured on the
 //! 1000-drone random show, the worst drone off its slot at its deadline (1.5 × its arrival + 10 s;
 //! 5 cm is late): straight paths (`--approach 0`) left 80 drones late (up to 0.78 m) on seed 0;
-//! on seed 1 a 3 m approach left one 0.118 m off, 4.5 m 0.045 m, 6 m 0.032 m.
+//! on seed 1 a 3 m approach left one 0.118 m off, 4.5 m 0.045 m, 6 m 0.032 m. A longer leg
+//! squeezes the transit into a thinner layer: at 5 m/s, 100 drones, 6 m let seeds 8 and 9 come
+//! to 1.458 and 1.453 m (d_safe 1.5 m); 4.5 m keeps 1.4989 m or more on seeds 0-9.
 //! Slots are assigned
 //! - `random`: a seeded ChaCha8 shuffle, so a seed always gives the same file;
 //! - `optimal`: the least total squared distance (Hungarian method, [`assign::hungarian`]). On a
@@ -63,7 +65,7 @@ pub struct ShowOptions {
     pub accel: f64,
     /// Final approach (m): each path ends with a vertical leg of this length into its slot, from
     /// the start grid's side, so traffic in transit keeps this far from the slot layer and does not
-    /// push drones that have arrived [default: 4 d_safe = 6 m, at most 60 % of the rise]. 0 flies
+    /// push drones that have arrived [default: 3 d_safe = 4.5 m, at most 60 % of the rise]. 0 flies
     /// straight to the slot.
     #[arg(long)]
     pub approach: Option<f64>,
@@ -106,7 +108,7 @@ impl ShowOptions {
         ShowOptions { n, ..Self::DEFAULT }
     }
 
-    /// The approach leg (m): as given, or 4 d_safe capped at 60 % of the rise.
+    /// The approach leg (m): as given, or 3 d_safe capped at 60 % of the rise.
     pub fn approach_m(&self) -> f64 {
         self.approach
             .unwrap_or_else(|| (APPROACH_D_SAFE * D_SAFE).min(APPROACH_MAX_RISE * self.rise.abs()))
@@ -133,7 +135,7 @@ pub const SETTLE_S: f64 = 15.0;
 /// `d_safe` of the written `[collision]` (m).
 pub const D_SAFE: f64 = 1.5;
 /// The default approach leg in units of `d_safe`, and at most this fraction of the rise.
-pub const APPROACH_D_SAFE: f64 = 4.0;
+pub const APPROACH_D_SAFE: f64 = 3.0;
 pub const APPROACH_MAX_RISE: f64 = 0.6;
 
 /// The gains and model of `configs/sitl-swarm-100.toml`, with its safe-mode sections reduced to

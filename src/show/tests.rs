@@ -172,8 +172,8 @@ fn paths_approach_their_slot_vertically_from_the_start_side() {
         ..ShowOptions::new(4)
     };
     assert_eq!(path(&straight, 3, 0).len(), 2);
-    // The default: 4 d_safe = 6 m on the default 10 m rise, 60 % of a short rise.
-    assert_eq!(ShowOptions::new(4).approach_m(), 6.0);
+    // The default: 3 d_safe = 4.5 m on the default 10 m rise, 60 % of a short rise.
+    assert_eq!(ShowOptions::new(4).approach_m(), 4.5);
     let short = ShowOptions {
         rise: -5.0,
         ..ShowOptions::new(4)
