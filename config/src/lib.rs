@@ -43,8 +43,8 @@ pub use geo::{Global, Origin};
 use networks::SysidSpaces;
 pub use networks::{network_name, DEFAULT_NETWORK};
 pub use raw::{
-    RandomCube, RawConfig, RawControl, RawGains, RawLeader, RawModel, RawSim, RawSwarm, RawVehicle,
-    Trajectory,
+    Autopilot, RandomCube, RawConfig, RawControl, RawGains, RawLeader, RawModel, RawSim, RawSwarm,
+    RawVehicle, Trajectory,
 };
 pub use signing_key::{KeyError, SigningKey};
 
@@ -121,6 +121,8 @@ pub struct VehicleConfig {
     /// `[[vehicle]] signing_key_file`, read: this vehicle's own MAVLink 2 signing key, which
     /// replaces the global one (`[link]` in swarmctl, `[sitl]` in swarm-sitl) for it.
     pub signing_key: Option<SigningKey>,
+    /// `[[vehicle]] autopilot` (default PX4).
+    pub autopilot: Autopilot,
 }
 
 #[derive(Debug, Clone)]
@@ -507,6 +509,7 @@ fn generate_swarm(cx: &Ctx, s: &RawSwarm) -> Result<Vec<RawVehicle>, ConfigError
             inertia: None,
             max_thrust_n: None,
             signing_key_file: None,
+            autopilot: None,
         })
         .collect())
 }
@@ -571,6 +574,7 @@ fn validate_vehicle(
         bind,
         physical,
         signing_key,
+        autopilot: v.autopilot.unwrap_or_default(),
     })
 }
 

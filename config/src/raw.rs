@@ -198,4 +198,32 @@ pub struct RawVehicle {
     /// This vehicle's MAVLink 2 signing key file (relative to the config; the forms of
     /// [`crate::SigningKey`]): overrides `[link]` and `[sitl] signing_key_file` for it.
     pub signing_key_file: Option<String>,
+    /// The vehicle's autopilot, which decides the MAVLink face swarmctl speaks to it (modes,
+    /// commands, thrust meaning): `"px4"` (default), `"ardupilot"` (ArduCopter), or `"auto"`
+    /// (from the autopilot field of its first HEARTBEAT).
+    pub autopilot: Option<Autopilot>,
+}
+
+/// `[[vehicle]] autopilot`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Autopilot {
+    /// PX4: OFFBOARD, AUTO.LAND, normalised thrust.
+    #[default]
+    Px4,
+    /// ArduCopter: GUIDED, LAND, thrust once `GUID_OPTIONS` bit 3 is set.
+    Ardupilot,
+    /// Whichever the vehicle's first HEARTBEAT names (PX4 or ArduPilotMega).
+    Auto,
+}
+
+impl Autopilot {
+    /// The config spelling.
+    pub fn name(self) -> &'static str {
+        match self {
+            Autopilot::Px4 => "px4",
+            Autopilot::Ardupilot => "ardupilot",
+            Autopilot::Auto => "auto",
+        }
+    }
 }

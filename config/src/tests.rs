@@ -219,3 +219,30 @@ fn a_vehicle_key_is_read_relative_to_the_config_and_its_errors_name_the_vehicle(
         "{e}"
     );
 }
+
+#[test]
+fn vehicle_autopilot_defaults_to_px4_and_refuses_other_names() {
+    assert_eq!(
+        parse(MINIMAL).unwrap().vehicles[0].autopilot,
+        Autopilot::Px4
+    );
+    for (text, want) in [
+        ("ardupilot", Autopilot::Ardupilot),
+        ("auto", Autopilot::Auto),
+    ] {
+        let c = MINIMAL.replace(
+            "position = [1, 2, 3]",
+            &format!("position = [1, 2, 3]\n    autopilot = \"{text}\""),
+        );
+        assert_eq!(parse(&c).unwrap().vehicles[0].autopilot, want);
+    }
+    let bad = MINIMAL.replace(
+        "position = [1, 2, 3]",
+        "position = [1, 2, 3]\n    autopilot = \"inav\"",
+    );
+    let e = parse(&bad).unwrap_err().to_string();
+    assert!(
+        e.contains("test.toml") && e.contains("inav") && e.contains("ardupilot"),
+        "{e}"
+    );
+}

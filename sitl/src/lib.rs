@@ -2,6 +2,7 @@
 //!
 //! Layers, each testable alone:
 //! - [`plant`]: the rigid body in NED/FRD (eq. 15-16), RK4, rate loop, motor lag, ground;
+//! - [`ardupilot`]: the ArduCopter face of a vehicle (`--autopilot ardupilot`);
 //! - [`vehicle`]: one PX4-like vehicle (modes, arming, offboard rules, failsafe, position
 //!   controller, message handling and telemetry) driven by an explicit sim time;
 //! - [`runner`]: sockets and the real-time loop: one physics thread steps every vehicle at
@@ -10,6 +11,7 @@
 //! - [`options`]: vehicles from a swarmctl config or from `--count`, and the `[sitl]` table;
 //! - [`signing`]: MAVLink 2 signing required by every vehicle (`[sitl] signing_key_file`).
 
+pub mod ardupilot;
 pub mod global;
 pub mod options;
 pub mod plant;

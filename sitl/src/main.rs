@@ -2,7 +2,7 @@
 //!
 //! `swarm-sitl --config FILE` or `swarm-sitl --count N --base-port P --sysid-start S
 //! --spawn circle:R` (+ `--airborne`, `--altitude A`, `--truth FILE`, `--any-port`,
-//! `--stats SECONDS`). Prints `READY sysid=<id> addr=<ip:port>` per vehicle and `READY all` on
+//! `--stats SECONDS`, `--autopilot px4|ardupilot`). Prints `READY sysid=<id> addr=<ip:port>` per vehicle and `READY all` on
 //! stdout once bound; logs go to stderr. SIGINT/SIGTERM end the run cleanly.
 
 use std::path::PathBuf;
@@ -48,6 +48,10 @@ struct Cli {
     /// Require MAVLink 2 signing with the key in this file (overrides `[sitl] signing_key_file`).
     #[arg(long)]
     signing_key_file: Option<PathBuf>,
+    /// The autopilot every vehicle plays: px4 or ardupilot (ArduCopter); overrides `[sitl]
+    /// autopilot` and `[[vehicle]] autopilot`.
+    #[arg(long)]
+    autopilot: Option<String>,
 }
 
 fn options(cli: &Cli) -> Result<Options, SitlError> {
@@ -77,6 +81,15 @@ fn options(cli: &Cli) -> Result<Options, SitlError> {
         )?
     };
     opts.truth = cli.truth.clone();
+    if let Some(a) = &cli.autopilot {
+        let face = swarm_sitl::ardupilot::Face::parse(a).ok_or_else(|| {
+            SitlError::Args(format!("--autopilot {a}: expected px4 or ardupilot"))
+        })?;
+        opts.sitl.autopilot = face;
+        for v in &mut opts.vehicles {
+            v.autopilot = face;
+        }
+    }
     if let Some(f) = &cli.signing_key_file {
         opts.signing_key = Some(swarm_config::SigningKey::load(f)?);
     }

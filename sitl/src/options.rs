@@ -101,6 +101,9 @@ pub struct SitlParams {
     pub send_to_base_port: Option<u16>,
     /// Every vehicle signs what it sends and accepts only correctly signed, fresh frames.
     pub signing_key_file: Option<PathBuf>,
+    /// The autopilot every vehicle plays (`"px4"` or `"ardupilot"`), unless its own
+    /// `[[vehicle]] autopilot` says `"ardupilot"`. Default PX4.
+    pub autopilot: crate::ardupilot::Face,
 }
 
 impl Default for SitlParams {
@@ -133,6 +136,7 @@ impl Default for SitlParams {
             seed: 1,
             send_to_base_port: None,
             signing_key_file: None,
+            autopilot: crate::ardupilot::Face::Px4,
         }
     }
 }
@@ -266,6 +270,8 @@ pub struct VehicleSpec {
     /// `[origin]`: send GLOBAL_POSITION_INT, GPS_RAW_INT and HOME_POSITION's lat/lon
     /// ([`crate::global`]). None: local frame only.
     pub origin: Option<swarm_config::Origin>,
+    /// The autopilot it plays.
+    pub autopilot: crate::ardupilot::Face,
 }
 
 /// Everything [`crate::run`] needs.
@@ -337,6 +343,7 @@ impl Options {
                 bind,
                 send_to,
                 origin: cfg.origin,
+                autopilot: crate::ardupilot::Face::of_vehicle(v.autopilot, sitl.autopilot),
                 physics: Physics {
                     mass: v.physical.mass,
                     inertia: v.physical.inertia,
@@ -411,6 +418,7 @@ impl Options {
                     bind: localhost(if any_port { 0 } else { base_port + k as u16 }),
                     send_to: None,
                     origin: None,
+                    autopilot: sitl.autopilot,
                     physics: Physics {
                         mass: ph.mass,
                         inertia: ph.inertia,
@@ -448,6 +456,24 @@ mod tests {
         let v: toml::Value = toml::from_str("loss_rate = 1.5").unwrap();
         let e = SitlParams::from_toml(Some(&v), Path::new("y.toml")).unwrap_err();
         assert!(e.to_string().contains("sitl.loss_rate"), "{e}");
+    }
+
+    #[test]
+    fn the_face_comes_from_the_vehicle_else_from_the_sitl_table() {
+        let text = "[[leader]]\nname = \"l\"\ntrajectory = { kind = \"stationary\", position = [0, 0, 3] }\n\
+                    [[vehicle]]\nposition = [0, 0, 3]\nautopilot = \"ardupilot\"\n\
+                    [[vehicle]]\nposition = [5, 0, 3]\nautopilot = \"auto\"\n";
+        let cfg = swarm_config::from_str(text, Path::new("f.toml")).unwrap();
+        let o = Options::from_config(&cfg, 15000, true, false).unwrap();
+        use crate::ardupilot::Face;
+        assert_eq!(
+            (o.vehicles[0].autopilot, o.vehicles[1].autopilot),
+            (Face::Ardupilot, Face::Px4)
+        );
+        let with_table = format!("{text}[sitl]\nautopilot = \"ardupilot\"\n");
+        let cfg = swarm_config::from_str(&with_table, Path::new("f.toml")).unwrap();
+        let o = Options::from_config(&cfg, 15000, true, false).unwrap();
+        assert_eq!(o.vehicles[1].autopilot, Face::Ardupilot);
     }
 
     #[test]

@@ -22,6 +22,7 @@ use nalgebra::{Rotation3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use crate::ardupilot::{self, ArduState, Face, Guided};
 use crate::options::{Noise, Physics, SitlParams, SpawnKind, VehicleSpec};
 use crate::plant::{default_max_torque, Command, Plant, PlantParams};
 
@@ -52,8 +53,10 @@ pub enum Mode {
     Loiter,
     /// AUTO.TAKEOFF.
     Takeoff,
-    /// AUTO.LAND.
+    /// AUTO.LAND (ArduCopter LAND).
     Land,
+    /// ArduCopter GUIDED (or GUIDED_NOGPS): what it does is [`Vehicle::guided`].
+    Guided,
 }
 
 impl Mode {
@@ -76,6 +79,8 @@ impl Mode {
             Mode::Loiter => (MAIN_AUTO, SUB_LOITER),
             Mode::Takeoff => (MAIN_AUTO, SUB_TAKEOFF),
             Mode::Land => (MAIN_AUTO, SUB_LAND),
+            // Not a PX4 mode: only the ArduPilot face enters it.
+            Mode::Guided => (0, 0),
         }
     }
     pub fn custom_mode(self) -> u32 {
@@ -89,6 +94,7 @@ impl Mode {
             Mode::Loiter => "AUTO.LOITER",
             Mode::Takeoff => "AUTO.TAKEOFF",
             Mode::Land => "AUTO.LAND",
+            Mode::Guided => "GUIDED",
         }
     }
 }
@@ -163,10 +169,10 @@ struct Stream {
 
 /// The small PX4-like position/velocity/attitude controller of HOLD, TAKEOFF, LAND and failsafe.
 #[derive(Debug, Clone)]
-struct PosCtl {
-    target: Vector3<f64>,
-    yaw: f64,
-    vel_int: Vector3<f64>,
+pub(crate) struct PosCtl {
+    pub(crate) target: Vector3<f64>,
+    pub(crate) yaw: f64,
+    pub(crate) vel_int: Vector3<f64>,
 }
 
 const POS_P: [f64; 3] = [0.95, 0.95, 1.0];
@@ -183,7 +189,13 @@ const THR_MIN: f64 = 0.08;
 impl PosCtl {
     /// Thrust vector control towards `target` (or descending at `land_vz`), PX4 cascade:
     /// P on position → PI on velocity → tilt-limited thrust vector → quaternion attitude P → rates.
-    fn run(&mut self, pl: &Plant, nominal: &Physics, land_vz: Option<f64>, dt: f64) -> Command {
+    pub(crate) fn run(
+        &mut self,
+        pl: &Plant,
+        nominal: &Physics,
+        land_vz: Option<f64>,
+        dt: f64,
+    ) -> Command {
         let s = &pl.state;
         let e3 = Vector3::z();
         let mut v_sp = Vector3::zeros();
@@ -247,26 +259,30 @@ fn gauss(rng: &mut ChaCha8Rng) -> f64 {
 /// One emulated PX4 vehicle.
 pub struct Vehicle {
     pub sysid: u8,
-    params: SitlParams,
+    pub(crate) params: SitlParams,
     pub plant: Plant,
-    nominal: Physics,
-    home: Vector3<f64>,
+    pub(crate) nominal: Physics,
+    pub(crate) home: Vector3<f64>,
     /// `[origin]`: global-frame telemetry ([`crate::global`]).
     origin: Option<swarm_config::Origin>,
-    armed: bool,
-    mode: Mode,
+    pub(crate) armed: bool,
+    pub(crate) mode: Mode,
     failsafe: Failsafe,
-    sp: Command,
+    pub(crate) sp: Command,
     sp_times: VecDeque<f64>,
-    last_sp: f64,
-    pc: PosCtl,
+    pub(crate) last_sp: f64,
+    pub(crate) pc: PosCtl,
     touchdown_at: Option<f64>,
     pub counters: Counters,
     streams: Vec<Stream>,
     noise_rng: ChaCha8Rng,
     gust_rng: ChaCha8Rng,
     gust: Vector3<f64>,
-    pending_heartbeat: bool,
+    pub(crate) pending_heartbeat: bool,
+    /// The autopilot this vehicle plays.
+    pub face: Face,
+    /// Its ArduCopter state (used by the ArduPilot face only).
+    pub(crate) ap: ArduState,
 }
 
 impl Vehicle {
@@ -338,6 +354,8 @@ impl Vehicle {
             gust_rng: ChaCha8Rng::seed_from_u64(seed ^ 0xA5A5_A5A5),
             gust: Vector3::zeros(),
             pending_heartbeat: false,
+            face: spec.autopilot,
+            ap: ArduState::new(params.spawn == SpawnKind::Airborne),
         }
     }
 
@@ -346,6 +364,21 @@ impl Vehicle {
     }
     pub fn mode(&self) -> Mode {
         self.mode
+    }
+    /// The mode's name as this vehicle's autopilot calls it.
+    pub fn mode_name(&self) -> &'static str {
+        match self.face {
+            Face::Px4 => self.mode.name(),
+            Face::Ardupilot => ardupilot::mode::name(self.ap.number),
+        }
+    }
+    /// What GUIDED is doing (ArduPilot face).
+    pub fn guided(&self) -> Guided {
+        self.ap.guided
+    }
+    /// An ArduCopter parameter's value (ArduPilot face).
+    pub fn param(&self, name: &str) -> Option<f32> {
+        self.ap.param(name)
     }
     pub fn failsafe(&self) -> Failsafe {
         self.failsafe
@@ -379,7 +412,7 @@ impl Vehicle {
         covered
     }
 
-    fn enter_mode(&mut self, mode: Mode) {
+    pub(crate) fn enter_mode(&mut self, mode: Mode) {
         let s = self.plant.state;
         match mode {
             Mode::Posctl | Mode::Loiter => self.pc.target = s.p,
@@ -389,12 +422,17 @@ impl Vehicle {
                 self.pc.target.z = self.plant.params.ground_z - self.params.takeoff_alt_m;
             }
             Mode::Offboard => {}
+            Mode::Guided => {
+                self.pc.target = s.p;
+                self.ap.guided = Guided::Hold;
+            }
         }
         self.pc.yaw = s.q.euler_angles().2;
         if mode != self.mode {
             self.pending_heartbeat = true;
         }
         self.mode = mode;
+        self.ap.number = ardupilot::number_of(mode);
     }
 
     /// Request a mode change; `Err(result)` carries the refusal.
@@ -460,6 +498,9 @@ impl Vehicle {
                 self.failsafe = Failsafe::Land;
             }
         }
+        if self.mode == Mode::Guided {
+            self.guided_progress(t);
+        }
         let on_ground = self.plant.is_on_ground();
         if self.mode == Mode::Takeoff && (self.plant.state.p.z - self.pc.target.z).abs() < 0.15 {
             let target = self.pc.target;
@@ -487,6 +528,7 @@ impl Vehicle {
                     Command::idle()
                 }
                 Mode::Land if on_ground => Command::idle(),
+                Mode::Guided => self.guided_command(on_ground, dt),
                 Mode::Posctl | Mode::Loiter | Mode::Takeoff => {
                     self.pc.run(&self.plant, &self.nominal, None, dt)
                 }
@@ -517,7 +559,17 @@ impl Vehicle {
     pub fn handle(&mut self, t: f64, msg: &MavMessage) -> Vec<MavMessage> {
         let mut out = Vec::new();
         match msg {
+            MavMessage::SET_ATTITUDE_TARGET(m) if self.face == Face::Ardupilot => {
+                self.guided_attitude_target(t, m)
+            }
             MavMessage::SET_ATTITUDE_TARGET(m) => self.on_attitude_target(t, m),
+            MavMessage::PARAM_SET(_)
+            | MavMessage::PARAM_REQUEST_READ(_)
+            | MavMessage::PARAM_REQUEST_LIST(_)
+                if self.face == Face::Ardupilot =>
+            {
+                self.on_param_message(msg, &mut out)
+            }
             MavMessage::COMMAND_LONG(c) => {
                 let p = [
                     c.param1, c.param2, c.param3, c.param4, c.param5, c.param6, c.param7,
@@ -549,7 +601,12 @@ impl Vehicle {
                     self.counters.wrong_target += 1;
                     return out;
                 }
-                let r = self.do_set_mode(t, m.base_mode.bits() as f32, m.custom_mode);
+                let r = match self.face {
+                    Face::Px4 => self.do_set_mode(t, m.base_mode.bits() as f32, m.custom_mode),
+                    Face::Ardupilot => {
+                        self.ardupilot_set_mode(m.base_mode.bits() as f32, m.custom_mode as f32)
+                    }
+                };
                 self.ack(MavCmd::MAV_CMD_DO_SET_MODE, r, &mut out);
             }
             _ => {}
@@ -680,6 +737,12 @@ impl Vehicle {
                     MavResult::MAV_RESULT_DENIED
                 }
             }
+            MavCmd::MAV_CMD_DO_SET_MODE if self.face == Face::Ardupilot => {
+                self.ardupilot_set_mode(p[0], p[1])
+            }
+            MavCmd::MAV_CMD_NAV_TAKEOFF if self.face == Face::Ardupilot => {
+                self.guided_takeoff(p[6])
+            }
             MavCmd::MAV_CMD_DO_SET_MODE => {
                 let main = p[1];
                 let sub = p[2];
@@ -796,6 +859,9 @@ impl Vehicle {
         } else {
             match self.mode {
                 Mode::Takeoff => MavLandedState::MAV_LANDED_STATE_TAKEOFF,
+                Mode::Guided if self.ap.guided == Guided::Takeoff => {
+                    MavLandedState::MAV_LANDED_STATE_TAKEOFF
+                }
                 Mode::Land => MavLandedState::MAV_LANDED_STATE_LANDING,
                 _ => MavLandedState::MAV_LANDED_STATE_IN_AIR,
             }
@@ -815,10 +881,14 @@ impl Vehicle {
         } else {
             MavState::MAV_STATE_STANDBY
         };
+        let (autopilot, custom_mode) = match self.face {
+            Face::Px4 => (MavAutopilot::MAV_AUTOPILOT_PX4, self.mode.custom_mode()),
+            Face::Ardupilot => ardupilot::heartbeat_fields(&self.ap),
+        };
         MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-            custom_mode: self.mode.custom_mode(),
+            custom_mode,
             mavtype: MavType::MAV_TYPE_QUADROTOR,
-            autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
+            autopilot,
             base_mode: base,
             system_status: status,
             mavlink_version: 3,
@@ -981,7 +1051,7 @@ impl Vehicle {
             s.w.z,
             s.f,
             self.armed as u8,
-            self.mode.name()
+            self.mode_name()
         )
     }
 }

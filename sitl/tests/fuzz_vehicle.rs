@@ -35,6 +35,7 @@ fn vehicle(spawn: SpawnKind) -> Vehicle {
             max_thrust_n: 98.0,
         },
         origin: None,
+        autopilot: Default::default(),
     };
     let p = SitlParams {
         spawn,

@@ -17,6 +17,7 @@ fn spec() -> VehicleSpec {
         bind: "127.0.0.1:0".parse().unwrap(),
         send_to: None,
         origin: None,
+        autopilot: Default::default(),
         physics: Physics {
             mass: 5.0,
             inertia: [0.5, 0.5, 1.0],
