@@ -1,4 +1,4 @@
-//! COMMAND_LONG with PX4 habits, and the helpers the service uses.
+//! COMMAND_LONG with PX4 habits (ArduPilot shares them), and the helpers the service uses.
 //!
 //! A command is transmitted with confirmation 0, then retransmitted with confirmation 1, 2, ...
 //! every `command_retry_interval` until a COMMAND_ACK for that command id arrives, at most
@@ -18,15 +18,15 @@ use super::px4::{self, Px4Mode};
 use super::LinkHandle;
 
 /// How [`LinkHandle::accepted_with_backoff`] words a refusal.
-struct Refusals<'a> {
+pub(super) struct Refusals<'a> {
     /// The log's name for the request ("arming").
-    action: &'a str,
+    pub action: &'a str,
     /// Still TEMPORARILY_REJECTED after the last attempt.
-    still_busy: &'a str,
+    pub still_busy: &'a str,
     /// DENIED.
-    denied: &'a str,
+    pub denied: &'a str,
     /// Any other result.
-    other: &'a str,
+    pub other: &'a str,
 }
 
 impl LinkHandle {
@@ -101,7 +101,7 @@ impl LinkHandle {
 
     /// [`Self::command_long`] that must be ACCEPTED; anything else becomes
     /// [`LinkError::CommandRejected`] with `hint`.
-    async fn command_accepted(
+    pub(super) async fn command_accepted(
         &self,
         command: MavCmd,
         params: [f32; 7],
@@ -152,7 +152,7 @@ impl LinkHandle {
     /// [`Self::command_long`] until ACCEPTED: TEMPORARILY_REJECTED ("not now") is retried with
     /// the arming back-off (`arm_backoff` doubling up to `arm_backoff_max`, `arm_attempts`
     /// times); any other refusal gives up at once. `hints` word the errors.
-    async fn accepted_with_backoff(
+    pub(super) async fn accepted_with_backoff(
         &self,
         cmd: MavCmd,
         params: [f32; 7],
@@ -227,8 +227,13 @@ impl LinkHandle {
     }
 
     /// Land where the vehicle is (MAV_CMD_NAV_LAND; yaw and position NaN = unchanged/current, as
-    /// the MAVLink spec and MAVSDK do). PX4 switches to AUTO.LAND.
+    /// the MAVLink spec and MAVSDK do). PX4 switches to AUTO.LAND; an ArduCopter is switched to
+    /// its LAND mode instead ([`super::ardupilot`]).
     pub async fn land(&self) -> Result<(), LinkError> {
+        // ArduCopter lands in its LAND mode, which also disarms it once down.
+        if self.dialect() == super::Dialect::ArduPilot {
+            return self.set_ardupilot_mode(super::ardupilot::mode::LAND).await;
+        }
         self.command_accepted(
             MavCmd::MAV_CMD_NAV_LAND,
             [0.0, 0.0, 0.0, f32::NAN, f32::NAN, f32::NAN, f32::NAN],

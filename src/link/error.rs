@@ -105,6 +105,25 @@ pub enum LinkError {
     /// The link's tasks have stopped (shutdown or every handle dropped).
     #[error("{link}: the link is closed")]
     Closed { link: LinkId },
+
+    /// `[[vehicle]] autopilot` names another autopilot than the vehicle's HEARTBEAT.
+    #[error(
+        "{link}: `[[vehicle]] autopilot = \"{configured}\"` but its HEARTBEAT says {heard}; \
+         set `autopilot` to what flies it (or to \"auto\"); nothing was armed"
+    )]
+    AutopilotMismatch {
+        link: LinkId,
+        configured: &'static str,
+        heard: String,
+    },
+
+    /// A parameter could not be read or set as the flight needs it.
+    #[error("{link}: parameter {param}: {reason}")]
+    Param {
+        link: LinkId,
+        param: String,
+        reason: String,
+    },
 }
 
 impl LinkError {
@@ -118,6 +137,8 @@ impl LinkError {
             | LinkError::CommandRejected { link, .. }
             | LinkError::InvalidSetpoint { link, .. }
             | LinkError::InvalidArgument { link, .. }
+            | LinkError::AutopilotMismatch { link, .. }
+            | LinkError::Param { link, .. }
             | LinkError::Closed { link } => link,
         }
     }

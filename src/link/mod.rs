@@ -4,7 +4,8 @@
 //! [`Snapshot`] in the controller's frames (ENU world, FLU body — converted **once**, here, with
 //! [`crate::model::frames`]) and turns the service's requests into MAVLink: body-rate + thrust
 //! setpoints ([`LinkHandle::send_attitude_target`]) and acknowledged commands
-//! ([`LinkHandle::command_long`] and the PX4 helpers built on it).
+//! ([`LinkHandle::command_long`] and the PX4 helpers built on it). What differs for an
+//! ArduCopter (modes, GUID_OPTIONS, landing) is decided per vehicle in one place, [`Dialect`].
 //!
 //! ## Tasks and back-pressure
 //!
@@ -44,7 +45,9 @@
 //! [`LinkHandle`] clone is dropped. [`LinkHandle::join`] waits for them; a [`Tlog`] is flushed with
 //! [`Tlog::close`] after the links are joined.
 
+pub mod ardupilot;
 mod command;
+mod dialect;
 pub mod error;
 #[cfg(test)]
 mod fuzz;
@@ -71,6 +74,7 @@ use tokio::time::Instant;
 use crate::config::Endpoint;
 use crate::model::frames;
 
+pub use dialect::Dialect;
 pub use error::{LinkError, LinkId};
 pub use mavlink::dialects::common::{MavCmd, MavLandedState, MavResult};
 pub use px4::Px4Mode;
@@ -120,6 +124,9 @@ pub struct LinkSettings {
     /// MAVLink 2 signing key (`[link] signing_key_file`): sign every frame sent and accept only
     /// correctly signed, fresh frames ([`signing`]). Default none (unsigned).
     pub signing: Option<signing::SigningKey>,
+    /// `[[vehicle]] autopilot`: the vehicle's [`Dialect`], or `Auto` to take it from its
+    /// HEARTBEAT. Default PX4.
+    pub autopilot: crate::config::Autopilot,
 }
 
 impl Default for LinkSettings {
@@ -140,6 +147,7 @@ impl Default for LinkSettings {
             arm_backoff_max: Duration::from_secs(2),
             tap: None,
             signing: None,
+            autopilot: crate::config::Autopilot::Px4,
         }
     }
 }
@@ -166,7 +174,8 @@ pub struct HeartbeatInfo {
     pub px4_main_mode: u8,
     /// PX4 sub mode (bits 24-31), see [`px4::auto_sub_mode`].
     pub px4_sub_mode: u8,
-    /// Custom mode enabled and main mode OFFBOARD.
+    /// Custom mode enabled and the mode that takes our setpoints: OFFBOARD for PX4, GUIDED or
+    /// GUIDED_NOGPS when the autopilot field is ArduPilotMega ([`Dialect::takes_setpoints`]).
     pub offboard: bool,
     pub received: Instant,
 }
@@ -188,9 +197,14 @@ impl HeartbeatInfo {
                 .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED),
             px4_main_mode: mode.main,
             px4_sub_mode: mode.sub,
-            offboard: custom && mode.main == px4::main_mode::OFFBOARD,
+            offboard: custom && Dialect::of_heartbeat(hb.autopilot).takes_setpoints(hb.custom_mode),
             received,
         }
+    }
+
+    /// The mode's name in the autopilot's own terms ("OFFBOARD", "AUTO.LAND", "GUIDED", ...).
+    pub fn mode_name(&self) -> String {
+        Dialect::of_heartbeat(self.autopilot).mode_name(self.custom_mode)
     }
 
     /// The PX4 mode (meaningful when the custom-mode flag is set).
@@ -315,6 +329,8 @@ struct HandleInner {
     snapshot: watch::Receiver<Snapshot>,
     setpoint: watch::Sender<Option<RateSetpoint>>,
     acks: broadcast::Sender<Ack>,
+    /// PARAM_VALUEs from the vehicle ([`ardupilot`]'s parameter calls wait on them).
+    params: broadcast::Sender<ardupilot::ParamValue>,
     command_lock: tokio::sync::Mutex<()>,
     tasks: Mutex<Vec<JoinHandle<()>>>,
     /// Dropped with the last handle: tells the tasks to stop.
@@ -346,6 +362,7 @@ pub fn spawn(
     let (snap_tx, snap_rx) = watch::channel(Snapshot::empty(shared.start));
     let (sp_tx, sp_rx) = watch::channel(None);
     let (ack_tx, _) = broadcast::channel(32);
+    let (param_tx, _) = broadcast::channel(32);
     let (alive_tx, alive_rx) = watch::channel(());
 
     let stop = || stop_signal(shutdown.clone(), alive_rx.clone());
@@ -355,7 +372,7 @@ pub fn spawn(
             vehicle.sysid,
             rx,
             snap_tx,
-            ack_tx.clone(),
+            (ack_tx.clone(), param_tx.clone()),
             stop(),
         )),
         tokio::spawn(heartbeat_task(shared.clone(), stop())),
@@ -379,6 +396,7 @@ pub fn spawn(
             snapshot: snap_rx,
             setpoint: sp_tx,
             acks: ack_tx,
+            params: param_tx,
             command_lock: tokio::sync::Mutex::new(()),
             tasks: Mutex::new(tasks),
             _alive: alive_tx,
@@ -405,7 +423,10 @@ async fn receiver_task(
     sysid: u8,
     mut rx: wire::Rx,
     snap_tx: watch::Sender<Snapshot>,
-    acks: broadcast::Sender<Ack>,
+    (acks, params): (
+        broadcast::Sender<Ack>,
+        broadcast::Sender<ardupilot::ParamValue>,
+    ),
     stop: impl std::future::Future<Output = ()>,
 ) {
     tokio::pin!(stop);
@@ -472,7 +493,7 @@ async fn receiver_task(
         if let Some(hb) = first_heartbeat {
             tracing::info!(
                 link = %shared.id,
-                mode = %hb.px4_mode(),
+                mode = %hb.mode_name(),
                 armed = hb.armed,
                 "first autopilot heartbeat"
             );
@@ -484,6 +505,8 @@ async fn receiver_task(
                     command: a.command,
                     result: a.result,
                 });
+            } else if let Some(v) = ardupilot::ParamValue::of(msg) {
+                let _ = params.send(v);
             }
         }
     }

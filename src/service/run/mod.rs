@@ -47,7 +47,7 @@ use tick::TickInput;
 use super::gcs::{self, GcsLink};
 use super::settings::ServiceSettings;
 use crate::config::{Config, ConfigError};
-use crate::link::{self, tlog, LinkError, LinkHandle, LinkSettings, Px4Mode, Tlog, VehicleTarget};
+use crate::link::{self, tlog, LinkError, LinkHandle, LinkSettings, Tlog, VehicleTarget};
 
 #[derive(Debug, thiserror::Error)]
 pub enum ServiceError {
@@ -244,6 +244,7 @@ fn spawn_links(
         if let Some(k) = &v.signing_key {
             own.signing = Some(k.clone());
         }
+        own.autopilot = v.autopilot;
         let l = link::spawn(target, own, tlog.cloned(), shutdown.subscribe())?;
         links.push(l);
     }
@@ -384,8 +385,9 @@ fn execute(
             tokio::spawn(async move {
                 let r = async {
                     let p = patience;
-                    let offboard = || l.set_mode(Px4Mode::OFFBOARD);
-                    patiently(&l, p, "OFFBOARD", offboard).await?;
+                    // OFFBOARD for PX4, GUIDED for ArduPilot ([`link::Dialect`]).
+                    let mode = l.dialect().control_mode_name();
+                    patiently(&l, p, mode, || l.take_control()).await?;
                     patiently(&l, p, "arm", || l.arm()).await
                 }
                 .await;

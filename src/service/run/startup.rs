@@ -66,7 +66,21 @@ pub(super) async fn bring_links_up(
         return Err(ServiceError::NoHeartbeat(failures));
     }
     for (l, v) in links.iter().zip(&cfg.vehicles) {
-        info!(vehicle = %l.target().name, network = %v.network, sysid = l.target().sysid, "heartbeat received");
+        let dialect = l.check_autopilot()?;
+        info!(vehicle = %l.target().name, network = %v.network, sysid = l.target().sysid, autopilot = dialect.name(), "heartbeat received");
+    }
+    // What the autopilot needs before it takes setpoints (ArduPilot: GUID_OPTIONS bit 3), for
+    // every vehicle before any is armed.
+    let preps = links.iter().map(|l| {
+        let l = l.clone();
+        async move { l.prepare_for_setpoints().await }
+    });
+    if let Some(e) = futures_join_all(preps)
+        .await
+        .into_iter()
+        .find_map(|r| r.err())
+    {
+        return Err(ServiceError::Link(e));
     }
     // Telemetry rates (an autopilot that refuses keeps its defaults: warn only).
     let reqs = links.iter().map(|l| {

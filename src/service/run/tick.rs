@@ -13,7 +13,7 @@ use super::actions::{Action, Event, Telemetry};
 use super::state::{Buffers, Control, Flow, Status};
 use super::ServiceError;
 use crate::leader::Leader;
-use crate::link::{HeartbeatInfo, MavLandedState, Px4Mode, RateSetpoint};
+use crate::link::{HeartbeatInfo, MavLandedState, RateSetpoint};
 use crate::model::frames;
 use crate::model::quadrotor::tilt;
 use crate::record::rpy_deg;
@@ -187,11 +187,7 @@ impl Control {
                     };
                 }
                 Status::Controlled if left_offboard(s.heartbeat, v.controlled_at) => {
-                    let mode = s.heartbeat.map(|h| Px4Mode {
-                        main: h.px4_main_mode,
-                        sub: h.px4_sub_mode,
-                    });
-                    let mode = mode.map_or("?".into(), |m| m.to_string());
+                    let mode = s.heartbeat.map_or("?".into(), |h| h.mode_name());
                     warn!(vehicle = %v.cfg.name, network = %v.cfg.network, %mode, "left OFFBOARD: the autopilot flies it now (pilot or failsafe); no longer commanded, kept clear of as an obstacle");
                     let text = format!("{}: left OFFBOARD ({mode}), released", v.label());
                     self.out.say(MavSeverity::MAV_SEVERITY_CRITICAL, text);
