@@ -201,7 +201,7 @@ impl ArduState {
 }
 
 /// The mode number a face mode reports (GUIDED_NOGPS and BRAKE are set by
-/// [`Vehicle::ardupilot_set_mode`] after it).
+/// `Vehicle::ardupilot_set_mode` after it).
 pub fn number_of(m: Mode) -> u32 {
     match m {
         Mode::Guided | Mode::Offboard | Mode::Takeoff => mode::GUIDED,
