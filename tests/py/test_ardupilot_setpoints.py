@@ -126,3 +126,14 @@ def test_a_vehicle_that_keeps_guid_options_clear_is_refused_before_arming():
     # Bit 3 added to what was there (1 | 8), never armed, no mode changed.
     assert v.param_sets == [("GUID_OPTIONS", 9.0)], v.param_sets
     assert not any(e[0] in ("arm", "mode") for e in v.events), v.events
+
+
+def test_guid_options_with_bit_3_already_set_is_only_read():
+    v = FakeArduCopter(5, (0.0, 0.0, 0.0), guid_options=8 | 1).start()
+    try:
+        code, out = run_swarmctl(v, "auto", lambda: v.armed and v.mode == GUIDED)
+    finally:
+        v.close()
+    assert v.param_sets == [], f"nothing to write: {v.param_sets}"
+    assert v.guid_options == 9
+    assert ("mode", GUIDED) in v.events and ("arm", True) in v.events, f"{v.events}\n{out}"

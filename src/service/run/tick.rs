@@ -101,7 +101,7 @@ impl Control {
                 self.brought_up += 1;
                 self.vehicles[i].status = Status::Controlled;
                 self.vehicles[i].controlled_at = Some(now);
-                info!(vehicle = %self.vehicles[i].cfg.name, "OFFBOARD and armed");
+                info!(vehicle = %self.vehicles[i].cfg.name, "in OFFBOARD (GUIDED for an ArduCopter) and armed");
             }
             Event::BroughtUp(i, Err(e)) => {
                 error!(vehicle = %self.vehicles[i].cfg.name, "bring-up failed: {e}");
