@@ -27,15 +27,18 @@ pub mod envelope;
 pub mod feasibility;
 mod gains;
 pub mod neighbors;
+mod paper;
 pub mod safe;
 pub mod sidestep;
 
 use nalgebra::Vector3;
 
+pub use paper::{Parallel, PARALLEL_MIN_DRONES};
+
 use crate::config::ControlConfig;
 use crate::ggplc::{Baumgarte, KktSolver, PairRow, Row, SolveStats};
 use crate::leader::LeaderState;
-use crate::model::quadrotor::{f_nc, input_from_control_force};
+use crate::model::quadrotor::input_from_control_force;
 use crate::model::{Input, Kinematics, Params};
 
 /// Settings of the law (see `[control]` in the config for defaults).
@@ -142,6 +145,12 @@ pub struct SwarmLaw {
     safe: safe::SafeState,
     /// Counters of the last KKT solve.
     last_solve: SolveStats,
+    /// Paper mode's closed-form drones and coupled subsystem ([`paper`]).
+    paper: paper::PaperState,
+    /// Threads of paper mode's per-drone pass ([`SwarmLaw::set_threads`]).
+    parallel: Parallel,
+    /// Paper mode solves every component through the KKT solver ([`SwarmLaw::set_general_path`]).
+    general_path: bool,
 }
 
 impl SwarmLaw {
@@ -182,89 +191,11 @@ impl SwarmLaw {
         }
         let s = self.settings().clone();
         if let Some(safe) = self.safe_settings.clone() {
+            self.paper.split = false;
             self.step_safe(drones, params, targets, obstacles, &s, &safe)?;
             return Ok(&self.inputs);
         }
-        // One store holds the tick's rows; the other is emptied, so `rows()` reads this tick's.
-        self.rows.clear();
-        self.pair_rows.clear();
-        self.m_diag.clear();
-        self.f_nc.clear();
-        // M and f_nc of eq. 20/21.
-        for (k, par) in drones.iter().zip(params) {
-            let (f_ut, yaw) = f_nc(k, par);
-            self.m_diag
-                .extend_from_slice(&[par.mass, par.mass, par.mass, par.inertia.z]);
-            self.f_nc.extend_from_slice(&[f_ut.x, f_ut.y, f_ut.z, yaw]);
-        }
-        // Tracking rows (eq. 22, 26): g = p_i − p̄, g⁽⁴⁾ = s_i − p̄⁽⁴⁾.
-        for (i, (k, l)) in drones.iter().zip(targets).enumerate() {
-            let e = [k.p - l.p[0], k.v - l.p[1], k.a - l.p[2], k.j - l.p[3]];
-            for a in 0..3 {
-                let b_hat = l.p[4][a]
-                    + s.tracking
-                        .stabilized([e[0][a], e[1][a], e[2][a], e[3][a]], 0.0);
-                self.pair_rows
-                    .push(Row::single((4 * i + a) as u32, 1.0, b_hat, s.alpha));
-            }
-            if let Some(kr) = s.yaw_damping {
-                self.pair_rows
-                    .push(Row::single((4 * i + 3) as u32, 1.0, -kr * k.w.z, s.alpha));
-            }
-        }
-        let tracking_rows = self.pair_rows.len();
-        // Collision active set (eq. 23-26).
-        self.positions.clear();
-        self.positions.extend(drones.iter().map(|d| d.p));
-        self.pair_list
-            .pairs_within(&self.positions, s.r, &mut self.candidates);
-        self.pairs.clear();
-        let pair_rows = &mut self.pair_rows;
-        active_set::cuboid_rows(
-            &self.candidates,
-            &self.positions,
-            drones,
-            &s.r,
-            &s.collision,
-            &mut self.pairs,
-            |i, j, a, b_hat| {
-                pair_rows.push(Row::pair(
-                    4 * i + a as u32,
-                    4 * j + a as u32,
-                    1.0,
-                    b_hat,
-                    s.alpha,
-                ))
-            },
-        );
-        let collision_rows = self.pair_rows.len() - tracking_rows;
-        // Obstacles: the same rows with only the live drone's column (obstacle snap and jerk
-        // taken as zero, acceleration as zero: it is propagated at constant velocity).
-        for o in obstacles {
-            for (i, k) in drones.iter().enumerate() {
-                let dp = k.p - o.p;
-                if !active_set::cuboid_active(&dp, &s.r) {
-                    continue;
-                }
-                let dv = k.v - o.v;
-                for a in 0..3 {
-                    let c = active_set::branch_target(dp[a], s.r[a]);
-                    let b_hat = s.collision.stabilized([dp[a], dv[a], k.a[a], k.j[a]], c);
-                    self.pair_rows
-                        .push(Row::single((4 * i + a) as u32, 1.0, b_hat, s.alpha));
-                }
-            }
-        }
-        let obstacle_rows = self.pair_rows.len() - tracking_rows - collision_rows;
-        self.solve_kkt()?;
-        self.controls_from_lambda(drones, params)?;
-        self.stats = StepStats {
-            tracking_rows,
-            collision_rows,
-            obstacle_rows,
-            active_pairs: self.pairs.len(),
-            ..Default::default()
-        };
+        self.step_paper(drones, params, targets, obstacles, &s)?;
         Ok(&self.inputs)
     }
 
@@ -367,6 +298,9 @@ impl SwarmLaw {
     /// A copy of the active rows of the last tick, for inspection (paper mode keeps them as
     /// [`PairRow`]s, safe mode as [`Row`]s).
     pub fn rows(&self) -> Vec<Row> {
+        if self.paper.split {
+            return self.split_rows();
+        }
         let paper = self.pair_rows.iter().map(|&r| Row::from(r));
         self.rows.iter().copied().chain(paper).collect()
     }
