@@ -156,6 +156,9 @@ pub struct BenchOptions {
     /// loop is deterministic, so every run does the same work on every tick, and the minimum
     /// strips what other jobs on a shared machine added. 1: one run, the plain figures.
     pub repeat: usize,
+    /// Threads of the law's per-drone pass (`SwarmLaw::set_threads`; 1: one core, the
+    /// default). The flights are bit for bit the same whatever the count.
+    pub threads: usize,
 }
 
 /// Edge of the start cube for `n` drones: 7 up to N = 80, then `7 (N/80)^(1/3)` (constant density).
@@ -291,6 +294,17 @@ pub fn measure(
     keep_snapshot: bool,
     repeat: usize,
 ) -> Result<SingleRun, BenchError> {
+    measure_threads(scenario, keep_snapshot, repeat, 1)
+}
+
+/// [`measure`] with the law's per-drone pass on `threads` threads (from
+/// [`crate::swarm::PARALLEL_MIN_DRONES`] drones on).
+pub fn measure_threads(
+    scenario: Scenario,
+    keep_snapshot: bool,
+    repeat: usize,
+    threads: usize,
+) -> Result<SingleRun, BenchError> {
     let n = scenario.n();
     let steps = scenario.steps().max(1);
     // Preallocated: no allocation in the loop below.
@@ -302,6 +316,7 @@ pub fn measure(
     let mut rows_peak: usize = 0;
     for run in 0..repeat.max(1) {
         let mut sim = Simulation::new(scenario.clone());
+        sim.law.set_threads(threads, 0);
         let first = run == 0;
         for k in 0..steps {
             let t0 = Instant::now();
@@ -354,7 +369,7 @@ pub fn run_single(opts: &BenchOptions, n: usize) -> Result<BenchRow, BenchError>
     let base = config::load(&opts.config)?;
     let sc = scenario_of(&base, n, opts.seed, opts.t_end)?;
     let safe = sc.safe.is_some();
-    let run = measure(sc, opts.snapshot_dir.is_some(), opts.repeat)?;
+    let run = measure_threads(sc, opts.snapshot_dir.is_some(), opts.repeat, opts.threads)?;
     if let (Some(dir), Some(mut snap)) = (&opts.snapshot_dir, run.snapshot) {
         std::fs::create_dir_all(dir).map_err(io_err(dir))?;
         snap.header.config = Some(opts.config.display().to_string());
@@ -386,6 +401,9 @@ pub fn run_in_child(exe: &Path, opts: &BenchOptions, n: usize) -> Result<BenchRo
     }
     if opts.repeat > 1 {
         cmd.arg("--repeat").arg(opts.repeat.to_string());
+    }
+    if opts.threads > 1 {
+        cmd.arg("--threads").arg(opts.threads.to_string());
     }
     let out = cmd
         .stdin(Stdio::null())
@@ -465,9 +483,28 @@ pub fn mode_label(cfg: &Config) -> Result<String, BenchError> {
 /// config file and its mode ([`mode_label`]). Rows of configs flown as written have no cube edge
 /// and end with their config file.
 pub fn table(rows: &[BenchRow], t_end: f64, dt: f64, sources: &[(PathBuf, String)]) -> String {
+    table_threads(rows, t_end, dt, sources, 1)
+}
+
+/// [`table`] for a run whose law used `threads` threads (the title says so).
+pub fn table_threads(
+    rows: &[BenchRow],
+    t_end: f64,
+    dt: f64,
+    sources: &[(PathBuf, String)],
+    threads: usize,
+) -> String {
     let mut s = String::new();
+    let cores = if threads > 1 {
+        format!(
+            "{threads} threads from {} drones on",
+            crate::swarm::PARALLEL_MIN_DRONES
+        )
+    } else {
+        "one core".to_string()
+    };
     s.push_str(&format!(
-        "Table I (paper §IV-3): control computation per iteration, {t_end} s at dt = {dt} s, one core\n"
+        "Table I (paper §IV-3): control computation per iteration, {t_end} s at dt = {dt} s, {cores}\n"
     ));
     match sources {
         [(config, mode)] => s.push_str(&format!("config {}: {mode}\n", config.display())),

@@ -132,6 +132,10 @@ enum Cmd {
         /// the minimum strips the interference of other jobs on a shared machine).
         #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=1000))]
         repeat: u32,
+        /// Threads of the law's per-drone pass in paper mode, used from 2048 drones on (the
+        /// flights are bit for bit those of one thread).
+        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=256))]
+        threads: u32,
         /// Internal: run one size in this process and print its JSON row (the parent spawns this).
         #[arg(long, hide = true)]
         single: Option<usize>,
@@ -293,6 +297,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             config,
             snapshot_dir,
             repeat,
+            threads,
             single,
         } => {
             let mut opts = bench::BenchOptions {
@@ -302,6 +307,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 seed,
                 snapshot_dir,
                 repeat: repeat as usize,
+                threads: threads as usize,
             };
             if let Some(n) = single {
                 let row = bench::run_single(&opts, n)?;
@@ -320,7 +326,11 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                     outln!("each tick: the least of {repeat} identical flights");
                 }
                 let t = t_end.unwrap_or(cfg.t_end);
-                out!("{}", bench::table(&rows, t, cfg.dt, &sources));
+                let threads = threads as usize;
+                out!(
+                    "{}",
+                    bench::table_threads(&rows, t, cfg.dt, &sources, threads)
+                );
             }
             Ok(ExitCode::SUCCESS)
         }

@@ -175,6 +175,7 @@ fn configs_without_a_random_cube_fly_as_written() {
         seed: 1,
         snapshot_dir: None,
         repeat: 1,
+        threads: 1,
     };
     assert_eq!(sizes_of(&swap8, &opts), vec![8]);
     assert_eq!(sizes_of(&table1, &opts), vec![5, 10]);
