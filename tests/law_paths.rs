@@ -92,6 +92,16 @@ fn closed_form_drones_fly_the_general_path_bit_for_bit() {
             "{name}: {coupled} / {free} of {ticks}"
         );
     }
+    // A full system above `reuse_max_rows` (N = 10 000) factors afresh every tick, while its
+    // small subsystem reuses: the same bits.
+    let sc = table1(80, 5.0);
+    let mut fresh = general(sc.clone());
+    fresh.law.set_reuse_factors(false);
+    fly_equal(
+        "table1 N = 80, general without reuse",
+        Simulation::new(sc),
+        fresh,
+    );
 }
 
 #[test]

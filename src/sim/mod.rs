@@ -94,13 +94,9 @@ impl Simulation {
         self.leader_now
             .extend(sc.leaders.iter().map(|l| l.eval(self.t)));
         let started = Instant::now();
-        self.kin.clear();
-        self.kin.extend(
-            self.states
-                .iter()
-                .zip(&sc.params)
-                .map(|(s, p)| Kinematics::from_state(s, p, Vector3::zeros())),
-        );
+        // On the law's threads for a large swarm (the same bits).
+        self.law
+            .kinematics_into(&self.states, &sc.params, &mut self.kin);
         self.targets.clear();
         self.targets
             .extend(sc.leader_of.iter().map(|&k| self.leader_now[k]));

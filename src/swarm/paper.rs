@@ -26,7 +26,7 @@ use super::{active_set, LawError, LawSettings, Obstacle, StepStats, SwarmLaw};
 use crate::ggplc::{PairRow, Row, SolveStats};
 use crate::leader::LeaderState;
 use crate::model::quadrotor::{f_nc, input_from_control_force};
-use crate::model::{Input, Kinematics, Params};
+use crate::model::{Input, Kinematics, Params, State};
 
 /// Swarm size from which the per-drone pass runs on several threads by default: below it the
 /// pass (about 0.1 µs a drone) costs less than waking a second thread (tens of µs on a loaded
@@ -58,6 +58,13 @@ impl Parallel {
     /// Threads of the per-drone pass (at least 1).
     pub fn threads(&self) -> usize {
         self.threads.max(1)
+    }
+    /// The pool to use for a swarm of `n` drones, if any.
+    fn pool_for(&self, n: usize) -> Option<&rayon::ThreadPool> {
+        match &self.pool {
+            Some(pool) if self.threads() > 1 && n >= self.min_drones() => Some(pool),
+            _ => None,
+        }
     }
     /// Smallest swarm that uses them.
     pub fn min_drones(&self) -> usize {
@@ -194,6 +201,18 @@ impl SwarmLaw {
             min_drones,
             pool,
         };
+    }
+
+    /// `Kinematics::from_state` of every drone (no acceleration offset: the ideal plant) into
+    /// `out`, on the pool of [`SwarmLaw::set_threads`] when the swarm is large enough: each
+    /// drone's own arithmetic, in drone order, whatever the threads.
+    pub fn kinematics_into(&self, states: &[State], params: &[Params], out: &mut Vec<Kinematics>) {
+        let one = |(s, p): (&State, &Params)| Kinematics::from_state(s, p, Vector3::zeros());
+        out.clear();
+        match self.parallel.pool_for(states.len()) {
+            Some(pool) => pool.install(|| out.par_extend(states.par_iter().zip(params).map(one))),
+            None => out.extend(states.iter().zip(params).map(one)),
+        }
     }
 
     /// The threads setting ([`SwarmLaw::set_threads`]).
@@ -508,9 +527,8 @@ impl SwarmLaw {
 /// combined by `&`, which does not depend on the order.
 fn run_pass(par: &Parallel, inp: &PassIn, out: PassOut) -> bool {
     let n = out.u.len();
-    let pool = match &par.pool {
-        Some(pool) if par.threads() > 1 && n >= par.min_drones() => pool,
-        _ => return drone_pass(inp, out),
+    let Some(pool) = par.pool_for(n) else {
+        return drone_pass(inp, out);
     };
     let rpd = inp.per_drone;
     // A few chunks per thread, so that a thread slowed by another job does not hold the rest.
