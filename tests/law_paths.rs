@@ -170,3 +170,60 @@ fn a_refused_input_gives_the_general_path_s_error() {
     assert_eq!(tf, ts);
     assert!(tf.contains("Kkt"), "{tf}");
 }
+
+#[test]
+fn obstacle_rows_couple_their_drones_bit_for_bit() {
+    use nalgebra::Vector3;
+    use swarmctl::model::Kinematics;
+    use swarmctl::swarm::{Obstacle, SwarmLaw};
+    // The show's states along a flight; two lost vehicles (obstacles) parked near drones 5
+    // and 40, one drifting through the grid: their rows touch only the live drones' columns.
+    let sc = show100_paper(6.0);
+    let mut sim = Simulation::new(sc.clone());
+    let mut fast = SwarmLaw::new(sc.law.clone());
+    let mut slow = SwarmLaw::new(sc.law.clone());
+    slow.set_general_path(true);
+    let mut obstacle_ticks = 0;
+    for k in 0..sc.steps() {
+        let kin: Vec<Kinematics> = sim
+            .states
+            .iter()
+            .zip(&sc.params)
+            .map(|(s, p)| Kinematics::from_state(s, p, Vector3::zeros()))
+            .collect();
+        let leaders = sim.leader_states();
+        let targets: Vec<_> = sc.leader_of.iter().map(|&l| leaders[l]).collect();
+        let drift = Vector3::new(-15.0 + 0.01 * k as f64, -12.0, 10.0);
+        let obstacles = [
+            Obstacle {
+                p: kin[5].p + Vector3::new(0.4, -0.2, 0.1),
+                v: Vector3::zeros(),
+            },
+            Obstacle {
+                p: kin[40].p + Vector3::new(-0.3, 0.5, 0.0),
+                v: Vector3::new(0.1, 0.0, 0.0),
+            },
+            Obstacle {
+                p: drift,
+                v: Vector3::new(2.0, 0.0, 0.0),
+            },
+        ];
+        let a = fast
+            .step(&kin, &sc.params, &targets, &obstacles)
+            .expect("fast")
+            .to_vec();
+        let b = slow
+            .step(&kin, &sc.params, &targets, &obstacles)
+            .expect("general")
+            .to_vec();
+        assert_eq!(a, b, "commands at tick {k}");
+        assert_eq!(fast.stats(), slow.stats(), "stats at tick {k}");
+        assert_eq!(fast.xdot(), slow.xdot(), "ẋ at tick {k}");
+        assert_eq!(fast.lambda(), slow.lambda(), "λ at tick {k}");
+        assert_eq!(fast.rows(), slow.rows(), "rows at tick {k}");
+        obstacle_ticks += usize::from(fast.stats().obstacle_rows > 0);
+        sim.control().expect("control");
+        sim.integrate().expect("integrate");
+    }
+    assert_eq!(obstacle_ticks, sc.steps(), "ticks without obstacle rows");
+}
