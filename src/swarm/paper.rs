@@ -182,7 +182,7 @@ impl SwarmLaw {
     /// Threads of paper mode's per-drone pass (1: this thread only, the default) and the
     /// smallest swarm that uses them (0: [`PARALLEL_MIN_DRONES`]). Bit for bit the same results
     /// whatever the values. With more than one thread the law owns a pool of that many
-    /// workers; the safe path does not use it.
+    /// workers, which [`SwarmLaw::kinematics_into`] uses too; safe mode's tick does not.
     pub fn set_threads(&mut self, threads: usize, min_drones: usize) {
         let threads = threads.max(1);
         let pool = if threads > 1 {
