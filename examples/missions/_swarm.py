@@ -1,7 +1,9 @@
 """Small pymavlink helpers shared by the example missions (copy this file along with them).
 
 swarmctl is MAVLink system 250 (its `[link] own_sysid`): component 191 takes swarm commands,
-component 100 + k is leader k (config order). Every vehicle is visible with its own sysid.
+leader k (config order) is the k-th of MAVLink's private component ids 25..99 with 68 (the
+telemetry radio's) skipped: 25 + k up to leader 42, 26 + k from leader 43 on (`[gcs]
+leader_compid_base` moves the start). Every vehicle is visible with its own sysid.
 """
 import os
 import time
@@ -10,7 +12,21 @@ os.environ.setdefault("MAVLINK20", "1")  # MAVLink 2, before pymavlink is import
 
 from pymavlink import mavutil  # noqa: E402
 
-SWARM_SYSID, SWARM_COMPID, LEADER_COMPID_BASE = 250, 191, 100
+SWARM_SYSID, SWARM_COMPID, LEADER_COMPID_BASE = 250, 191, 25
+TELEMETRY_RADIO = 68  # MAV_COMP_ID_TELEMETRY_RADIO, inside the private range: never a leader
+
+
+def leader_compid(k, base=LEADER_COMPID_BASE):
+    """Component id of leader k (swarmctl's own scheme, src/service/gcs/ids.rs)."""
+    c = base + k
+    return c + 1 if base < TELEMETRY_RADIO <= c else c
+
+
+def leader_index(compid, base=LEADER_COMPID_BASE):
+    """Leader index of a component id, or None when it is no leader's."""
+    if not (base <= compid <= 99) or compid == TELEMETRY_RADIO:
+        return None
+    return compid - base - (1 if base < TELEMETRY_RADIO < compid else 0)
 IN_PROGRESS = mavutil.mavlink.MAV_RESULT_IN_PROGRESS
 
 
@@ -77,7 +93,9 @@ def leader_positions(m, timeout=5.0):
     while time.time() - t0 < timeout:
         msg = m.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=0.5)
         if msg and msg.get_srcSystem() == SWARM_SYSID:
-            out[msg.get_srcComponent() - LEADER_COMPID_BASE] = (msg.x, msg.y, msg.z)
+            k = leader_index(msg.get_srcComponent())
+            if k is not None:
+                out[k] = (msg.x, msg.y, msg.z)
         if out and time.time() - t0 > 1.5:
             break
     return out
@@ -87,7 +105,7 @@ def goto(m, leader, ned):
     """SET_POSITION_TARGET_LOCAL_NED (position only) to leader `leader`."""
     ignore_all_but_pos = 0b0000_1101_1111_1000  # vel, acc, yaw, yaw rate ignored
     m.mav.set_position_target_local_ned_send(
-        0, SWARM_SYSID, LEADER_COMPID_BASE + leader, mavutil.mavlink.MAV_FRAME_LOCAL_NED,
+        0, SWARM_SYSID, leader_compid(leader), mavutil.mavlink.MAV_FRAME_LOCAL_NED,
         ignore_all_but_pos, ned[0], ned[1], ned[2], 0, 0, 0, 0, 0, 0, 0, 0,
     )
 
@@ -103,7 +121,7 @@ def wait_leaders_at(m, goals, tol=0.05, timeout=60.0):
         show(msg)
         if msg.get_type() != "LOCAL_POSITION_NED" or msg.get_srcSystem() != SWARM_SYSID:
             continue
-        k = msg.get_srcComponent() - LEADER_COMPID_BASE
+        k = leader_index(msg.get_srcComponent())
         if k in goals:
             g = goals[k]
             d = ((msg.x - g[0]) ** 2 + (msg.y - g[1]) ** 2 + (msg.z - g[2]) ** 2) ** 0.5

@@ -16,7 +16,7 @@ from pymavlink import mavutil
 ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
 ap.add_argument("file", help="QGC WPL 110 waypoint file (local NED frame)")
 ap.add_argument("--connect", default="udpin:0.0.0.0:14550")
-ap.add_argument("--leader", type=int, default=0, help="leader index (component 100 + index)")
+ap.add_argument("--leader", type=int, default=0, help="leader index (component 25 + index up to 42)")
 ap.add_argument("--height", type=float, default=3.0)
 a = ap.parse_args()
 
@@ -37,7 +37,7 @@ def read_wpl(path):
 
 items = read_wpl(a.file)
 m = _swarm.connect(a.connect)
-comp = _swarm.LEADER_COMPID_BASE + a.leader
+comp = _swarm.leader_compid(a.leader)
 _swarm.takeoff(m, a.height)
 
 # Upload: MISSION_COUNT, answer each MISSION_REQUEST_INT with MISSION_ITEM_INT, until MISSION_ACK.

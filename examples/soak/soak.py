@@ -159,6 +159,11 @@ def rss_kib(pid):
 # ---------------------------------------------------------------- the flood
 
 
+def leader_compid(k):
+    """Leader k's component id: MAVLink's private ids from 25, 68 (the telemetry radio) skipped."""
+    return 25 + k + (1 if 25 + k >= 68 else 0)
+
+
 def flood_pool(n_leaders, seed):
     """Pre-encoded frames: 40 % commands from a sysid that may not command (66), 30 % harmless
     requests from the allowed GCS (255), 15 % broken CRCs, 15 % random bytes."""
@@ -184,7 +189,7 @@ def flood_pool(n_leaders, seed):
             m = rng.choice(
                 [
                     ok.heartbeat_encode(6, 8, 0, 0, 4),
-                    ok.mission_request_list_encode(1, 100 + rng.randrange(max(1, n_leaders)), 0),
+                    ok.mission_request_list_encode(1, leader_compid(rng.randrange(max(1, min(74, n_leaders)))), 0),
                     ok.command_long_encode(0, 0, 31999, 0, 0, 0, 0, 0, 0, 0, 0),
                     ok.param_request_list_encode(0, 0),
                 ]

@@ -156,7 +156,8 @@ pub struct Gcs {
     /// Component id of swarmctl itself (swarm commands, status). Default 191
     /// (MAV_COMP_ID_ONBOARD_COMPUTER). The system id is `[link] own_sysid`.
     pub compid: u8,
-    /// Leader k is component `leader_compid_base + k`. Default 100.
+    /// Leader k is the k-th of MAVLink's private component ids (25..=99, 68 skipped) from this
+    /// one on ([`crate::service::gcs::ids`]). Default 25.
     pub leader_compid_base: u8,
     /// Rate at which each vehicle's telemetry is forwarded (Hz, at most one sample of each kind
     /// per period: the newest). 0 = every sample as it arrives. Default 25.
@@ -193,7 +194,7 @@ impl Default for Gcs {
             enabled: true,
             endpoint: "udpout:127.0.0.1:14550".into(),
             compid: 191,
-            leader_compid_base: 100,
+            leader_compid_base: crate::service::gcs::ids::PRIVATE_FIRST,
             forward_hz: 25.0,
             leader_position_hz: 10.0,
             speed: 2.0,
@@ -380,12 +381,8 @@ impl ServiceSettings {
         if s.gcs.compid == 0 {
             return Err(bad("gcs.compid", "0 is the broadcast id".into()));
         }
-        if s.gcs.leader_compid_base == 0 {
-            return Err(bad(
-                "gcs.leader_compid_base",
-                "0 is the broadcast id".into(),
-            ));
-        }
+        crate::service::gcs::ids::check_base(s.gcs.leader_compid_base)
+            .map_err(|m| bad("gcs.leader_compid_base", m))?;
         if s.link.own_sysid == 0 {
             return Err(bad("link.own_sysid", "0 is the broadcast id".into()));
         }

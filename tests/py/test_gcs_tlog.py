@@ -13,7 +13,7 @@ from test_missions import flight  # noqa: E402,F401  (the fixture)
 
 OWN_SYSID = 250  # [link] own_sysid default
 SWARM_COMPID = 191  # [gcs] compid default
-LEADER_COMPID = 100  # [gcs] leader_compid_base default: leader 0
+LEADER_COMPID = 25  # [gcs] leader_compid_base default: leader 0 (MAV_COMP_ID_USER1)
 GCS_SYSID = 255  # the example scripts' source_system
 
 

@@ -231,7 +231,7 @@ def test_listening_gcs_sees_everything(flight):
     assert swarm_hb is not None
     assert swarm_hb.type == mavutil.mavlink.MAV_TYPE_ONBOARD_CONTROLLER
     assert seen_hb == seen_pos == seen_att == {1, 2, 3}
-    assert leader_pos == {100, 101, 102}
+    assert leader_pos == {25, 26, 27}  # MAV_COMP_ID_USER1..3
     assert seen_sys_status == {1, 2, 3}, "every vehicle frame is relayed unchanged, SYS_STATUS too"
     # Forwarded positions are the vehicles' own (on the ground, NED z ~ 0, matching the SITL).
     p = m.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=2,
@@ -274,19 +274,19 @@ def test_wrong_target_and_bad_setpoints(flight):
     for k, ned in bad:
         _swarm.goto(m, k, ned)
     # Velocity-only set-point (position ignored) and a wrong-frame set-point.
-    m.mav.set_position_target_local_ned_send(0, 250, 100, mavutil.mavlink.MAV_FRAME_LOCAL_NED,
+    m.mav.set_position_target_local_ned_send(0, 250, 25, mavutil.mavlink.MAV_FRAME_LOCAL_NED,
                                              0b111, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0, 0)
-    m.mav.set_position_target_local_ned_send(0, 250, 100, mavutil.mavlink.MAV_FRAME_BODY_FRD,
+    m.mav.set_position_target_local_ned_send(0, 250, 25, mavutil.mavlink.MAV_FRAME_BODY_FRD,
                                              0b110111111000, 1, 0, -3, 0, 0, 0, 0, 0, 0, 0, 0)
     # A good set-point to a wrong system: ignored.
-    m.mav.set_position_target_local_ned_send(0, 42, 100, mavutil.mavlink.MAV_FRAME_LOCAL_NED,
+    m.mav.set_position_target_local_ned_send(0, 42, 25, mavutil.mavlink.MAV_FRAME_LOCAL_NED,
                                              0b110111111000, 2, 2, -3, 0, 0, 0, 0, 0, 0, 0, 0)
     msgs = collect(m, 3.0, ["STATUSTEXT", "POSITION_TARGET_LOCAL_NED", "LOCAL_POSITION_NED"])
     texts = [x.text for x in msgs if x.get_type() == "STATUSTEXT" and "rejected" in x.text]
     assert len(texts) == 6, texts
     assert not [x for x in msgs if x.get_type() == "POSITION_TARGET_LOCAL_NED"]
     # Leaders did not move.
-    now = {x.get_srcComponent() - 100: (x.x, x.y, x.z) for x in msgs if x.get_type() == "LOCAL_POSITION_NED"}
+    now = {x.get_srcComponent() - 25: (x.x, x.y, x.z) for x in msgs if x.get_type() == "LOCAL_POSITION_NED"}
     for k, p in start.items():
         assert math.dist(now[k], p) < 0.01, f"leader {k} moved after rejected set-points"
     # Disarm in flight without force: DENIED.

@@ -1,7 +1,8 @@
 """`[origin]`: with it, swarm-sitl sends GLOBAL_POSITION_INT, GPS_RAW_INT and HOME_POSITION with
-latitude/longitude, and `swarmctl run` relays them on its GCS port. A pymavlink listener there
-must see GLOBAL_POSITION_INT of every vehicle, with a latitude/longitude that matches the
-vehicle's LOCAL_POSITION_NED through the projection (re-implemented here from PX4's
+latitude/longitude, `swarmctl run` relays them on its GCS port, and every leader's component
+sends GLOBAL_POSITION_INT and HOME_POSITION too. A pymavlink listener there must see
+GLOBAL_POSITION_INT of every vehicle and every leader, with a latitude/longitude that matches its
+LOCAL_POSITION_NED through the projection (re-implemented here from PX4's
 map_projection formulas, independently of the Rust one).
 
 Binaries: $SWARMCTL_BIN (default target/release/swarmctl), $SWARM_SITL_BIN.
@@ -52,7 +53,7 @@ def configs(tmp):
     return sitl_cfg, text
 
 
-def test_gcs_sees_global_position_of_every_vehicle(tmp_path):
+def test_gcs_sees_global_position_of_every_vehicle_and_leader(tmp_path):
     sitl_cfg, text = configs(tmp_path)
     sitl = Sitl(["--config", str(sitl_cfg)])
     ctl = None
@@ -70,39 +71,51 @@ def test_gcs_sees_global_position_of_every_vehicle(tmp_path):
         log = open(tmp_path / "swarmctl.log", "w")
         ctl = subprocess.Popen([SWARMCTL, "run", str(cfg), "--out", str(tmp_path / "out")],
                                stdout=log, stderr=subprocess.STDOUT)
+        vehicles = {(sysid, 1) for sysid in sitl.addrs}
+        # The three leaders of missions-sitl.toml: MAV_COMP_ID_USER1..3 of swarmctl's sysid 250.
+        leaders = {(250, c) for c in (25, 26, 27)}
+        everyone = vehicles | leaders
         local, checked, gps, home = {}, {}, set(), {}
         deadline = time.time() + 40
         while time.time() < deadline and not (
-                len(checked) == len(sitl.addrs) and gps == set(sitl.addrs)
-                and len(home) == len(sitl.addrs)):
+                set(checked) == everyone and gps == set(sitl.addrs) and set(home) == everyone):
             m = gcs.recv_match(type=["LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "GPS_RAW_INT",
                                      "HOME_POSITION"], blocking=True, timeout=1.0)
             if m is None:
                 continue
-            sysid = m.get_srcSystem()
+            who = (m.get_srcSystem(), m.get_srcComponent())
             kind = m.get_type()
             if kind == "LOCAL_POSITION_NED":
-                local[sysid] = (m.x, m.y, m.z)
-            elif kind == "GLOBAL_POSITION_INT" and sysid in local:
-                n, e, d = local[sysid]
+                local[who] = (m.x, m.y, m.z)
+            elif kind == "GLOBAL_POSITION_INT" and who in local:
+                n, e, d = local[who]
                 lat, lon = reproject(n, e)
                 err = metres_between(m.lat * 1e-7, m.lon * 1e-7, lat, lon)
-                # Vehicles wait on the ground for the GCS: samples a frame apart agree to cm.
-                assert err < 0.05, (sysid, err, (n, e), (m.lat, m.lon))
-                assert abs(m.alt * 1e-3 - (ALT0 - d)) < 0.05, (sysid, m.alt, d)
-                checked[sysid] = err
+                # Vehicles wait on the ground for the GCS and the leaders hold at their take-off
+                # points: samples a frame apart agree to cm.
+                assert err < 0.05, (who, err, (n, e), (m.lat, m.lon))
+                assert abs(m.alt * 1e-3 - (ALT0 - d)) < 0.05, (who, m.alt, d)
+                checked[who] = err
             elif kind == "GPS_RAW_INT":
                 assert m.fix_type == 3
-                gps.add(sysid)
+                gps.add(who[0])
             elif kind == "HOME_POSITION":
                 lat, lon = reproject(m.x, m.y)
                 assert metres_between(m.latitude * 1e-7, m.longitude * 1e-7, lat, lon) < 0.02
-                home[sysid] = (m.latitude, m.longitude)
-        assert set(checked) == set(sitl.addrs), (checked, sitl.addrs)
+                home[who] = (m.latitude, m.longitude)
+        assert set(checked) == everyone, (checked, everyone)
         assert gps == set(sitl.addrs)
-        assert set(home) == set(sitl.addrs)
+        assert set(home) == everyone, (home, everyone)
         # Distinct spawn points are distinct places on the map.
-        assert len(set(home.values())) == len(home)
+        assert len({home[v] for v in vehicles}) == len(vehicles)
+        # A leader's home is the origin.
+        for who in leaders:
+            assert home[who] == (round(LAT0 * 1e7), round(LON0 * 1e7)), (who, home[who])
+        # Every leader is drawn where its vehicle stands (it holds at the take-off point).
+        for k, who in enumerate(sorted(leaders)):
+            n, e, _ = local[who]
+            vn, ve, _ = local[(k + 1, 1)]
+            assert math.hypot(n - vn, e - ve) < 0.5, (who, (n, e), (vn, ve))
     finally:
         if ctl is not None and ctl.poll() is None:
             ctl.send_signal(2)

@@ -31,7 +31,7 @@ use crate::link::signing::{Signing, SigningKey};
 
 const OWN: u8 = 250;
 const SWARM: u8 = 191;
-const LEADERS: [u8; 2] = [100, 101];
+const LEADERS: [u8; 2] = [25, 26];
 const KEY: [u8; 32] = [0x61; 32];
 const MAX_ITEMS: u16 = 8;
 
@@ -258,6 +258,7 @@ impl Face {
             links: Vec::new(),
             tap: None,
             tlog: None,
+            origin: None,
             req_tx,
             counters: Arc::new(GcsCounters::default()),
             start: Instant::now(),

@@ -8,10 +8,10 @@ use mavlink::dialects::common::{
     MavCmd, MavFrame, MavMessage, MavMissionResult, MISSION_ACK_DATA, MISSION_COUNT_DATA,
     MISSION_ITEM_INT_DATA, MISSION_REQUEST_INT_DATA,
 };
-use nalgebra::Vector3;
 use tokio::time::{Duration, Instant};
 use tracing::info;
 
+use super::item_frame;
 use super::requests::Waypoint;
 use super::socket::Task;
 use crate::model::frames;
@@ -59,8 +59,13 @@ impl Task {
                 let Some(Some(k)) = self.addressee(it.target_system, it.target_component) else {
                     return self.wrong_target();
                 };
-                // Local frames: x, y are metres * 1e4.
-                let xy = (it.x as f64 * 1e-4, it.y as f64 * 1e-4);
+                // Local frames: x, y are metres * 1e4; global frames: degrees * 1e7.
+                let scale = if item_frame::is_global(it.frame) {
+                    1e-7
+                } else {
+                    1e-4
+                };
+                let xy = (it.x as f64 * scale, it.y as f64 * scale);
                 self.on_item(k, it.target_component, &it, xy);
             }
             MavMessage::MISSION_ITEM(it) => {
@@ -227,13 +232,6 @@ impl Task {
                 format!("{:?} (only NAV_WAYPOINT)", it.command),
             );
         }
-        if it.frame != MavFrame::MAV_FRAME_LOCAL_NED {
-            return fail(
-                self,
-                MavMissionResult::MAV_MISSION_UNSUPPORTED_FRAME,
-                format!("frame {:?} (use LOCAL_NED)", it.frame),
-            );
-        }
         let hold = it.param1 as f64;
         if !(hold.is_finite() && (0.0..=3600.0).contains(&hold)) {
             return fail(
@@ -250,14 +248,21 @@ impl Task {
                 format!("acceptance radius {acc}"),
             );
         }
-        let p = frames::ned_to_enu(Vector3::new(xy.0, xy.1, it.z as f64));
+        // Local NED, or a global frame through `[origin]` (refused without one).
+        let z = it.z as f64;
+        let p = match item_frame::to_enu(it.frame, xy.0, xy.1, z, self.origin.as_ref()) {
+            Ok(p) => p,
+            Err(e) if !z.is_finite() => {
+                return fail(
+                    self,
+                    MavMissionResult::MAV_MISSION_INVALID_PARAM7,
+                    e.to_string(),
+                )
+            }
+            Err(e) => return fail(self, e.mission_result(), e.to_string()),
+        };
         if let Err(e) = self.limits.check(k, p) {
-            let r = if !(it.z as f64).is_finite() {
-                MavMissionResult::MAV_MISSION_INVALID_PARAM7
-            } else {
-                MavMissionResult::MAV_MISSION_INVALID
-            };
-            return fail(self, r, e);
+            return fail(self, MavMissionResult::MAV_MISSION_INVALID, e);
         }
         let w = Waypoint {
             p,

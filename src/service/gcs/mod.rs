@@ -6,9 +6,11 @@
 //! | component | id (default) | what it is |
 //! |---|---|---|
 //! | swarmctl | `[gcs] compid` = 191 (MAV_COMP_ID_ONBOARD_COMPUTER) | HEARTBEAT with MAV_TYPE_ONBOARD_CONTROLLER and MAV_AUTOPILOT_INVALID at 1 Hz; swarm commands; NAMED_VALUE_FLOAT status at 1 Hz; STATUSTEXT |
-//! | leader k (0-based, config order) | `leader_compid_base + k` = 100 + k | HEARTBEAT (MAV_TYPE_ONBOARD_CONTROLLER) at 1 Hz; LOCAL_POSITION_NED of the leader's reference at 10 Hz; SET_POSITION_TARGET_LOCAL_NED; the mission protocol; MAV_CMD_MISSION_START |
+//! | leader k (0-based, config order) | the k-th of MAVLink's private ids from `leader_compid_base` = 25, 68 skipped ([`ids`]) | HEARTBEAT (MAV_TYPE_ONBOARD_CONTROLLER) at 1 Hz; LOCAL_POSITION_NED of the leader's reference at 10 Hz; SET_POSITION_TARGET_LOCAL_NED; the mission protocol; MAV_CMD_MISSION_START |
 //!
-//! Leaders whose id would pass 255 or hit swarmctl's own component are not exposed (logged).
+//! Leaders past the private range (74 with the defaults) are not exposed (logged). With `[origin]`
+//! each exposed leader also sends GLOBAL_POSITION_INT with its LOCAL_POSITION_NED and
+//! HOME_POSITION (the origin) at 1 Hz, so a ground station draws it on its map (`global.rs`).
 //! Every vehicle's HEARTBEAT, LOCAL_POSITION_NED, ATTITUDE_QUATERNION and EXTENDED_SYS_STATE are
 //! forwarded with the vehicle's own system id and component 1, so a GCS sees each vehicle as if
 //! it were connected through mavlink-router.
@@ -48,8 +50,13 @@
 mod commands;
 #[cfg(test)]
 mod fuzz;
+mod global;
 mod handle;
+pub mod ids;
+pub mod item_frame;
 mod mission;
+#[cfg(test)]
+mod mission_tests;
 mod relay;
 mod requests;
 mod socket;
@@ -61,7 +68,7 @@ pub use socket::spawn;
 use tokio::sync::mpsc;
 
 use super::settings::Gcs as GcsSettings;
-use crate::config::Endpoint;
+use crate::config::{Endpoint, Origin};
 use crate::link::{LinkHandle, Tlog};
 
 /// The magic `param2` of MAV_CMD_COMPONENT_ARM_DISARM that forces a disarm in flight.
@@ -91,4 +98,7 @@ pub struct GcsSetup {
     pub tap: Option<mpsc::Receiver<Vec<u8>>>,
     /// Every frame that crosses the GCS link, both directions (`gcs.tlog`, [`crate::link::tlog`]).
     pub tlog: Option<Tlog>,
+    /// `[origin]`: the leaders also send GLOBAL_POSITION_INT and HOME_POSITION, and mission
+    /// items in the global frames are accepted (converted to the local frame through it).
+    pub origin: Option<Origin>,
 }

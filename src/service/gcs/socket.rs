@@ -16,12 +16,14 @@ use tokio::sync::{mpsc, watch};
 use tokio::time::{Instant, MissedTickBehavior};
 use tracing::{info, warn};
 
+use super::global::{global_position_int, home_position};
 use super::handle::{name10, statustext, GcsCounters, GcsLink, Outgoing};
+use super::ids;
 use super::mission::Upload;
 use super::relay::{local_position_ned, recv_tap, Forwarded};
 use super::requests::{Limits, Request, View, Waypoint};
 use super::{GcsError, GcsSettings, GcsSetup};
-use crate::config::Endpoint;
+use crate::config::{Endpoint, Origin};
 use crate::link::signing::{self, Signing, SigningStats};
 use crate::link::{self, LinkHandle, Tlog};
 
@@ -54,19 +56,18 @@ pub fn spawn(setup: GcsSetup) -> Result<GcsLink, GcsError> {
     let sock = UdpSocket::from_std(std_sock).map_err(|e| sock_err("register with tokio", e))?;
 
     let s = &setup.settings;
-    let leader_compids: Vec<Option<u8>> = (0..setup.leader_names.len())
-        .map(|k| {
-            let c = s.leader_compid_base as usize + k;
-            (c <= 255 && c != s.compid as usize).then_some(c as u8)
-        })
-        .collect();
+    let leader_compids =
+        ids::leader_compids(setup.leader_names.len(), s.leader_compid_base, s.compid);
     let hidden = leader_compids.iter().filter(|c| c.is_none()).count();
     if hidden > 0 {
         warn!(
             hidden,
-            "leaders without a GCS component id (base {} + index passes 255 or hits compid {})",
+            exposed = leader_compids.len() - hidden,
+            "leaders without a GCS component id: MAVLink's private ids {}..={} from [gcs] \
+             leader_compid_base = {} are used up (their vehicles still fly and are relayed)",
+            ids::PRIVATE_FIRST,
+            ids::PRIVATE_LAST,
             s.leader_compid_base,
-            s.compid
         );
     }
     let (req_tx, req_rx) = mpsc::channel(64);
@@ -96,6 +97,7 @@ pub fn spawn(setup: GcsSetup) -> Result<GcsLink, GcsError> {
         links: setup.links,
         tap: setup.tap,
         tlog: setup.tlog,
+        origin: setup.origin,
         req_tx,
         counters: counters.clone(),
         start: Instant::now(),
@@ -134,6 +136,8 @@ pub(super) struct Task {
     pub(super) tap: Option<mpsc::Receiver<Vec<u8>>>,
     /// Where every frame sent and received is recorded (`gcs.tlog`), if anywhere.
     pub(super) tlog: Option<Tlog>,
+    /// `[origin]`: leaders on the map, global-frame mission items.
+    pub(super) origin: Option<Origin>,
     pub(super) req_tx: mpsc::Sender<Request>,
     pub(super) counters: Arc<GcsCounters>,
     pub(super) start: Instant,
@@ -269,8 +273,12 @@ impl Task {
             mavlink_version: 3,
         });
         self.send_own(self.swarm_compid, &msg);
+        let home = self.origin.as_ref().map(home_position);
         for c in self.leader_compids.clone().into_iter().flatten() {
             self.send_own(c, &msg);
+            if let Some(h) = &home {
+                self.send_own(c, h);
+            }
         }
     }
 
@@ -329,6 +337,9 @@ impl Task {
                 continue;
             };
             self.send_own(c, &local_position_ned(t, *p, *vel));
+            if let Some(o) = self.origin {
+                self.send_own(c, &global_position_int(&o, t, *p, *vel));
+            }
         }
     }
 }

@@ -290,6 +290,7 @@ fn spawn_gcs(
         links: links.to_vec(),
         tap,
         tlog,
+        origin: cfg.origin,
     })?)
 }
 
