@@ -143,6 +143,9 @@ enum Cmd {
         /// Output folder for summary, time series, plots and the .tlog.
         #[arg(long, default_value = "runs/run")]
         out: PathBuf,
+        /// Fly a QGroundControl .plan as a leader's path (repeatable): LEADER=FILE.
+        #[arg(long = "plan", value_name = "LEADER=FILE")]
+        plans: Vec<String>,
         /// Serve the live 3-D view at ADDR (default 127.0.0.1:8080; port 0 picks one, logged).
         #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = swarmctl::view::DEFAULT_ADDR)]
         view: Option<SocketAddr>,
@@ -155,6 +158,9 @@ enum Cmd {
         /// Output folder.
         #[arg(long, default_value = "runs/demo")]
         out: PathBuf,
+        /// Fly a QGroundControl .plan as a leader's path (repeatable): LEADER=FILE.
+        #[arg(long = "plan", value_name = "LEADER=FILE")]
+        plans: Vec<String>,
         /// swarm-sitl binary (default: $SWARM_SITL_BIN, else next to swarmctl).
         #[arg(long)]
         sitl: Option<PathBuf>,
@@ -324,8 +330,13 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
-        Cmd::Run { config, out, view } => {
-            let cfg = swarmctl::config::load(&config)?;
+        Cmd::Run {
+            config,
+            out,
+            view,
+            plans,
+        } => {
+            let cfg = service::plan::apply(swarmctl::config::load(&config)?, &plans)?;
             std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
             let rt = tokio::runtime::Runtime::new()?;
             let signals = install_signals(&rt)?;
@@ -360,8 +371,9 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             sitl,
             sitl_args,
             view,
+            plans,
         } => {
-            let cfg = swarmctl::config::load(&config)?;
+            let cfg = service::plan::apply(swarmctl::config::load(&config)?, &plans)?;
             let bin = sitl.unwrap_or_else(service::demo::default_sitl_bin);
             let rt = tokio::runtime::Runtime::new()?;
             let signals = install_signals(&rt)?;

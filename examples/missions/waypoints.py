@@ -1,8 +1,10 @@
 #!/usr/bin/env python3
-"""Take off, upload a waypoint list (QGC WPL 110 file, MAV_FRAME_LOCAL_NED = 1 items with
-MAV_CMD_NAV_WAYPOINT = 16, param1 = hold time, param2 = acceptance radius) to one leader with the
-MAVLink mission protocol, start it with MAV_CMD_MISSION_START, wait for the last
-MISSION_ITEM_REACHED, land.
+"""Take off, upload a waypoint list to one leader with the MAVLink mission protocol, start it with
+MAV_CMD_MISSION_START, wait for the last MISSION_ITEM_REACHED, land. The list is a QGC WPL 110
+file of MAV_CMD_NAV_WAYPOINT = 16 items (param1 = hold time, param2 = acceptance radius) in
+MAV_FRAME_LOCAL_NED = 1 or, with [origin] in swarmctl's config, in a global frame (GLOBAL = 0,
+GLOBAL_RELATIVE_ALT = 3: altitude above the origin); swarmctl refuses global items without an
+origin and terrain frames, and this script exits with the MISSION_ACK's error.
 
     swarmctl run configs/missions-sitl.toml &
     python3 examples/missions/waypoints.py examples/missions/square.waypoints --leader 0
@@ -14,11 +16,16 @@ import _swarm
 from pymavlink import mavutil
 
 ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-ap.add_argument("file", help="QGC WPL 110 waypoint file (local NED frame)")
+ap.add_argument("file", help="QGC WPL 110 waypoint file (local NED or global frame)")
 ap.add_argument("--connect", default="udpin:0.0.0.0:14550")
 ap.add_argument("--leader", type=int, default=0, help="leader index (component 25 + index up to 42)")
 ap.add_argument("--height", type=float, default=3.0)
 a = ap.parse_args()
+
+
+# MAV_FRAME_GLOBAL, GLOBAL_RELATIVE_ALT, GLOBAL_INT, GLOBAL_RELATIVE_ALT_INT, and the terrain
+# frames (which swarmctl refuses, saying so): x, y are latitude and longitude.
+GLOBAL_FRAMES = {0, 3, 5, 6, 10, 11}
 
 
 def read_wpl(path):
@@ -60,9 +67,11 @@ while True:
     if msg.get_type() == "STATUSTEXT":
         continue
     it = items[msg.seq]
+    # MISSION_ITEM_INT: local x, y are metres * 1e4, global latitude and longitude degrees * 1e7.
+    scale = 1e7 if it["frame"] in GLOBAL_FRAMES else 1e4
     m.mav.mission_item_int_send(
         _swarm.SWARM_SYSID, comp, msg.seq, it["frame"], it["cmd"], int(msg.seq == 0), it["auto"],
-        *it["p"], int(round(it["x"] * 1e4)), int(round(it["y"] * 1e4)), it["z"],
+        *it["p"], int(round(it["x"] * scale)), int(round(it["y"] * scale)), it["z"],
     )
 print(f"uploaded {len(items)} waypoints to leader {a.leader}", flush=True)
 

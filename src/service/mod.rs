@@ -4,6 +4,7 @@ pub mod demo;
 pub mod follower;
 pub mod gcs;
 pub mod mission;
+pub mod plan;
 pub mod run;
 pub mod settings;
 pub mod signals;
