@@ -181,7 +181,7 @@ def flood_pool(n_leaders, seed):
                     bad.set_position_target_local_ned_encode(
                         0, 1, 191, 1, 0b110111111000, 0, 0, -1, 0, 0, 0, 0, 0, 0, 0, 0
                     ),
-                    bad.mission_count_encode(1, 100, 3, 0),
+                    bad.mission_count_encode(1, 25, 3, 0),
                 ]
             )
             pool.append(m.pack(bad))

@@ -170,7 +170,7 @@ def test_allowed_sysids_restrict_commands_but_not_reads(tmp_path):
         g.m.write(takeoff_frame(stranger))
         assert g.wait_value("sysid_deny", 1) == 1
         # Reads stay open: a mission download from the stranger is answered (MISSION_COUNT).
-        g.m.write(bytes(stranger.mission_request_list_encode(SWARM, 100, 0).pack(stranger)))
+        g.m.write(bytes(stranger.mission_request_list_encode(SWARM, 25, 0).pack(stranger)))
         count = g.m.recv_match(type="MISSION_COUNT", blocking=True, timeout=3)
         assert count is not None and count.get_srcSystem() == SWARM
         g.pump(1.5)
