@@ -3,14 +3,17 @@ latitude/longitude, `swarmctl run` relays them on its GCS port, and every leader
 sends GLOBAL_POSITION_INT and HOME_POSITION too. A pymavlink listener there must see
 GLOBAL_POSITION_INT of every vehicle and every leader, with a latitude/longitude that matches its
 LOCAL_POSITION_NED through the projection (re-implemented here from PX4's
-map_projection formulas, independently of the Rust one).
+map_projection formulas, independently of the Rust one). A WPL 110 list in the global frame,
+uploaded by examples/missions/waypoints.py, flies through the converted points.
 
 Binaries: $SWARMCTL_BIN (default target/release/swarmctl), $SWARM_SITL_BIN.
 """
+import csv
 import math
 import os
 import re
 import subprocess
+import sys
 import time
 
 os.environ["MAVLINK20"] = "1"
@@ -18,7 +21,7 @@ os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402
 
 from conftest import ROOT, Sitl  # noqa: E402
-from test_missions import SWARMCTL, free_port  # noqa: E402
+from test_missions import EXAMPLES, SWARMCTL, free_port, read_wpl  # noqa: E402
 
 CONFIG = ROOT / "configs" / "missions-sitl.toml"
 LAT0, LON0, ALT0 = 47.397742, 8.545594, 488.0
@@ -125,3 +128,57 @@ def test_gcs_sees_global_position_of_every_vehicle_and_leader(tmp_path):
                 ctl.kill()
                 ctl.wait()
         sitl.stop()
+
+
+def test_global_frame_waypoints_fly_through_the_origin(tmp_path):
+    """examples/missions/square.waypoints rewritten in MAV_FRAME_GLOBAL_RELATIVE_ALT (latitude,
+    longitude, height above the origin) and uploaded by examples/missions/waypoints.py: leader
+    0's vehicle visits the converted points, as it does the local ones in test_missions.py."""
+    sitl_cfg, text = configs(tmp_path)
+    truth = tmp_path / "truth.csv"
+    sitl = Sitl(["--config", str(sitl_cfg), "--truth", str(truth)])
+    ctl = None
+    try:
+        for sysid, addr in sitl.addrs.items():
+            text = re.sub(rf'(sysid = {sysid}\n(?:.*\n)*?endpoint = )"udpout:[^"]*"',
+                          rf'\1"udpout:{addr}"', text, count=1)
+        gcs_port = free_port()
+        text = text.replace('endpoint = "udpout:127.0.0.1:14550"',
+                            f'endpoint = "udpout:127.0.0.1:{gcs_port}"')
+        cfg = tmp_path / "origin.toml"
+        cfg.write_text(text)
+        local = read_wpl(EXAMPLES / "square.waypoints")  # ENU (east, north, up)
+        lines = ["QGC WPL 110"]
+        for k, (e, n, u) in enumerate(local):
+            lat, lon = reproject(n, e)
+            lines.append(f"{k}\t{int(k == 0)}\t3\t16\t1.0\t0.1\t0\t0\t{lat:.9f}\t{lon:.9f}\t{u}\t1")
+        wpl = tmp_path / "square-global.waypoints"
+        wpl.write_text("\n".join(lines) + "\n")
+        log = open(tmp_path / "swarmctl.log", "w")
+        ctl = subprocess.Popen([SWARMCTL, "run", str(cfg), "--out", str(tmp_path / "out")],
+                               stdout=log, stderr=subprocess.STDOUT)
+        r = subprocess.run([sys.executable, str(EXAMPLES / "waypoints.py"), str(wpl), "--leader",
+                            "0", "--height", "3", "--connect", f"udpin:127.0.0.1:{gcs_port}"],
+                           capture_output=True, text=True, timeout=240)
+        assert r.returncode == 0, r.stdout + r.stderr
+        assert ctl.wait(timeout=60) == 0
+    finally:
+        if ctl is not None and ctl.poll() is None:
+            ctl.send_signal(2)
+            try:
+                ctl.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                ctl.kill()
+                ctl.wait()
+        sitl.stop()
+    rows = []
+    with open(truth) as f:
+        for row in csv.DictReader(f):
+            if int(row["sysid"]) == 1:  # leader 0's vehicle
+                rows.append((float(row["t"]), float(row["y"]), float(row["x"]), -float(row["z"])))
+    t_prev = -1.0
+    for k, p in enumerate(local):
+        # The 1e-9 degree of the file and degE7 on the wire: about a centimetre.
+        hits = [r[0] for r in rows if r[0] > t_prev and math.dist(r[1:], p) < 0.1]
+        assert hits, f"waypoint {k} {p} not visited (after t = {t_prev:.1f} s)"
+        t_prev = hits[0]
