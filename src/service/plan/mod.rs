@@ -90,15 +90,14 @@ struct MissionPart {
     items: Vec<serde_json::Value>,
 }
 
-/// A `SimpleItem`; `params` are QGroundControl's seven (null where NaN).
+/// A `SimpleItem`; `params` are QGroundControl's seven (null where NaN). `doJumpId` is read from
+/// the raw item (to name it in errors), `autoContinue` is not used: a leader's path does not pause.
 #[derive(Debug, Deserialize)]
 #[serde(rename_all = "camelCase")]
 struct SimpleItem {
     command: u32,
     frame: u32,
     params: Vec<Option<f64>>,
-    #[serde(default)]
-    do_jump_id: Option<i64>,
 }
 
 /// A plan read and converted: the points (ENU), the hold at each, the path's speed.
@@ -254,7 +253,6 @@ impl Converter<'_> {
             None => return Err(err("has no `type`".into())),
         }
         let it: SimpleItem = serde_json::from_value(v.clone()).map_err(|e| err(e.to_string()))?;
-        debug_assert!(it.do_jump_id.is_none() || !jump.is_empty());
         if let Some(end) = self.ended {
             return Err(err(format!(
                 "comes after the plan's end (NAV_LAND or RETURN_TO_LAUNCH at mission.items[{end}])"
