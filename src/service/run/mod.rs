@@ -291,6 +291,7 @@ fn spawn_gcs(
         links: links.to_vec(),
         tap,
         tlog,
+        origin: cfg.origin,
     })?)
 }
 
