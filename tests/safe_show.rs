@@ -5,7 +5,8 @@
 //! 5 cm of its slot by 1.5 × its leader's arrival + 10 s.
 //!
 //! The CI test flies the N = 100 seed-0 random show of `swarmctl show` (`configs/show100.toml`:
-//! 1.31 m closest with the former defaults, for d_safe 1.5 m).
+//! 1.125 m closest after the first second with the law before the barrier's reach, for d_safe
+//! 1.5 m).
 //! The sweep over seeds, assignments and N is `#[ignore]`d (minutes):
 //! `SHOW_N=100 cargo test --release --test safe_show -- --ignored --nocapture`; `SHOW_APPROACH`
 //! sets the generator's `--approach` (default 4.5 m), `SHOW_DIAG=1` prints every late drone.

@@ -27,7 +27,9 @@
 //!   drone from its leader at the start (the first tick) and `v` the fastest its own leader has
 //!   moved so far (from consecutive samples), and no drone faster than its bound per second. The
 //!   speed term lets a drone held back by the crowd fall that many seconds behind a fast leader
-//!   (a 5 m/s show transition: up to 15 m) without counting as a divergence.
+//!   without counting as a divergence: in a 1000-drone show at 5 m/s one drone fell 28 m (5.6 s)
+//!   behind its leader in the crossing traffic and was at its slot when the leader arrived.
+//!   Whether drones arrive is judged by the arrival checks, not by this bound.
 
 use nalgebra::Vector3;
 use serde::{Deserialize, Deserializer, Serialize};
@@ -53,7 +55,7 @@ pub const SEPARATION_FROM_S: f64 = 1.0;
 /// Added to twice the largest start distance from the leader for the divergence bound (m).
 pub const DIVERGENCE_MARGIN_M: f64 = 10.0;
 /// Seconds of its leader's top speed a drone may lag behind before it counts as diverged (s).
-pub const DIVERGENCE_LAG_S: f64 = 3.0;
+pub const DIVERGENCE_LAG_S: f64 = 6.0;
 
 /// The separation a flight must keep.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -122,9 +122,12 @@ pub const DEFAULT_MAX_SNAP: f64 = 500.0;
 pub const DEFAULT_CONTACT_HYSTERESIS: f64 = 5.0;
 
 /// Default bound on the solves of one tick's active-set iteration. 8 left up to 128 rows violated
-/// after the last solve in 100-drone shows at 5 m/s and 1.38 m closest for d_safe 1.5 m; 16 keeps
-/// them at d_safe. The shipped safe flights never need more than 8 (bit for bit the same).
-pub const DEFAULT_MAX_SOLVES: usize = 16;
+/// after the last solve in 100-drone shows at 5 m/s and 1.38 m closest for d_safe 1.5 m; 16 kept
+/// those at d_safe, but in 1000-drone shows at 5 m/s left up to 1,441 rows violated and 1.41 m
+/// closest; 64 keeps them at d_safe (1.497 m). Most ticks take one solve; only the ticks where a
+/// crowd's rows switch on in turn take more. The shipped safe flights never need more than 8 (bit
+/// for bit the same).
+pub const DEFAULT_MAX_SOLVES: usize = 64;
 
 /// A formation pair counts as in contact within `(1 + CONTACT_BAND) d_safe`.
 pub const CONTACT_BAND: f64 = 0.02;

@@ -43,7 +43,7 @@
 //!    instead of pushing it off) are released, and candidate separation rows and envelope rows
 //!    that are off but violated by the new command are switched on (attitude rows only where
 //!    they fit step 5's rule of two); eq. 12 is solved again until the set is a
-//!    fixed point or `max_solves` (16) solves ran. The last tick's set is the warm start (rows
+//!    fixed point or `max_solves` (64) solves ran. The last tick's set is the warm start (rows
 //!    that pushed stay on), so most ticks take one solve. A released separation row is only
 //!    asked for again by the last command next tick (step 4). The stats count the solves
 //!    ([`StepStats::solves`]), the off rows still violated after the last one

@@ -181,29 +181,29 @@ fn lagging_flight(v: f64, behind: f64) -> Vec<Sample> {
 
 #[test]
 fn a_drone_held_back_behind_a_fast_leader_is_not_a_divergence() {
-    // 15 m behind a 5 m/s leader: the bound is 10 m + 3 s × 5 m/s = 25 m.
+    // 28 m behind a 5 m/s leader: the bound is 10 m + 6 s × 5 m/s = 40 m.
     let v = of_samples(
         Limits::unjudged(vec!["d".into()]),
-        &lagging_flight(5.0, 15.0),
+        &lagging_flight(5.0, 28.0),
     );
     assert_eq!(v.result, "pass", "{v:#?}");
-    // 26 m behind the same leader is.
+    // 41 m behind the same leader is.
     let v = of_samples(
         Limits::unjudged(vec!["d".into()]),
-        &lagging_flight(5.0, 26.0),
+        &lagging_flight(5.0, 41.0),
     );
     let d = reason_of(&v, Check::Divergence);
-    assert!((d.limit - 25.0).abs() < 1e-6, "{d:?}");
+    assert!((d.limit - 40.0).abs() < 1e-6, "{d:?}");
     assert!(d.message.contains("top speed 5.00 m/s"), "{}", d.message);
 }
 
 #[test]
 fn a_drone_far_from_a_slow_leader_diverges() {
-    // 12 m behind a 0.5 m/s leader: the bound is 10 m + 1.5 m.
+    // 14 m behind a 0.5 m/s leader: the bound is 10 m + 3 m.
     let v = of_samples(
         Limits::unjudged(vec!["d".into()]),
-        &lagging_flight(0.5, 12.0),
+        &lagging_flight(0.5, 14.0),
     );
     let d = reason_of(&v, Check::Divergence);
-    assert!((d.limit - 11.5).abs() < 1e-6 && d.value > d.limit, "{d:?}");
+    assert!((d.limit - 13.0).abs() < 1e-6 && d.value > d.limit, "{d:?}");
 }
