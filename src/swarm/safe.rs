@@ -79,9 +79,11 @@ use super::sidestep::{self, SidestepSettings};
 use super::{active_set, neighbors, LawError, LawSettings, Obstacle, StepStats, SwarmLaw};
 
 mod active_rows;
+mod candidates;
 mod settings;
 
 use active_rows::{EnvOff, KeyCursor, OffRow};
+use candidates::PairFilter;
 pub(crate) use settings::{gains_from_raw, section};
 pub use settings::{SafeConfigError, SafeSettings};
 
@@ -98,9 +100,9 @@ fn class_counts(keys: &[u64]) -> [usize; 5] {
         let slot = match k >> 60 {
             x if x == K_SEP >> 60 || x == K_CUBOID >> 60 => 0,
             x if x == K_OBS >> 60 => 1,
-            _ => match k & 0xff {
-                x if x == EnvKind::ThrustMax as u64 || x == EnvKind::ThrustMin as u64 => 2,
-                x if x == EnvKind::Tilt as u64 => 3,
+            _ => match env_kind_of(*k) {
+                Some(kind) if !kind.is_attitude() => 2,
+                Some(EnvKind::Tilt) => 3,
                 _ => 4,
             },
         };
@@ -109,8 +111,26 @@ fn class_counts(keys: &[u64]) -> [usize; 5] {
     c
 }
 
+/// The kind of an envelope row's key (`K_ENV | drone << 8 | kind`), from its low byte; `None`
+/// for a byte that is no kind.
+fn env_kind_of(key: u64) -> Option<EnvKind> {
+    EnvKind::all().get((key & 0xff) as usize).copied()
+}
+
 /// Two attitude rows whose directions have |cos| above this are not both kept.
 const ATT_COLLINEAR: f64 = 0.7;
+
+/// The rule of two for a drone's attitude rows: a row of unit direction `u` fits beside the
+/// unit directions `kept` of the rows already kept when fewer than two are kept and none has
+/// |cos| above [`ATT_COLLINEAR`] with it.
+fn fits_beside(kept: &[Vector3<f64>], u: &Vector3<f64>) -> bool {
+    kept.len() < 2 && !kept.iter().any(|k| k.dot(u).abs() > ATT_COLLINEAR)
+}
+
+/// `a / |a|` (zero stays zero).
+fn unit(a: &Vector3<f64>) -> Vector3<f64> {
+    a / a.norm().max(1e-300)
+}
 
 /// Bits of one drone index in a pair key.
 const PAIR_MASK: u64 = (1 << 30) - 1;
@@ -196,6 +216,23 @@ fn relative_bound(drones: &[Kinematics], x: impl Fn(&Kinematics) -> Vector3<f64>
     d1 + d2
 }
 
+/// The grid's reach in sphere mode: the candidate distance of the swarm's largest relative
+/// speed, acceleration and jerk, or the sidestep's reach if larger.
+fn sphere_reach(
+    drones: &[Kinematics],
+    col: &CollisionSettings,
+    sidestep: Option<&SidestepSettings>,
+) -> Vector3<f64> {
+    let side = sidestep.map_or(0.0, |x| x.reach);
+    let bound = [
+        closing_speed_bound(drones),
+        relative_bound(drones, |d| d.a),
+        relative_bound(drones, |d| d.j),
+    ];
+    // Margin: the pair test below computes the closing motion with its own round-off.
+    Vector3::repeat(col.reach_bound(bound).max(side) * (1.0 + 1e-9) + 1e-9)
+}
+
 /// Buffers and memory of safe mode, kept in the law between ticks.
 #[derive(Debug, Default, Clone)]
 pub(crate) struct SafeState {
@@ -226,6 +263,10 @@ pub(crate) struct SafeState {
     off: Vec<OffRow>,
     /// Envelope rows that are off (the iteration switches on those the command violates).
     env_off: Vec<EnvOff>,
+    /// The drones' `p, v, a, j`, packed for the candidate pre-filter.
+    packed: Vec<candidates::Packed>,
+    /// The grid's pairs that may lie within the sidestep's reach, in the grid's order.
+    side_pairs: Vec<(u32, u32)>,
 }
 
 impl SwarmLaw {
@@ -356,15 +397,9 @@ impl SwarmLaw {
     ) {
         self.positions.clear();
         self.positions.extend(drones.iter().map(|d| d.p));
-        let reach = if col.model == CollisionModel::Sphere {
-            let side = sidestep.map_or(0.0, |x| x.reach);
-            let bound = [
-                closing_speed_bound(drones),
-                relative_bound(drones, |d| d.a),
-                relative_bound(drones, |d| d.j),
-            ];
-            // Margin: the pair test below computes the closing motion with its own round-off.
-            Vector3::repeat(col.reach_bound(bound).max(side) * (1.0 + 1e-9) + 1e-9)
+        let sphere = col.model == CollisionModel::Sphere;
+        let reach = if sphere {
+            sphere_reach(drones, col, sidestep)
         } else {
             s.r
         };
@@ -374,6 +409,17 @@ impl SwarmLaw {
         } else {
             self.grid
                 .pairs_within(&self.positions, reach, &mut self.candidates);
+        }
+        if sphere {
+            // Most of the pairs within the swarm's reach are far from their own: drop them
+            // before the exact test (a superset of it, same order), see `candidates`.
+            let st = &mut self.safe;
+            candidates::pack(drones, &mut st.packed);
+            PairFilter::new(col, sidestep).split(
+                &st.packed,
+                &mut self.candidates,
+                &mut st.side_pairs,
+            );
         }
     }
 
@@ -391,7 +437,8 @@ impl SwarmLaw {
         let Some(side) = sidestep else {
             return;
         };
-        for &(i, j) in &self.candidates {
+        // The pairs within the sidestep's reach (`pair_shift` is an exact zero for the others).
+        for &(i, j) in &st.side_pairs {
             let (i, j) = (i as usize, j as usize);
             if same_group(&st.groups, targets, n, i, j) {
                 continue;
@@ -696,12 +743,8 @@ fn keep_attitude_rows(att: &mut Vec<(EnvRow, f64)>, mut dropped: impl FnMut(EnvR
     let mut kept: [Vector3<f64>; 2] = [Vector3::zeros(); 2];
     let mut n_kept = 0;
     att.retain(|(r, _)| {
-        let u = r.a / r.a.norm().max(1e-300);
-        if n_kept == 2
-            || kept[..n_kept]
-                .iter()
-                .any(|k| k.dot(&u).abs() > ATT_COLLINEAR)
-        {
+        let u = unit(&r.a);
+        if !fits_beside(&kept[..n_kept], &u) {
             dropped(*r);
             return false;
         }

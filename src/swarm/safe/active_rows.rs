@@ -6,7 +6,9 @@ use nalgebra::Vector3;
 
 use crate::ggplc::Row;
 
-use super::{separation_pair_row, snap_of, snap_row, SafeState, ATT_COLLINEAR, K_ENV, K_SEP};
+use super::{
+    env_kind_of, fits_beside, separation_pair_row, snap_of, snap_row, unit, SafeState, K_ENV, K_SEP,
+};
 use crate::swarm::collision::CollisionSettings;
 use crate::swarm::{LawError, SwarmLaw};
 
@@ -77,9 +79,9 @@ impl OffRow {
         self.b - self.n.dot(&(snap_of(xdot, self.i) - snap_of(xdot, self.j)))
     }
 
-    /// Violated by the command `ẋ` (relative tolerance [`VIOLATION_TOL`]).
+    /// Violated by the command `ẋ` ([`violated`]).
     fn violated(&self, xdot: &[f64]) -> bool {
-        self.shortfall(xdot) > VIOLATION_TOL * (1.0 + self.b.abs())
+        violated(self.shortfall(xdot), self.b)
     }
 
     fn row(&self, alpha: f64) -> Row {
@@ -111,42 +113,55 @@ pub(super) struct EnvOff {
 }
 
 impl EnvOff {
-    fn violated(&self, xdot: &[f64]) -> bool {
-        let shortfall = self.b - self.a.dot(&snap_of(xdot, self.i));
-        shortfall > VIOLATION_TOL * (1.0 + self.b.abs())
+    /// `b − a·s_i` for the command `ẋ` (> 0: violated).
+    fn shortfall(&self, xdot: &[f64]) -> f64 {
+        self.b - self.a.dot(&snap_of(xdot, self.i))
     }
 
-    /// Whether it may join drone i's attitude rows that are on (`a` of each, in `on`): fewer
-    /// than two, none nearly collinear with it (the rule of the first pass).
-    fn fits(&self, on: &[Vector3<f64>]) -> bool {
-        let u = self.a / self.a.norm().max(1e-300);
-        on.len() < 2
-            && on
-                .iter()
-                .all(|k| (k / k.norm().max(1e-300)).dot(&u).abs() <= ATT_COLLINEAR)
+    /// Violated by the command `ẋ` ([`violated`]).
+    fn violated(&self, xdot: &[f64]) -> bool {
+        violated(self.shortfall(xdot), self.b)
+    }
+
+    /// Whether it may join drone i's attitude rows that are on (the unit directions of up to
+    /// two, and how many there are, from [`attitude_rows_on`]): the rule of the first pass,
+    /// [`fits_beside`].
+    fn fits(&self, (on, count): ([Vector3<f64>; 2], usize)) -> bool {
+        fits_beside(&on[..count], &unit(&self.a))
     }
 }
 
 /// Whether `key` is an attitude (tilt or rate) envelope row's.
 fn is_attitude_key(key: u64) -> bool {
-    key >> 60 == K_ENV >> 60 && {
-        let kind = key & 0xff;
-        kind != crate::swarm::envelope::EnvKind::ThrustMax as u64
-            && kind != crate::swarm::envelope::EnvKind::ThrustMin as u64
-    }
+    key >> 60 == K_ENV >> 60 && env_kind_of(key).is_none_or(|k| k.is_attitude())
 }
 
-/// The `a` of drone i's attitude rows that are on (`keys` parallel to `rows`).
-fn attitude_rows_on(keys: &[u64], rows: &[Row], i: usize) -> Vec<Vector3<f64>> {
-    keys.iter()
-        .zip(rows)
-        .filter(|(key, r)| is_attitude_key(**key) && r.col[0] as usize == 4 * i)
-        .map(|(_, r)| Vector3::new(r.val[0], r.val[1], r.val[2]))
-        .collect()
+/// The unit directions of drone i's attitude rows that are on (`keys` parallel to `rows`):
+/// the first two, and their count capped at 2 (the rule of two never keeps more; a third
+/// would not fit either way).
+fn attitude_rows_on(keys: &[u64], rows: &[Row], i: usize) -> ([Vector3<f64>; 2], usize) {
+    let mut on = [Vector3::zeros(); 2];
+    let mut count = 0;
+    for (key, r) in keys.iter().zip(rows) {
+        if is_attitude_key(*key) && r.col[0] as usize == 4 * i {
+            on[count] = unit(&Vector3::new(r.val[0], r.val[1], r.val[2]));
+            count += 1;
+            if count == 2 {
+                break;
+            }
+        }
+    }
+    (on, count)
 }
 
 /// A row counts as violated when `a·s < b − VIOLATION_TOL (1 + |b|)`.
 const VIOLATION_TOL: f64 = 1e-6;
+
+/// Whether a row `a·s ≥ b` whose command falls short by `shortfall = b − a·s` is violated:
+/// `shortfall > VIOLATION_TOL (1 + |b|)` (separation and envelope rows alike).
+fn violated(shortfall: f64, b: f64) -> bool {
+    shortfall > VIOLATION_TOL * (1.0 + b.abs())
+}
 
 impl SwarmLaw {
     /// The active-set iteration after the first solve: rows that only a predictor switched on
@@ -235,7 +250,7 @@ impl SwarmLaw {
             if idx > n_env_off || !o.violated(xdot) {
                 return true;
             }
-            if o.attitude && !o.fits(&attitude_rows_on(keys, &rows[tracking_rows..], o.i)) {
+            if o.attitude && !o.fits(attitude_rows_on(keys, &rows[tracking_rows..], o.i)) {
                 return true;
             }
             rows.push(snap_row(o.i, &o.a, o.b, alpha_e));
