@@ -9,7 +9,9 @@
 //!    ([`collision::barrier_reach`]): the distance below which a pair closing at its speed,
 //!    acceleration and jerk could switch its separation row on, from the Baumgarte gains
 //!    (`braking_time_s` replaces it by `d_safe + t·v` when given); the grid searches the reach
-//!    of the swarm's largest relative speed, acceleration and jerk. A pair outside it cannot need
+//!    of the swarm's largest relative speed, acceleration and jerk, and a square-root-free
+//!    superset of the per-pair test drops most of its pairs before that test (`safe/candidates.rs`;
+//!    the same rows in the same order). A pair outside it cannot need
 //!    its row, so the row is on in time for the barrier's stable response to stop the pair
 //!    outside `d_safe` — as long as that braking fits the envelope, which
 //!    [`super::feasibility`] checks for the leader plans at load. The keep-right [`sidestep`]
@@ -414,11 +416,18 @@ impl SwarmLaw {
             // Most of the pairs within the swarm's reach are far from their own: drop them
             // before the exact test (a superset of it, same order), see `candidates`.
             let st = &mut self.safe;
+            let grid_pairs = self.candidates.len();
             candidates::pack(drones, &mut st.packed);
             PairFilter::new(col, sidestep).split(
                 &st.packed,
                 &mut self.candidates,
                 &mut st.side_pairs,
+            );
+            tracing::trace!(
+                grid_pairs,
+                kept = self.candidates.len(),
+                sidestep = st.side_pairs.len(),
+                "safe: candidate pairs"
             );
         }
     }
