@@ -31,7 +31,7 @@
 //! joins the old one C⁴. A transition is either one degree-9 Hermite piece (match the state at
 //! `t_now`, rest at the target) or a degree-8 brake followed by a smooth step, whichever is
 //! quicker within the speed/acceleration limits; durations are found by sampling the peaks on
-//! a 3 % grid of durations going up. The returned leader describes the motion from `t_now` on; evaluating it
+//! a 3 % grid of durations going up (`search`: the plain scan's answer, found with few samples). The returned leader describes the motion from `t_now` on; evaluating it
 //! before `t_now` returns the (moving) state at `t_now`, so callers should switch to it at
 //! `t_now`.
 //!
@@ -40,6 +40,9 @@
 use nalgebra::{Complex, Matrix5, Vector3, Vector5};
 
 use crate::config::{LeaderConfig, Trajectory};
+
+mod search;
+use search::timed;
 
 /// Leader state: `p[k]` is the k-th time derivative of the position (ENU, m/sᵏ):
 /// position, velocity, acceleration, jerk, snap.
@@ -311,9 +314,6 @@ pub struct Leader {
     rest: Vector3<f64>,
     limits: Limits,
 }
-
-/// Number of samples per candidate duration when checking peaks of a Hermite transition.
-const PEAK_SAMPLES: usize = 400;
 
 impl Leader {
     /// A leader at rest at `p` forever (also how `Trajectory::Hold` is resolved).
@@ -620,23 +620,6 @@ fn hermite(start: &LeaderState, target: Option<Vector3<f64>>, dur: f64) -> [Vect
     c
 }
 
-/// Sampled peak speed and acceleration of a polynomial piece.
-fn peaks(piece: &Piece) -> (f64, f64) {
-    peaks_every(piece, 1)
-}
-
-/// [`peaks`] over every `stride`-th of its samples: a subset, so never above them.
-fn peaks_every(piece: &Piece, stride: usize) -> (f64, f64) {
-    let mut v: f64 = 0.0;
-    let mut a: f64 = 0.0;
-    for i in (0..=PEAK_SAMPLES).step_by(stride) {
-        let st = piece.eval_tau(i as f64 / PEAK_SAMPLES as f64);
-        v = v.max(st.p[1].norm());
-        a = a.max(st.p[2].norm());
-    }
-    (v, a)
-}
-
 /// A C⁴ transition from `start` (at `t_now`) to rest at `target` (or, with `None`, a stop
 /// wherever the brake ends), as pieces. Empty when already at rest at the goal.
 ///
@@ -689,88 +672,6 @@ fn transition(
         }
         None => plan_b,
     }
-}
-
-/// One polynomial piece from `start` to rest (at `target`, or free), with the shortest
-/// duration on a geometric grid (3 % steps, going up from `speed/accel`) whose sampled peak speed and
-/// acceleration satisfy the limits; a limit already exceeded at the start is raised to the
-/// start's value. Returns `(violation, piece)` where `violation = max(v/v_lim, a/a_lim)` (≤ 1
-/// when the limits hold; otherwise the grid's least-violating duration is returned), or `None`
-/// when already at rest at the goal.
-fn timed(
-    t_now: f64,
-    start: &LeaderState,
-    target: Option<Vector3<f64>>,
-    limits: Limits,
-) -> Option<(f64, Piece)> {
-    let dist = target.map_or(0.0, |t| (t - start.p[0]).norm());
-    if dist < 1e-12 && start.is_at_rest(1e-12) {
-        return None;
-    }
-    let v_lim = limits.speed.max(start.p[1].norm());
-    let a_lim = limits.accel.max(start.p[2].norm());
-    // From a short time up to well beyond the rest-to-rest time plus the time to brake.
-    let t_rr = smooth_step_duration(dist, limits);
-    let t_brake = 4.0 * start.p[1].norm() / limits.accel;
-    let t_hi = 4.0 * (t_rr + t_brake) + 2.0;
-    // No transition shorter than the limits' time scale v/a: a very short piece would meet the
-    // speed/acceleration limits with jerk and snap far beyond what a vehicle can follow.
-    let t_floor = (limits.speed / limits.accel).min(t_hi);
-    // From rest the Hermite piece is the smooth step, whose peaks fall as it lengthens and meet
-    // the limits from `t_rr` on (closed form); the sampled peaks are within 1e-4 of the true
-    // ones, so the grid points below 0.9 t_rr fail and need no check. (A take-off plans one
-    // such piece per vehicle in one control tick: checking them all took ~9 ms each.)
-    let skip_below = if start.is_at_rest(0.0) && target.is_some() {
-        0.9 * t_rr
-    } else {
-        0.0
-    };
-    let violation = |piece: &Piece, stride: usize| {
-        let (v, a) = peaks_every(piece, stride);
-        (v / v_lim).max(a / a_lim)
-    };
-    let piece_at = |t: f64| {
-        let mut piece = Piece::poly(t_now, t, hermite(start, target, t));
-        if let Some(goal) = target {
-            piece.end = goal; // exact (the coefficient sum equals it to rounding)
-        }
-        piece
-    };
-    // First pass: the first grid point that meets the limits. One sample in ten already over
-    // them rejects a point (the samples' peak is at least theirs), so most points cost a tenth.
-    let mut t = t_floor;
-    while t <= t_hi * 1.0001 {
-        if t >= skip_below {
-            let piece = piece_at(t);
-            if violation(&piece, 10) <= 1.0 {
-                let v = violation(&piece, 1);
-                if v <= 1.0 {
-                    return Some((v, piece));
-                }
-            }
-        }
-        t *= 1.03;
-    }
-    // None does: the least-violating point of the whole grid.
-    let mut best: Option<(f64, Piece)> = None;
-    let mut t = t_floor;
-    while t <= t_hi * 1.0001 {
-        let piece = piece_at(t);
-        let (v, a) = peaks(&piece);
-        let violation = (v / v_lim).max(a / a_lim);
-        if violation <= 1.0 {
-            return Some((violation, piece));
-        }
-        let better = match &best {
-            Some((b, _)) => violation < *b,
-            None => true,
-        };
-        if better {
-            best = Some((violation, piece));
-        }
-        t *= 1.03;
-    }
-    best
 }
 
 fn check_finite(name: &str, what: &'static str, v: &[f64]) -> Result<(), LeaderError> {

@@ -25,6 +25,7 @@ mod state;
 #[cfg(test)]
 mod tests;
 mod tick;
+mod timing;
 mod view;
 
 pub use report::{RunReport, RunSummary, VehicleOutcome};
@@ -133,14 +134,6 @@ impl Drop for Shutdown {
     fn drop(&mut self) {
         self.trigger();
     }
-}
-
-fn percentile(v: &mut [f64], q: f64) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(|a, b| a.total_cmp(b));
-    v[((v.len() - 1) as f64 * q).round() as usize]
 }
 
 /// Fly the configured swarm. `interrupt` resolving (an operator signal in the binary) lands
@@ -486,8 +479,8 @@ fn report(mut ctl: Control) -> RunReport {
             v.outcome.clone()
         })
         .collect();
-    let loop_us_p50 = percentile(&mut ctl.law.loop_us, 0.5);
-    let loop_us_p99 = percentile(&mut ctl.law.loop_us, 0.99);
+    let loop_us_p50 = ctl.law.loop_us.quantile(0.5);
+    let loop_us_p99 = ctl.law.loop_us.quantile(0.99);
     let leader_of: Vec<usize> = ctl.cfg.vehicles.iter().map(|v| v.leader).collect();
     let mission_start = ctl.record.mission_start.take();
     let rec = ctl.record.finish(&leader_of);

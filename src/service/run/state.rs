@@ -95,7 +95,8 @@ pub(super) struct LawState {
     /// The vehicles the law flew last tick (its indices).
     pub prev_map: Vec<usize>,
     pub stats: StepStats,
-    pub loop_us: Vec<f64>,
+    /// The law's step times (µs), for the report's percentiles.
+    pub loop_us: super::timing::LoopTimes,
     pub buffers: Buffers,
 }
 
@@ -327,7 +328,7 @@ impl Control {
                 safe: scenario.safe.clone(),
                 prev_map: Vec::new(),
                 stats: StepStats::default(),
-                loop_us: Vec::new(),
+                loop_us: Default::default(),
                 buffers: Buffers::default(),
             },
             record,

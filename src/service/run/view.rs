@@ -86,7 +86,7 @@ impl Control {
             vehicles,
             pairs,
             closest: self.closest_for_view(),
-            loop_us: self.law.loop_us.last().copied().unwrap_or(f64::NAN),
+            loop_us: self.law.loop_us.last().unwrap_or(f64::NAN),
             missed: self.missed,
         }
     }
