@@ -336,6 +336,10 @@ def judge(report, summary, rss, last_sysid, out, args):
     report["rss_kib_max"] = max((r for _, r in rss), default=None)
     report["rss_samples"] = len(rss)
     report["rss_kib_every_30s"] = [r for k, (_, r) in enumerate(rss) if k % 6 == 0]
+    # The whole series, to see where memory grows (sampled every 5 s from swarmctl's start).
+    with open(out / "rss.csv", "w") as f:
+        f.write("t_s,rss_kib\n")
+        f.writelines(f"{t},{r}\n" for t, r in rss)
     if after and max(after) > after[0] * (1 + args.rss_growth):
         fails.append(f"RSS grew from {after[0]} KiB to {max(after)} KiB after the first minute")
     outcomes = summary.get("outcomes", [])

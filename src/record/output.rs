@@ -316,11 +316,19 @@ impl PlotTrace {
         self
     }
 
-    /// Drop every other kept sample (the closest pair of each two stays).
+    /// Drop every other kept sample (the closest pair of each two stays). In place: the
+    /// vectors keep their capacity, so a full bounded trace allocates nothing more.
     fn halve(&mut self) {
         fn every_other<T: Copy>(v: &mut Vec<T>) {
-            let kept: Vec<T> = v.iter().step_by(2).copied().collect();
-            *v = kept;
+            let kept = v.len().div_ceil(2);
+            for k in 0..kept {
+                v[k] = v[2 * k];
+            }
+            v.truncate(kept);
+        }
+        fn refill<T>(v: &mut Vec<T>, from: impl Iterator<Item = T>) {
+            v.clear();
+            v.extend(from);
         }
         let mins: Vec<(f64, [f64; 3])> = self
             .active_min
@@ -328,13 +336,14 @@ impl PlotTrace {
             .zip(self.active_min_dxyz.chunks(2))
             .map(|(d, x)| closer((d[0], x[0]), d.get(1).map(|&d1| (d1, x[1]))))
             .collect();
-        self.active_min = mins.iter().map(|m| m.0).collect();
-        self.active_min_dxyz = mins.iter().map(|m| m.1).collect();
-        self.closest = self
+        refill(&mut self.active_min, mins.iter().map(|m| m.0));
+        refill(&mut self.active_min_dxyz, mins.iter().map(|m| m.1));
+        let closest: Vec<f64> = self
             .closest
             .chunks(2)
             .map(|c| nan_min(c[0], c.get(1).copied()))
             .collect();
+        refill(&mut self.closest, closest.into_iter());
         every_other(&mut self.t);
         self.pos.iter_mut().for_each(every_other);
         self.thrust.iter_mut().for_each(every_other);
@@ -534,7 +543,21 @@ mod trace_tests {
     fn a_bounded_trace_stays_bounded_spans_the_flight_and_keeps_the_closest_pair() {
         let mut tr = PlotTrace::new("t", [1.0; 3], None, &[0, 0]).bounded(64);
         let n = 10_000;
+        let caps = |tr: &PlotTrace| {
+            [
+                tr.t.capacity(),
+                tr.pos[0].capacity(),
+                tr.active_min.capacity(),
+            ]
+        };
+        let mut full = None;
         for k in 0..n {
+            // Once full, it allocates no more.
+            match k {
+                64 => full = Some(caps(&tr)),
+                65.. => assert_eq!(Some(caps(&tr)), full, "sample {k}"),
+                _ => {}
+            }
             // The closest approach is one sample in the middle of the flight.
             let d = if k == 5_002 {
                 0.25

@@ -5,7 +5,7 @@
 
 use mavlink::dialects::common::{MavMessage, MavSeverity};
 
-use super::plan::{ApproachJob, Planned};
+use super::plan::{PlanJob, Planned};
 use crate::link::{LinkError, MavCmd, MavResult, RateSetpoint, Snapshot};
 use crate::service::gcs::View;
 
@@ -68,7 +68,7 @@ pub(super) enum Action {
     LeaderMsg(usize, Box<MavMessage>),
     View(View),
     /// Plan these transitions on a blocking thread; answered by [`Event::Planned`].
-    Plan(Box<ApproachJob>),
+    Plan(Box<PlanJob>),
 }
 
 /// The actions of one tick, in order.

@@ -414,7 +414,7 @@ fn execute(
                 let (id, n, started) = (job.id, job.items.len(), Instant::now());
                 let planned = tokio::task::spawn_blocking(move || job.run()).await;
                 let ms = started.elapsed().as_secs_f64() * 1e3;
-                tracing::info!(vehicles = n, ms = format!("{ms:.0}"), "approach planned");
+                tracing::info!(vehicles = n, ms = format!("{ms:.0}"), "transitions planned");
                 let planned = planned.unwrap_or_else(|e| plan::Planned::failed(id, &e));
                 let _ = tx.send(Event::Planned(planned)).await;
             });

@@ -9,7 +9,7 @@ use nalgebra::Vector3;
 use tracing::{info, warn};
 
 use super::actions::Action;
-use super::plan::{plan_ahead_s, ApproachJob, PendingPlan, PlanItem, Planned, LATE_S};
+use super::plan::{plan_ahead_s, PendingPlan, PlanItem, PlanJob, Planned, Start, LATE_S};
 use super::state::{Control, Status, Vehicle};
 use super::ServiceError;
 use crate::leader::Leader;
@@ -85,6 +85,9 @@ impl Control {
     }
 
     fn takeoff(&mut self, t: f64, t0: f64) -> Result<(), ServiceError> {
+        if self.pending_plan(t) {
+            return Ok(()); // the vehicles hold where they are until the switch
+        }
         let m = &self.settings.mission;
         let flying = || {
             self.vehicles
@@ -157,7 +160,7 @@ impl Control {
     }
 
     fn approach(&mut self, t: f64) {
-        if self.pending_approach(t) {
+        if self.pending_plan(t) {
             return; // the vehicles fly on as they flew until the switch
         }
         for i in 0..self.vehicles.len() {
@@ -224,24 +227,58 @@ impl Control {
     }
 
     /// Take-off transfers: from where each vehicle holds to its start point, or (GCS take-off)
-    /// to the take-off height above its spawn point.
+    /// to the take-off height above its spawn point. Planned off the tick as the approach is
+    /// ([`super::plan`]): this queues the job, and [`Phase::Takeoff`] waits for its join time,
+    /// every vehicle holding where it is (or flying the transfer it holds on) until then.
     pub(super) fn start_takeoff(&mut self, t: f64) -> Result<(), ServiceError> {
-        let m = &self.settings.mission;
-        for v in self.vehicles.iter_mut() {
-            let from = v.transfer.as_ref().map_or(v.last_p, |tr| tr.goal);
-            let s = v.cfg.spawn;
-            let goal = match self.takeoff_height {
-                Some(h) => Vector3::new(s[0], s[1], s[2] + h),
-                None => Vector3::from(v.cfg.position),
-            };
-            let tr = Transfer::from_rest(t, from, goal, m.takeoff_speed, m.takeoff_accel);
-            v.transfer = Some(tr.map_err(transfer_error(v))?);
-        }
+        let items = self
+            .vehicles
+            .iter()
+            .enumerate()
+            .map(|(i, v)| {
+                let from = v.transfer.as_ref().map_or(v.last_p, |tr| tr.goal);
+                let s = v.cfg.spawn;
+                let goal = match self.takeoff_height {
+                    Some(h) => Vector3::new(s[0], s[1], s[2] + h),
+                    None => Vector3::from(v.cfg.position),
+                };
+                PlanItem {
+                    vehicle: i,
+                    name: v.cfg.name.clone(),
+                    start: Start::Rest(from),
+                    goal,
+                }
+            })
+            .collect();
+        self.queue_plan(t, items, None);
         Ok(())
     }
 
+    /// Queue the transitions `items`, decided at `t`, for planning off the tick; the vehicles
+    /// that follow their leader keep following it on the mission clock `mission_t0` (if any)
+    /// until the switch.
+    fn queue_plan(&mut self, t: f64, items: Vec<PlanItem>, mission_t0: Option<f64>) {
+        let m = &self.settings.mission;
+        let ahead = plan_ahead_s(items.len());
+        self.plan_seq += 1;
+        let job = PlanJob {
+            id: self.plan_seq,
+            t: t + ahead,
+            ahead,
+            speed: m.takeoff_speed,
+            accel: m.takeoff_accel,
+            items,
+        };
+        self.out.push(Action::Plan(Box::new(job.clone())));
+        self.planning = Some(PendingPlan {
+            job,
+            mission_t0,
+            ready: None,
+        });
+    }
+
     /// Approach transfers to the landing slots (the spawn points, assigned nearest first),
-    /// planned off the tick ([`super::plan`]): this queues the [`ApproachJob`]
+    /// planned off the tick ([`super::plan`]): this queues the [`PlanJob`]
     /// ([`Action::Plan`]); the vehicles switch to its transfers at its join time, once they are
     /// back. Until then every vehicle flies on as it flew, and [`Phase::Approach`] waits.
     pub(super) fn start_approach(&mut self, t: f64, t0: f64) -> Result<(), ServiceError> {
@@ -255,11 +292,21 @@ impl Control {
             .collect();
         let here: Vec<Vector3<f64>> = self.vehicles.iter().map(|v| v.last_p).collect();
         let slot_of = assign_slots(&here, &slots);
+        let mission_t0 = self.mission_t0();
         let mut items = Vec::with_capacity(self.vehicles.len());
         for (i, v) in self.vehicles.iter_mut().enumerate() {
-            let (from, offset) = match &v.transfer {
-                Some(tr) => (tr.leader.clone(), tr.offset),
-                None => (self.leaders[v.cfg.leader].clone(), t0),
+            // A vehicle without a transfer follows its leader in the mission, and holds where
+            // it is before (a landing while the take-off is still being planned).
+            let start = match (&v.transfer, mission_t0) {
+                (Some(tr), _) => Start::Flying {
+                    leader: tr.leader.clone(),
+                    offset: tr.offset,
+                },
+                (None, Some(_)) => Start::Flying {
+                    leader: self.leaders[v.cfg.leader].clone(),
+                    offset: t0,
+                },
+                (None, None) => Start::Rest(v.last_p),
             };
             let s = slots[slot_of[i]];
             let goal = Vector3::new(s.x, s.y, s.z + m.land_approach_height_m);
@@ -268,26 +315,11 @@ impl Control {
             items.push(PlanItem {
                 vehicle: i,
                 name,
-                from,
-                offset,
+                start,
                 goal,
             });
         }
-        self.plan_seq += 1;
-        let job = ApproachJob {
-            id: self.plan_seq,
-            t: t + plan_ahead_s(items.len()),
-            ahead: plan_ahead_s(items.len()),
-            speed: m.takeoff_speed,
-            accel: m.takeoff_accel,
-            items,
-        };
-        self.out.push(Action::Plan(Box::new(job.clone())));
-        self.planning = Some(PendingPlan {
-            job,
-            mission_t0: self.mission_t0(),
-            ready: None,
-        });
+        self.queue_plan(t, items, mission_t0);
         Ok(())
     }
 
@@ -305,9 +337,9 @@ impl Control {
         Ok(())
     }
 
-    /// While an approach is planned: switch to it at the first tick at or after its join time,
-    /// or plan it again further ahead if it came back too late. True while it is pending.
-    fn pending_approach(&mut self, t: f64) -> bool {
+    /// While transitions are planned: switch to them at the first tick at or after their join
+    /// time, or plan them again further ahead if they came back too late. True while pending.
+    fn pending_plan(&mut self, t: f64) -> bool {
         let Some(p) = self.planning.as_mut() else {
             return false;
         };
@@ -322,7 +354,7 @@ impl Control {
             let ahead_s = p.job.ahead;
             warn!(
                 t_s = t,
-                ahead_s, "approach planned too late: planning it again"
+                ahead_s, "transitions planned too late: planning them again"
             );
             self.out.push(Action::Plan(Box::new(p.job.clone())));
             return true;

@@ -1,16 +1,17 @@
-//! Transitions planned off the control tick.
+//! Transitions planned off the control tick: the take-off and the approach.
 //!
 //! The approach to the landing slots plans one C⁴ transition per vehicle (`Leader::goto` from a
-//! moving leader: a duration search on a grid, up to a few ms each). Done inside one tick, a
+//! moving leader: a duration search on a grid, a fraction of a ms each). Done inside one tick, a
 //! 100-vehicle swarm stalled the loop for 0.74 s. Instead the tick that starts the approach
-//! captures each vehicle's inputs in an [`ApproachJob`] (cheap: clones of the leaders it joins
-//! and the slot goals) and returns it as an action; the driver runs [`ApproachJob::run`] on a
+//! captures each vehicle's inputs in a [`PlanJob`] (cheap: clones of the leaders it joins
+//! and the slot goals) and returns it as an action; the driver runs [`PlanJob::run`] on a
 //! blocking thread and hands the [`Planned`] transfers back as an event, which the next tick picks
 //! up. Meanwhile every vehicle keeps flying what it flew (its leader, or its own transfer), so
-//! the loop keeps its deadlines.
+//! the loop keeps its deadlines. The take-off is planned the same way (one transition from rest
+//! per vehicle, about 16 µs each): the vehicles hold where they are until its join time.
 //!
 //! Each transition joins what the vehicle flies C⁴ at a join time a little ahead,
-//! [`ApproachJob::t`] = decision time + [`plan_ahead_s`], and the vehicle switches to it at the
+//! [`PlanJob::t`] = decision time + [`plan_ahead_s`], and the vehicle switches to it at the
 //! first tick at or after that time: following its trajectory until then, it is where the
 //! transition starts. A plan that comes back more than [`LATE_S`] after its join time is
 //! planned again from the same inputs, twice as far ahead, rather than switched to late (the
@@ -26,28 +27,36 @@ use crate::service::mission::Transfer;
 pub(super) const LATE_S: f64 = 0.05;
 
 /// How far ahead of the decision the transitions of `n` vehicles join (s): about 15 ms per
-/// vehicle (the planning costs up to ~7 ms each on an idle core), at least 0.2 s.
+/// vehicle (an approach transition costs about 0.2 ms on an idle core, a take-off far less:
+/// the margin covers a loaded host), at least 0.2 s.
 pub(super) fn plan_ahead_s(n: usize) -> f64 {
     (0.015 * n as f64).max(0.2)
 }
 
-/// One vehicle's approach transition, not yet planned.
+/// Where a transition starts.
+#[derive(Debug, Clone)]
+pub(super) enum Start {
+    /// From what the vehicle flies (its leader, or its own transfer's), on a clock `offset`
+    /// behind the run clock (its time is `t − offset`): a C⁴ join.
+    Flying { leader: Leader, offset: f64 },
+    /// From rest at a point (a take-off from where the vehicle holds).
+    Rest(Vector3<f64>),
+}
+
+/// One vehicle's transition, not yet planned.
 #[derive(Debug, Clone)]
 pub(super) struct PlanItem {
     /// Index of the vehicle.
     pub vehicle: usize,
     /// Its name, for errors.
     pub name: String,
-    /// What it flies now (its leader, or its own transfer's).
-    pub from: Leader,
-    /// `from`'s clock offset: its time is `t − offset`.
-    pub offset: f64,
+    pub start: Start,
     pub goal: Vector3<f64>,
 }
 
-/// Every vehicle's approach, joining at run time `t`.
+/// Every vehicle's transition (the take-off, or the approach), joining at run time `t`.
 #[derive(Debug, Clone)]
-pub(super) struct ApproachJob {
+pub(super) struct PlanJob {
     /// Which plan this is: a later plan, or an interrupt, makes an older one stale.
     pub id: u64,
     /// The join time (run clock, s).
@@ -59,7 +68,7 @@ pub(super) struct ApproachJob {
     pub items: Vec<PlanItem>,
 }
 
-/// The result of an [`ApproachJob`]: every vehicle's transfer, or what failed as
+/// The result of a [`PlanJob`]: every vehicle's transfer, or what failed as
 /// `(vehicle or task, message)`.
 #[derive(Debug)]
 pub(super) struct Planned {
@@ -72,12 +81,12 @@ impl Planned {
     pub fn failed(id: u64, e: &dyn std::fmt::Display) -> Planned {
         Planned {
             id,
-            transfers: Err(("approach planning".into(), format!("task failed: {e}"))),
+            transfers: Err(("transition planning".into(), format!("task failed: {e}"))),
         }
     }
 }
 
-impl ApproachJob {
+impl PlanJob {
     /// Plan every transition (the costly part: off the control tick).
     pub fn run(self) -> Planned {
         let (t, speed, accel) = (self.t, self.speed, self.accel);
@@ -85,8 +94,13 @@ impl ApproachJob {
             .items
             .into_iter()
             .map(|it| {
-                Transfer::from_leader(&it.from, t, it.offset, it.goal, speed, accel)
-                    .map(|tr| (it.vehicle, tr))
+                let tr = match &it.start {
+                    Start::Flying { leader, offset } => {
+                        Transfer::from_leader(leader, t, *offset, it.goal, speed, accel)
+                    }
+                    Start::Rest(p) => Transfer::from_rest(t, *p, it.goal, speed, accel),
+                };
+                tr.map(|tr| (it.vehicle, tr))
                     .map_err(|e| (it.name, e.to_string()))
             })
             .collect();
@@ -97,12 +111,12 @@ impl ApproachJob {
     }
 }
 
-/// The approach being planned: its job (kept to plan again if it comes back late), the
-/// mission clock the vehicles that follow their leader keep following until the switch, and
-/// the transfers once they are back.
+/// The transitions being planned: their job (kept to plan again if it comes back late), the
+/// mission clock the vehicles that follow their leader keep following until the switch (none
+/// for a take-off), and the transfers once they are back.
 #[derive(Debug)]
 pub(super) struct PendingPlan {
-    pub job: ApproachJob,
+    pub job: PlanJob,
     pub mission_t0: Option<f64>,
     pub ready: Option<Vec<(usize, Transfer)>>,
 }

@@ -118,6 +118,9 @@ fn takeoff_from_ready_climbs_to_the_height_above_spawn() {
     let a = command(&mut c, SwarmCommand::Takeoff { height: 2.5 }, 3.0);
     assert_eq!(acks(&a), [(tk, MAV_RESULT_IN_PROGRESS)]);
     assert_eq!(c.phase, Phase::Takeoff { t0: 3.0 });
+    run_plans(&mut c, &a);
+    c.advance_phase(3.0 + plan_ahead_s(c.vehicles.len()))
+        .unwrap();
     for v in &c.vehicles {
         let goal = v.transfer.as_ref().expect("take-off transfer").goal;
         assert!((goal.z - (v.cfg.spawn[2] + 2.5)).abs() < 1e-12);
@@ -326,6 +329,10 @@ fn takeoff_ends_at_the_start_points_and_approach_lands_each_vehicle() {
     flying(&mut c, Phase::BringUp);
     c.advance_phase(2.0).unwrap();
     assert_eq!(c.phase, Phase::Takeoff { t0: 2.0 });
+    let a = actions(&mut c);
+    run_plans(&mut c, &a);
+    c.advance_phase(2.0 + plan_ahead_s(c.vehicles.len()))
+        .unwrap();
     c.advance_phase(3.0).unwrap();
     assert_eq!(c.phase, Phase::Takeoff { t0: 2.0 }, "still climbing");
     for v in c.vehicles.iter_mut() {
@@ -691,6 +698,51 @@ fn a_vehicle_that_leaves_offboard_is_released_not_fought() {
         .any(|a| matches!(a, Action::Setpoint(3, _) | Action::Land(3))));
     assert!(a.iter().any(|a| matches!(a, Action::Setpoint(0, _))));
     assert_eq!(c.vehicles[0].status, Status::Controlled);
+}
+
+#[test]
+fn the_takeoff_is_planned_off_the_tick_and_equals_the_tick_s_own_plan() {
+    use crate::service::mission::Transfer;
+    let mut c = control("show100-sitl.toml");
+    flying(&mut c, Phase::BringUp);
+    for v in c.vehicles.iter_mut() {
+        v.last_p = Vector3::from(v.cfg.spawn);
+        v.transfer = None;
+    }
+    let n = c.vehicles.len();
+    let (t, tj) = (2.0, 2.0 + plan_ahead_s(n));
+    let m = &c.settings.mission;
+    let (speed, accel) = (m.takeoff_speed, m.takeoff_accel);
+    let expected: Vec<Transfer> = c
+        .vehicles
+        .iter()
+        .map(|v| {
+            let goal = Vector3::from(v.cfg.position);
+            Transfer::from_rest(tj, v.last_p, goal, speed, accel).unwrap()
+        })
+        .collect();
+
+    // The tick that starts the take-off plans nothing: it queues one job for every vehicle.
+    c.advance_phase(t).unwrap();
+    assert_eq!(c.phase, Phase::Takeoff { t0: t });
+    assert!(c.vehicles.iter().all(|v| v.transfer.is_none()));
+    let a = actions(&mut c);
+    assert_eq!(a.iter().filter(|a| matches!(a, Action::Plan(_))).count(), 1);
+    // Ticks while it plans, and once it is back before the join: every vehicle holds.
+    c.advance_phase(t + 0.1).unwrap();
+    run_plans(&mut c, &a);
+    c.advance_phase(tj - 0.01).unwrap();
+    assert!(c.vehicles.iter().all(|v| v.transfer.is_none()));
+    assert!(!actions(&mut c).iter().any(|a| matches!(a, Action::Plan(_))));
+    // At the join: the transitions the tick would have planned, starting then.
+    c.advance_phase(tj).unwrap();
+    assert!(c.planning.is_none());
+    assert_eq!(c.phase, Phase::Takeoff { t0: t }, "climbing");
+    for (v, e) in c.vehicles.iter().zip(&expected) {
+        let tr = v.transfer.as_ref().expect("take-off transfer");
+        assert_eq!((&tr.leader, tr.goal), (&e.leader, e.goal), "{}", v.cfg.name);
+        assert_eq!(tr.eval(tj).p[0], v.last_p);
+    }
 }
 
 /// The 100-vehicle show in mid-mission (every leader moving), each vehicle on its leader.

@@ -67,7 +67,8 @@ impl LoopTimes {
     }
 
     /// How many step times were counted.
-    pub fn len(&self) -> u64 {
+    #[cfg(test)]
+    pub fn count(&self) -> u64 {
         self.n
     }
 
@@ -125,7 +126,7 @@ mod tests {
         for _ in 0..1_000_000 {
             t.push(rng.gen_range(50.0..5_000.0));
         }
-        assert_eq!(t.len(), 1_000_000);
+        assert_eq!(t.count(), 1_000_000);
         assert_eq!(t.heap_bytes(), before);
     }
 
@@ -159,7 +160,7 @@ mod tests {
         let mut t = LoopTimes::default();
         assert!(t.quantile(0.5).is_nan());
         t.push(f64::NAN);
-        assert_eq!(t.len(), 0);
+        assert_eq!(t.count(), 0);
         t.push(0.0);
         t.push(1e12);
         assert_eq!(t.quantile(0.0), 0.0);
