@@ -18,7 +18,8 @@ with `allowed_sysids = [255]`. Then it
 5. samples swarmctl's RSS every few seconds and reads its `summary.json` at the end.
 
 It prints one JSON report and exits 1 when a criterion fails: control-loop deadlines missed >= 1 %,
-RSS after the first minute of the mission growing by more than `--rss-growth` (fraction), a vehicle
+RSS in flight (from 90 s to the control loop's end; the outputs written after it are reported
+apart) growing by more than `--rss-growth` (fraction), a vehicle
 other than the restarted one lost or released, the restarted vehicle armed after its restart, or a
 vehicle that did not land and disarm.
 
@@ -43,6 +44,9 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mav2  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
+# What swarmctl logs when its control loop has ended and it writes the outputs (summary, plots):
+# memory after it is not the flight's (src/service/run/mod.rs, FLIGHT_OVER).
+FLIGHT_OVER = "control loop ended, writing the outputs"
 
 
 def free_udp_port():
@@ -290,9 +294,12 @@ def main():
         fl.start()
         rss = []
         restarted = False
+        flight_over_at = None
         while ctl.poll() is None:
             t = time.monotonic() - t0
             r = rss_kib(ctl.pid)
+            if flight_over_at is None and FLIGHT_OVER in Path(logs["swarmctl"].name).read_text(errors="replace"):
+                flight_over_at = round(t, 1)
             if r is not None:
                 rss.append((round(t, 1), r))
             if not restarted and t >= args.restart_at:
@@ -309,6 +316,7 @@ def main():
         report.update(stats)
         report["swarmctl_rc"] = ctl.returncode
         report["wall_s"] = round(time.monotonic() - t0, 1)
+        report["flight_over_s"] = flight_over_at
     finally:
         for p in procs:
             if p.poll() is None:
@@ -331,9 +339,14 @@ def judge(report, summary, rss, last_sysid, out, args):
         if missed / ticks >= 0.01:
             fails.append(f"missed {missed} of {ticks} deadlines")
     t_first = rss[0][0] if rss else 0.0
-    after = [r for t, r in rss if t >= t_first + 60.0 + 30.0]
+    # The flight's memory: from 90 s after the start to the control loop's end (the outputs and
+    # plots written after it are a one-off cost, reported apart).
+    t_over = report.get("flight_over_s")
+    in_flight = [(t, r) for t, r in rss if t_over is None or t < t_over]
+    after = [r for t, r in in_flight if t >= t_first + 60.0 + 30.0]
     report["rss_kib_at_90s"] = after[0] if after else None
-    report["rss_kib_max"] = max((r for _, r in rss), default=None)
+    report["rss_kib_max"] = max((r for _, r in in_flight), default=None)
+    report["rss_kib_max_writing_outputs"] = max((r for t, r in rss if t_over is not None and t >= t_over), default=None)
     report["rss_samples"] = len(rss)
     report["rss_kib_every_30s"] = [r for k, (_, r) in enumerate(rss) if k % 6 == 0]
     # The whole series, to see where memory grows (sampled every 5 s from swarmctl's start).

@@ -470,6 +470,10 @@ where
     out
 }
 
+/// Logged when the control loop has ended and the outputs (summary, plots) are being written:
+/// what comes after it is no longer the flight (the soak judges memory up to this line).
+pub const FLIGHT_OVER: &str = "control loop ended, writing the outputs";
+
 fn report(mut ctl: Control) -> RunReport {
     let outcomes: Vec<VehicleOutcome> = ctl
         .vehicles
@@ -483,6 +487,7 @@ fn report(mut ctl: Control) -> RunReport {
     let loop_us_p99 = ctl.law.loop_us.quantile(0.99);
     let leader_of: Vec<usize> = ctl.cfg.vehicles.iter().map(|v| v.leader).collect();
     let mission_start = ctl.record.mission_start.take();
+    tracing::info!("{FLIGHT_OVER}");
     let rec = ctl.record.finish(&leader_of);
     let verdict = report::run_verdict(rec.verdict.as_ref(), &outcomes);
     RunReport {
