@@ -18,8 +18,8 @@ with `allowed_sysids = [255]`. Then it
 5. samples swarmctl's RSS every few seconds and reads its `summary.json` at the end.
 
 It prints one JSON report and exits 1 when a criterion fails: control-loop deadlines missed >= 1 %,
-RSS in flight (from 90 s to the control loop's end; the outputs written after it are reported
-apart) growing by more than `--rss-growth` (fraction), a vehicle
+RSS in flight (from `--rss-from` s, default 60: the first minute, to the control loop's end; the
+outputs written after it are reported apart) growing by more than `--rss-growth` (fraction), a vehicle
 other than the restarted one lost or released, the restarted vehicle armed after its restart, or a
 vehicle that did not land and disarm.
 
@@ -264,6 +264,8 @@ def main():
     ap.add_argument("--climb", type=float, default=4.0)
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--rss-growth", type=float, default=0.10)
+    ap.add_argument("--rss-from", type=float, default=60.0,
+                    help="s after swarmctl's start from which RSS must not grow (default 60)")
     ap.add_argument("--out", default=str(ROOT / "runs/soak"))
     ap.add_argument("--swarmctl", default=os.environ.get("SWARMCTL_BIN", str(ROOT / "target/release/swarmctl")))
     ap.add_argument("--sitl", default=os.environ.get("SWARM_SITL_BIN", str(ROOT / "target/release/swarm-sitl")))
@@ -339,12 +341,13 @@ def judge(report, summary, rss, last_sysid, out, args):
         if missed / ticks >= 0.01:
             fails.append(f"missed {missed} of {ticks} deadlines")
     t_first = rss[0][0] if rss else 0.0
-    # The flight's memory: from 90 s after the start to the control loop's end (the outputs and
-    # plots written after it are a one-off cost, reported apart).
+    # The flight's memory: from --rss-from s after the start to the control loop's end (the
+    # outputs and plots written after it are a one-off cost, reported apart).
     t_over = report.get("flight_over_s")
     in_flight = [(t, r) for t, r in rss if t_over is None or t < t_over]
-    after = [r for t, r in in_flight if t >= t_first + 60.0 + 30.0]
-    report["rss_kib_at_90s"] = after[0] if after else None
+    after = [r for t, r in in_flight if t >= t_first + args.rss_from]
+    report["rss_from_s"] = args.rss_from
+    report["rss_kib_at_rss_from"] = after[0] if after else None
     report["rss_kib_max"] = max((r for _, r in in_flight), default=None)
     report["rss_kib_max_writing_outputs"] = max((r for t, r in rss if t_over is not None and t >= t_over), default=None)
     report["rss_samples"] = len(rss)
@@ -354,7 +357,7 @@ def judge(report, summary, rss, last_sysid, out, args):
         f.write("t_s,rss_kib\n")
         f.writelines(f"{t},{r}\n" for t, r in rss)
     if after and max(after) > after[0] * (1 + args.rss_growth):
-        fails.append(f"RSS grew from {after[0]} KiB to {max(after)} KiB after the first minute")
+        fails.append(f"RSS grew from {after[0]} KiB to {max(after)} KiB after {args.rss_from:g} s")
     outcomes = summary.get("outcomes", [])
     for o in outcomes:
         sysid = o.get("sysid")

@@ -294,8 +294,28 @@ impl PlotTrace {
     /// sample is dropped and from then on one in twice as many is kept. The closest active
     /// pair is kept as the minimum over the samples dropped, so the distance plot still shows
     /// the closest approach.
+    ///
+    /// The whole bound is allocated and written once here, so a bounded trace takes all its
+    /// memory when the flight starts: an open-ended flight's resident memory does not creep
+    /// up while the trace fills.
     pub fn bounded(mut self, max: usize) -> Self {
-        self.bound = Some(max.max(2));
+        fn take<T: Copy>(v: &mut Vec<T>, max: usize, fill: T) {
+            let len = v.len();
+            v.resize(max.max(len), fill);
+            v.truncate(len);
+        }
+        let max = max.max(2);
+        self.bound = Some(max);
+        take(&mut self.t, max, 0.0);
+        take(&mut self.closest, max, 0.0);
+        take(&mut self.active_min, max, 0.0);
+        take(&mut self.active_min_dxyz, max, [0.0; 3]);
+        for v in self.pos.iter_mut().chain(self.leader_pos.iter_mut()) {
+            take(v, max, [0.0; 3]);
+        }
+        for v in &mut self.thrust {
+            take(v, max, 0.0);
+        }
         self
     }
 
@@ -552,11 +572,13 @@ mod trace_tests {
         };
         let mut full = None;
         for k in 0..n {
-            // Once full, it allocates no more.
+            // It takes its whole bound at the start and allocates no more.
             match k {
-                64 => full = Some(caps(&tr)),
-                65.. => assert_eq!(Some(caps(&tr)), full, "sample {k}"),
-                _ => {}
+                0 => {
+                    full = Some(caps(&tr));
+                    assert!(caps(&tr).iter().all(|&c| c >= 64), "{:?}", caps(&tr));
+                }
+                _ => assert_eq!(Some(caps(&tr)), full, "sample {k}"),
             }
             // The closest approach is one sample in the middle of the flight.
             let d = if k == 5_002 {

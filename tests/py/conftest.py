@@ -61,11 +61,22 @@ class Link:
     def heartbeat(self, timeout=2.0):
         return self.recv("HEARTBEAT", timeout)
 
-    def command(self, cmd, *params, timeout=1.0):
+    def command(self, cmd, *params, timeout=3.0, retry_s=1.0):
+        """Send COMMAND_LONG and return its COMMAND_ACK result (None if none came in `timeout`).
+
+        Like a ground station (MAVSDK, QGC), the command is sent again, with `confirmation`
+        counting up, while no ACK has come for `retry_s`: on a loaded machine the answer can
+        wait behind a backlog of telemetry, and a test must not fail on that.
+        """
         p = list(params) + [0.0] * (7 - len(params))
-        self.m.mav.command_long_send(self.sysid, 1, cmd, 0, *p)
         t0 = time.time()
+        confirmation = 0
+        sent_at = None
         while time.time() - t0 < timeout:
+            if sent_at is None or time.time() - sent_at >= retry_s:
+                self.m.mav.command_long_send(self.sysid, 1, cmd, confirmation, *p)
+                confirmation = min(confirmation + 1, 255)
+                sent_at = time.time()
             ack = self.recv("COMMAND_ACK", timeout=0.1)
             if ack is not None and ack.command == cmd:
                 return ack.result

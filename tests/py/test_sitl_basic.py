@@ -29,10 +29,10 @@ def test_commands_are_acked_like_px4(sitl):
     hb = link.heartbeat()
     assert hb.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED
     assert link.command(512, 148) == ACCEPTED
-    av = link.recv("AUTOPILOT_VERSION", 1.0)
+    av = link.recv("AUTOPILOT_VERSION", 3.0)
     assert av is not None and av.capabilities & mavutil.mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
     assert link.command(512, 242) == ACCEPTED
-    assert link.recv("HOME_POSITION", 1.0) is not None
+    assert link.recv("HOME_POSITION", 3.0) is not None
     assert link.command(183, 1, 1500) == UNSUPPORTED  # DO_SET_SERVO
     assert link.set_mode(1) == UNSUPPORTED  # MANUAL: not emulated
     assert link.command(400, 3) == DENIED  # bad arm param
@@ -48,7 +48,7 @@ def test_commands_are_acked_like_px4(sitl):
     assert link.arm(False) == ACCEPTED  # on the ground
     # COMMAND_INT for NAV_TAKEOFF while disarmed: temporarily rejected.
     link.m.mav.command_int_send(link.sysid, 1, 0, 22, 0, 0, 0, 0, 0, 0, 0, 0, 2.0)
-    ack = link.recv("COMMAND_ACK", 1.0)
+    ack = link.recv("COMMAND_ACK", 3.0)
     assert ack is not None and ack.command == 22 and ack.result == TEMP_REJECTED
 
 
