@@ -4,12 +4,13 @@
 //! default). What must hold: every pair ≥ 0.99 d_safe after the first second, every drone within
 //! 5 cm of its slot by 1.5 × its leader's arrival + 10 s.
 //!
-//! The CI test flies the N = 100 seed-0 random show of `swarmctl show` (`configs/show100.toml`:
-//! 1.125 m closest after the first second with the law before the barrier's reach, for d_safe
-//! 1.5 m).
+//! The CI test flies the N = 100 seed-0 random show of `swarmctl show --timing fastest`
+//! (`configs/show100.toml`: 1.125 m closest after the first second with the law before the
+//! barrier's reach, for d_safe 1.5 m).
 //! The sweep over seeds, assignments and N is `#[ignore]`d (minutes):
 //! `SHOW_N=100 cargo test --release --test safe_show -- --ignored --nocapture`; `SHOW_APPROACH`
-//! sets the generator's `--approach` (default 4.5 m), `SHOW_DIAG=1` prints every late drone.
+//! sets the generator's `--approach` (default 4.5 m), `SHOW_TIMING` its `--timing` (`sync`, the
+//! default, or `fastest`), `SHOW_DIAG=1` prints every late drone.
 
 use std::path::Path;
 
@@ -17,15 +18,21 @@ use nalgebra::Vector3;
 use swarmctl::config;
 use swarmctl::record::closest::ClosestPair;
 use swarmctl::record::Scenario;
-use swarmctl::show::{self, Assign, ShowOptions};
+use swarmctl::show::{self, Assign, ShowOptions, Timing};
 use swarmctl::sim::Simulation;
 
 const D_SAFE: f64 = 1.5;
 
 /// The show-transition config that `swarmctl show` writes (the model and gains of
-/// `configs/sitl-swarm-100.toml`): `seed = None` is the optimal assignment.
+/// `configs/sitl-swarm-100.toml`): `seed = None` is the optimal assignment; the timing is the
+/// generator's default (`sync`) unless `SHOW_TIMING` says otherwise.
 fn show_config(n: usize, seed: Option<u64>, speed: f64, accel: f64) -> String {
-    let o = ShowOptions {
+    show::generate(&show_options(n, seed, speed, accel), Path::new("show.toml"))
+        .expect("show config")
+}
+
+fn show_options(n: usize, seed: Option<u64>, speed: f64, accel: f64) -> ShowOptions {
+    ShowOptions {
         speed,
         accel,
         seed: seed.unwrap_or(0),
@@ -37,9 +44,14 @@ fn show_config(n: usize, seed: Option<u64>, speed: f64, accel: f64) -> String {
         } else {
             Assign::Optimal
         },
+        timing: match std::env::var("SHOW_TIMING").as_deref() {
+            Ok("sync") => Timing::Sync,
+            Ok("fastest") => Timing::Fastest,
+            Err(_) => ShowOptions::DEFAULT.timing,
+            Ok(other) => panic!("SHOW_TIMING={other}: fastest or sync"),
+        },
         ..ShowOptions::new(n)
-    };
-    show::generate(&o, Path::new("show.toml")).expect("show config")
+    }
 }
 
 /// What one show flight measured.
@@ -192,7 +204,14 @@ fn fly(text: &str) -> ShowReport {
 
 #[test]
 fn show100_seed0_keeps_separation_and_every_drone_arrives() {
-    let rep = fly(&show_config(100, Some(0), 3.0, 1.5));
+    // The fastest timing (`configs/show100.toml`): every drone at 3 m/s, the early ones waiting
+    // in the slot layer while the rest cross below; the harder case, and the one the law
+    // before the barrier's reach fails.
+    let o = ShowOptions {
+        timing: Timing::Fastest,
+        ..show_options(100, Some(0), 3.0, 1.5)
+    };
+    let rep = fly(&show::generate(&o, Path::new("show.toml")).expect("show config"));
     println!("N = 100 random seed 0: {}", rep.line());
     assert!(
         rep.closest_after_1s >= 0.99 * D_SAFE,

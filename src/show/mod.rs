@@ -11,6 +11,12 @@
 //! on seed 1 a 3 m approach left one 0.118 m off, 4.5 m 0.045 m, 6 m 0.032 m. A longer leg
 //! squeezes the transit into a thinner layer: at 5 m/s, 100 drones, 6 m let seeds 8 and 9 come
 //! to 1.458 and 1.453 m (d_safe 1.5 m); 4.5 m keeps 1.4989 m or more on seeds 0-9.
+//! Timing ([`Timing`]): by default (`sync`) each path is its fastest one stretched in time so
+//! that every drone arrives with the slowest; with `fastest` the drones with near slots arrive
+//! first and wait in the slot layer while the rest cross below, and at 5 m/s in the 1000-drone
+//! random show the crossing traffic pushed 4-15 of them per seed 0.67-0.75 m off their slots at
+//! their deadlines, where `sync` left none (seeds 0-9).
+//!
 //! Slots are assigned
 //! - `random`: a seeded ChaCha8 shuffle, so a seed always gives the same file;
 //! - `optimal`: the least total squared distance (Hungarian method, [`assign::hungarian`]). On a
@@ -40,6 +46,18 @@ pub enum Assign {
     Random,
     /// The least total squared distance.
     Optimal,
+}
+
+/// When the drones arrive.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Timing {
+    /// Every drone at `speed` and `accel`: the nearest slots are reached first.
+    Fastest,
+    /// Every drone arrives with the slowest: each path is the fastest one slowed down in time
+    /// (speed × s, acceleration × s², s = its own duration / the longest), as show designers
+    /// time a transition. Drones that would arrive early do not wait in the slot layer while
+    /// the rest of the swarm still crosses below them.
+    Sync,
 }
 
 /// What to generate: the flags of `swarmctl show` (defaults [`ShowOptions::DEFAULT`]).
@@ -75,6 +93,10 @@ pub struct ShowOptions {
     /// random: seeded shuffle; optimal: least total squared distance (Hungarian method).
     #[arg(long, value_enum, default_value_t = Self::DEFAULT.assign)]
     pub assign: Assign,
+    /// sync: every drone arrives with the slowest (its path slowed in time); fastest: every drone
+    /// at --speed/--accel, the nearest slots first.
+    #[arg(long, value_enum, default_value_t = Self::DEFAULT.timing)]
+    pub timing: Timing,
     /// Add udpout endpoints and the `[mission]`, `[link]` and `[sitl]` tables (for `demo` / `run`).
     #[arg(long)]
     pub sitl: bool,
@@ -98,6 +120,7 @@ impl ShowOptions {
         approach: None,
         seed: 0,
         assign: Assign::Random,
+        timing: Timing::Sync,
         sitl: false,
         per_network: 250,
         base_port: 15001,
@@ -292,6 +315,11 @@ pub fn command_line(o: &ShowOptions, out: &Path) -> String {
     if let Some(a) = o.approach {
         let _ = write!(s, " --approach {a}");
     }
+    let timing = match o.timing {
+        Timing::Fastest => "fastest",
+        Timing::Sync => "sync",
+    };
+    let _ = write!(s, " --timing {timing}");
     if o.sitl {
         let _ = write!(s, " --sitl --base-port {}", o.base_port);
     }
@@ -316,24 +344,51 @@ fn path(o: &ShowOptions, slot: usize, i: usize) -> Vec<[f64; 3]> {
     }
 }
 
+/// The leader of drone `i` along `path` at `speed` and `accel`.
+fn leader(i: usize, path: &[[f64; 3]], speed: f64, accel: f64) -> Result<Leader, ShowError> {
+    let config = LeaderConfig {
+        name: format!("path{}", i + 1),
+        trajectory: Trajectory::Waypoints {
+            points: path.to_vec(),
+            speed,
+            accel,
+            hold: 0.0,
+        },
+        start_s: 0.0,
+    };
+    Ok(Leader::from_config(&config)?)
+}
+
+/// Each path's (speed, acceleration) limits and the last arrival (s). With [`Timing::Sync`] a
+/// path of duration `T` at full limits is slowed by `s = T / T_max` (speed × s, acceleration ×
+/// s²: the same rest-to-rest profile stretched in time), so every leader arrives at `T_max`.
+fn limits(o: &ShowOptions, paths: &[Vec<[f64; 3]>]) -> Result<(Vec<(f64, f64)>, f64), ShowError> {
+    let mut durations = Vec::with_capacity(paths.len());
+    for (i, path) in paths.iter().enumerate() {
+        durations.push(leader(i, path, o.speed, o.accel)?.end_time());
+    }
+    let last = durations.iter().copied().fold(0.0f64, f64::max);
+    let limits = durations
+        .iter()
+        .map(|&t| match o.timing {
+            Timing::Sync if t > 0.0 && last > 0.0 => {
+                let s = t / last;
+                (o.speed * s, o.accel * s * s)
+            }
+            _ => (o.speed, o.accel),
+        })
+        .collect();
+    Ok((limits, last))
+}
+
 /// The config text of the show; `out` goes into the header's command line, its stem is the name.
 pub fn generate(o: &ShowOptions, out: &Path) -> Result<String, ShowError> {
     check(o)?;
     let slot = assignment(o)?;
     let paths: Vec<Vec<[f64; 3]>> = (0..o.n).map(|i| path(o, slot[i], i)).collect();
-    let mut arrival = 0.0f64;
-    for (i, path) in paths.iter().enumerate() {
-        let leader = LeaderConfig {
-            name: format!("path{}", i + 1),
-            trajectory: Trajectory::Waypoints {
-                points: path.clone(),
-                speed: o.speed,
-                accel: o.accel,
-                hold: 0.0,
-            },
-            start_s: 0.0,
-        };
-        arrival = arrival.max(Leader::from_config(&leader)?.end_time());
+    let (limits, mut arrival) = limits(o, &paths)?;
+    for (i, (path, &(speed, accel))) in paths.iter().zip(&limits).enumerate() {
+        arrival = arrival.max(leader(i, path, speed, accel)?.end_time());
     }
     let networked = o.n > o.per_network;
     let mut s = String::new();
@@ -362,7 +417,7 @@ pub fn generate(o: &ShowOptions, out: &Path) -> Result<String, ShowError> {
     if o.sitl {
         s.push_str(SERVICE);
     }
-    for (i, path) in paths.iter().enumerate() {
+    for (i, (path, &(speed, accel))) in paths.iter().zip(&limits).enumerate() {
         let points: Vec<String> = path.iter().map(|&p| fmt3(p)).collect();
         let _ = write!(
             s,
@@ -370,8 +425,8 @@ pub fn generate(o: &ShowOptions, out: &Path) -> Result<String, ShowError> {
              speed = {:?}, accel = {:?}, hold = 0.0 }}\n",
             i + 1,
             points.join(", "),
-            o.speed,
-            o.accel
+            speed,
+            accel
         );
     }
     for (i, path) in paths.iter().enumerate() {

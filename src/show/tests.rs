@@ -124,8 +124,8 @@ fn bad_flags_are_named() {
     }
 }
 
-/// The shipped show configs are what the generator writes (regenerate them with the command in
-/// their first lines).
+/// The shipped show configs are what the generator writes with `--timing fastest` (every drone
+/// at 3 m/s: the harder case; regenerate them with the command in their first lines).
 #[test]
 fn shipped_show_configs_are_up_to_date() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
@@ -135,6 +135,7 @@ fn shipped_show_configs_are_up_to_date() {
     ] {
         let o = ShowOptions {
             sitl,
+            timing: Timing::Fastest,
             ..ShowOptions::DEFAULT
         };
         let want = generate(&o, Path::new(file)).unwrap();
@@ -179,4 +180,53 @@ fn paths_approach_their_slot_vertically_from_the_start_side() {
         ..ShowOptions::new(4)
     };
     assert_eq!(short.approach_m(), 3.0);
+}
+
+#[test]
+fn sync_timing_lands_every_drone_with_the_slowest_within_the_limits() {
+    let sync = ShowOptions::new(64);
+    assert_eq!(sync.timing, Timing::Sync, "the default");
+    let fastest = ShowOptions {
+        timing: Timing::Fastest,
+        ..sync
+    };
+    let arrivals = |o: &ShowOptions| -> Vec<(f64, f64, f64)> {
+        load(o)
+            .leaders
+            .iter()
+            .map(|l| {
+                let config::Trajectory::Waypoints { speed, accel, .. } = l.trajectory else {
+                    panic!("{}: not a waypoint leader", l.name)
+                };
+                (Leader::from_config(l).unwrap().end_time(), speed, accel)
+            })
+            .collect()
+    };
+    let (f, s) = (arrivals(&fastest), arrivals(&sync));
+    let last = f.iter().map(|a| a.0).fold(0.0, f64::max);
+    let first = f.iter().map(|a| a.0).fold(f64::INFINITY, f64::min);
+    assert!(first < 0.6 * last, "the fastest show's arrivals spread");
+    for (k, (f, s)) in f.iter().zip(&s).enumerate() {
+        assert!(
+            (s.0 - last).abs() < 1e-9 * last,
+            "leader {k}: {} vs {last}",
+            s.0
+        );
+        assert!(
+            s.1 <= fastest.speed && s.2 <= fastest.accel,
+            "leader {k}: {s:?}"
+        );
+        // The same path stretched in time: speed × s, acceleration × s².
+        let stretch = f.0 / last;
+        assert!((s.1 - fastest.speed * stretch).abs() < 1e-12, "leader {k}");
+        assert!(
+            (s.2 - fastest.accel * stretch * stretch).abs() < 1e-12,
+            "leader {k}"
+        );
+    }
+    let text = generate(&sync, Path::new("s.toml")).unwrap();
+    assert!(
+        text.contains("--timing sync"),
+        "the header's command line says so"
+    );
 }
