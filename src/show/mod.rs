@@ -301,25 +301,30 @@ pub fn assignment(o: &ShowOptions) -> Result<Vec<usize>, ShowError> {
     }
 }
 
+/// The name clap parses for `v` (the flag value as written on the command line).
+fn flag_value(v: impl clap::ValueEnum) -> String {
+    v.to_possible_value()
+        .map_or_else(String::new, |p| p.get_name().to_string())
+}
+
 /// The command line that writes this show to `out`.
 pub fn command_line(o: &ShowOptions, out: &Path) -> String {
-    let assign = match o.assign {
-        Assign::Random => "random",
-        Assign::Optimal => "optimal",
-    };
     let mut s = format!(
         "swarmctl show --n {} --spacing {} --height {} --rise {} --speed {} --accel {} --seed {} \
-         --assign {assign}",
-        o.n, o.spacing, o.height, o.rise, o.speed, o.accel, o.seed
+         --assign {}",
+        o.n,
+        o.spacing,
+        o.height,
+        o.rise,
+        o.speed,
+        o.accel,
+        o.seed,
+        flag_value(o.assign)
     );
     if let Some(a) = o.approach {
         let _ = write!(s, " --approach {a}");
     }
-    let timing = match o.timing {
-        Timing::Fastest => "fastest",
-        Timing::Sync => "sync",
-    };
-    let _ = write!(s, " --timing {timing}");
+    let _ = write!(s, " --timing {}", flag_value(o.timing));
     if o.sitl {
         let _ = write!(s, " --sitl --base-port {}", o.base_port);
     }
@@ -359,26 +364,33 @@ fn leader(i: usize, path: &[[f64; 3]], speed: f64, accel: f64) -> Result<Leader,
     Ok(Leader::from_config(&config)?)
 }
 
-/// Each path's (speed, acceleration) limits and the last arrival (s). With [`Timing::Sync`] a
-/// path of duration `T` at full limits is slowed by `s = T / T_max` (speed × s, acceleration ×
-/// s²: the same rest-to-rest profile stretched in time), so every leader arrives at `T_max`.
+/// Each path's (speed, acceleration) limits and the last leader's arrival (s). With
+/// [`Timing::Sync`] a path of duration `T` at full limits is slowed by `s = T / T_max` (speed ×
+/// s, acceleration × s²: the same rest-to-rest profile stretched in time), so every leader
+/// arrives at `T_max`; the arrival is then taken from the stretched leaders themselves (equal
+/// to `T_max` up to round-off, and exactly what `t_end` must cover).
 fn limits(o: &ShowOptions, paths: &[Vec<[f64; 3]>]) -> Result<(Vec<(f64, f64)>, f64), ShowError> {
     let mut durations = Vec::with_capacity(paths.len());
     for (i, path) in paths.iter().enumerate() {
         durations.push(leader(i, path, o.speed, o.accel)?.end_time());
     }
     let last = durations.iter().copied().fold(0.0f64, f64::max);
-    let limits = durations
-        .iter()
-        .map(|&t| match o.timing {
-            Timing::Sync if t > 0.0 && last > 0.0 => {
-                let s = t / last;
-                (o.speed * s, o.accel * s * s)
-            }
-            _ => (o.speed, o.accel),
-        })
-        .collect();
-    Ok((limits, last))
+    if o.timing == Timing::Fastest {
+        return Ok((vec![(o.speed, o.accel); paths.len()], last));
+    }
+    let mut limits = Vec::with_capacity(paths.len());
+    let mut arrival = last;
+    for (i, (path, &t)) in paths.iter().zip(&durations).enumerate() {
+        let (speed, accel) = if t > 0.0 && last > 0.0 {
+            let s = t / last;
+            (o.speed * s, o.accel * s * s)
+        } else {
+            (o.speed, o.accel)
+        };
+        arrival = arrival.max(leader(i, path, speed, accel)?.end_time());
+        limits.push((speed, accel));
+    }
+    Ok((limits, arrival))
 }
 
 /// The config text of the show; `out` goes into the header's command line, its stem is the name.
@@ -386,10 +398,7 @@ pub fn generate(o: &ShowOptions, out: &Path) -> Result<String, ShowError> {
     check(o)?;
     let slot = assignment(o)?;
     let paths: Vec<Vec<[f64; 3]>> = (0..o.n).map(|i| path(o, slot[i], i)).collect();
-    let (limits, mut arrival) = limits(o, &paths)?;
-    for (i, (path, &(speed, accel))) in paths.iter().zip(&limits).enumerate() {
-        arrival = arrival.max(leader(i, path, speed, accel)?.end_time());
-    }
+    let (limits, arrival) = limits(o, &paths)?;
     let networked = o.n > o.per_network;
     let mut s = String::new();
     let _ = writeln!(s, "# Drone-show transition, written by");
