@@ -9,9 +9,10 @@
 //!    ([`collision::barrier_reach`]): the distance below which a pair closing at its speed,
 //!    acceleration and jerk could switch its separation row on, from the Baumgarte gains
 //!    (`braking_time_s` replaces it by `d_safe + t·v` when given); the grid searches the reach
-//!    of the swarm's largest relative speed, acceleration and jerk, and a square-root-free
-//!    superset of the per-pair test drops most of its pairs before that test (`safe/candidates.rs`;
-//!    the same rows in the same order). A pair outside it cannot need
+//!    of the swarm's largest relative speed, acceleration and jerk, or above 256 drones a reach
+//!    per drone (`safe/candidates/search.rs`, pairs in the all-pairs loop's order), and a
+//!    square-root-free superset of the per-pair test drops most of its pairs before that test
+//!    (`safe/candidates.rs`; the same rows in the same order). A pair outside it cannot need
 //!    its row, so the row is on in time for the barrier's stable response to stop the pair
 //!    outside `d_safe` — as long as that braking fits the envelope, which
 //!    [`super::feasibility`] checks for the leader plans at load. The keep-right [`sidestep`]
@@ -267,8 +268,10 @@ pub(crate) struct SafeState {
     env_off: Vec<EnvOff>,
     /// The drones' `p, v, a, j`, packed for the candidate pre-filter.
     packed: Vec<candidates::Packed>,
-    /// The grid's pairs that may lie within the sidestep's reach, in the grid's order.
+    /// The pairs that may lie within the sidestep's reach, in the candidates' order.
     side_pairs: Vec<(u32, u32)>,
+    /// The pair search with a reach per drone.
+    search: candidates::search::RadiusSearch,
 }
 
 impl SwarmLaw {
@@ -388,8 +391,10 @@ impl SwarmLaw {
         }
     }
 
-    /// Step 2: candidate pairs (a superset: Chebyshev distance below the reach), within the
-    /// barrier's reach (and the sidestep's) for spheres, within `r` for the paper's cuboids.
+    /// Step 2: candidate pairs. Spheres: a superset of the pairs within the barrier's reach (and
+    /// the sidestep's), from the search with a reach per drone above [`BRUTE_FORCE_MAX`] drones
+    /// (`safe/candidates/search.rs`), else (or where it declines) from the swarm-wide reach; then the
+    /// pre-filter. The paper's cuboids: Chebyshev distance below `r`.
     fn candidate_pairs(
         &mut self,
         drones: &[Kinematics],
@@ -400,35 +405,48 @@ impl SwarmLaw {
         self.positions.clear();
         self.positions.extend(drones.iter().map(|d| d.p));
         let sphere = col.model == CollisionModel::Sphere;
-        let reach = if sphere {
-            sphere_reach(drones, col, sidestep)
-        } else {
-            s.r
-        };
-        if drones.len() <= BRUTE_FORCE_MAX {
+        if !sphere {
+            self.grid_pairs(s.r);
+            return;
+        }
+        let st = &mut self.safe;
+        candidates::pack(drones, &mut st.packed);
+        let filter = PairFilter::new(col, sidestep);
+        let reach = sphere_reach(drones, col, sidestep);
+        let searched = drones.len() > BRUTE_FORCE_MAX
+            && st
+                .search
+                .pairs(&filter, &st.packed, reach.x, &mut self.candidates);
+        if !searched {
+            self.grid_pairs(reach);
+        }
+        // Most of the pairs within the reach are far from their own: drop them before the
+        // exact test (a superset of it, same order), see `candidates`.
+        let st = &mut self.safe;
+        let found = self.candidates.len();
+        filter.split(&st.packed, &mut self.candidates, &mut st.side_pairs);
+        if searched {
+            st.search.sort(drones.len(), &mut self.candidates);
+            st.search.sort(drones.len(), &mut st.side_pairs);
+        }
+        tracing::trace!(
+            searched,
+            found,
+            kept = self.candidates.len(),
+            sidestep = st.side_pairs.len(),
+            "safe: candidate pairs"
+        );
+    }
+
+    /// The pairs within Chebyshev distance `reach` of each other: the all-pairs loop up to
+    /// [`BRUTE_FORCE_MAX`] drones (lexicographic order), else the grid.
+    fn grid_pairs(&mut self, reach: Vector3<f64>) {
+        if self.positions.len() <= BRUTE_FORCE_MAX {
             self.candidates.clear();
             neighbors::all_pairs(&self.positions, reach, &mut self.candidates);
         } else {
             self.grid
                 .pairs_within(&self.positions, reach, &mut self.candidates);
-        }
-        if sphere {
-            // Most of the pairs within the swarm's reach are far from their own: drop them
-            // before the exact test (a superset of it, same order), see `candidates`.
-            let st = &mut self.safe;
-            let grid_pairs = self.candidates.len();
-            candidates::pack(drones, &mut st.packed);
-            PairFilter::new(col, sidestep).split(
-                &st.packed,
-                &mut self.candidates,
-                &mut st.side_pairs,
-            );
-            tracing::trace!(
-                grid_pairs,
-                kept = self.candidates.len(),
-                sidestep = st.side_pairs.len(),
-                "safe: candidate pairs"
-            );
         }
     }
 
@@ -812,5 +830,68 @@ mod tests {
             assert!(bound < 2.0 * v_max, "n = {n}");
         }
         assert_eq!(closing_speed_bound(&[at_rest()]), 0.0);
+    }
+
+    /// Above [`BRUTE_FORCE_MAX`] drones the pairs come from the search with a reach per drone
+    /// where it pays, else from the swarm-wide grid: under the exact test, the all-pairs loop's
+    /// candidates (in its order from the search: checked), and the sidestep gets every pair within its
+    /// reach.
+    #[test]
+    fn large_swarms_get_the_all_pairs_candidates_in_order() {
+        use rand::SeedableRng;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(23);
+        let side = candidates::tests::sidestep_settings();
+        let cases = [(300usize, true), (1200, true), (1200, false)];
+        for ((n, fast), col) in cases.into_iter().zip(candidates::tests::variants()) {
+            let mut drones = candidates::tests::swarm(n, &mut rng);
+            if fast {
+                // A few fast drones set the swarm-wide reach: the search pays.
+                for d in drones.iter_mut().step_by(40) {
+                    d.v *= 4.0;
+                }
+            }
+            let s = LawSettings {
+                alpha: 1e-3,
+                tracking: col.gains,
+                collision: col.gains,
+                r: Vector3::repeat(1.0),
+                yaw_damping: None,
+            };
+            let mut law = SwarmLaw::default();
+            law.candidate_pairs(&drones, &s, &col, Some(&side));
+            let (mut want, mut near) = (vec![], vec![]);
+            for i in 0..n {
+                for j in i + 1..n {
+                    let d = collision::relative(&drones[i], &drones[j]);
+                    let pair = (i as u32, j as u32);
+                    if col.candidate(&d).is_some() {
+                        want.push(pair);
+                    }
+                    if d[0].norm() < side.reach {
+                        near.push(pair);
+                    }
+                }
+            }
+            let exact = |&&(i, j): &&(u32, u32)| {
+                col.candidate(&collision::relative(
+                    &drones[i as usize],
+                    &drones[j as usize],
+                ))
+                .is_some()
+            };
+            let mut got: Vec<_> = law.candidates.iter().filter(exact).copied().collect();
+            got.sort_unstable();
+            assert!(!want.is_empty() && got == want, "n = {n}");
+            let within = |&&(i, j): &&(u32, u32)| {
+                (drones[i as usize].p - drones[j as usize].p).norm() < side.reach
+            };
+            let mut got: Vec<_> = law.safe.side_pairs.iter().filter(within).copied().collect();
+            got.sort_unstable();
+            assert!(!near.is_empty() && got == near, "n = {n}: sidestep pairs");
+            // The search ran where it pays (the swarm-wide grid's order is not the all-pairs
+            // loop's).
+            let sorted = law.candidates.windows(2).all(|w| w[0] < w[1]);
+            assert_eq!(sorted, fast, "n = {n}");
+        }
     }
 }

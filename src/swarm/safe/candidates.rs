@@ -152,6 +152,13 @@ impl PairFilter {
         }
     }
 
+    /// The terms of [`search`]'s radius `max(B/2 + Σ k_x e_x, floor)`: `(floor, B/2, k)`, with
+    /// `floor = max(d_act, reach_s)/2` (with their slack); `None` when the filter is off.
+    pub(super) fn radius_terms(&self) -> Option<(f64, f64, [f64; 3])> {
+        let floor = 0.5 * self.act2.sqrt().max(self.side2.map_or(0.0, f64::sqrt));
+        self.on.then_some((floor, 0.5 * self.b2.sqrt(), self.k))
+    }
+
     /// Split the grid's `pairs` (in place: the pairs that may be candidates, same order) and
     /// write the pairs that may be within the sidestep's reach to `side` (same order).
     pub(super) fn split(
@@ -196,5 +203,7 @@ fn abs_dot(a: &[f64; 3], b: &[f64; 3]) -> f64 {
     (a[0] * b[0]).abs() + (a[1] * b[1]).abs() + (a[2] * b[2]).abs()
 }
 
+pub(super) mod search;
+
 #[cfg(test)]
-mod tests;
+pub(super) mod tests;

@@ -27,7 +27,7 @@ fn settings(gains: Baumgarte, d_act: f64, braking_time: Option<f64>) -> Collisio
 
 /// The variants: barrier reach with two gain sets (one with `β1² < 2β0β2`, where the reach
 /// falls back to `d_safe + (β1/β0) v`), a large `d_act`, and two braking times.
-fn variants() -> Vec<CollisionSettings> {
+pub(in crate::swarm::safe) fn variants() -> Vec<CollisionSettings> {
     let show = Baumgarte::from_pairs([3.0, 3.5], [1.0, 1.0]);
     let paper = Baumgarte::from_beta([97.409, 117.49, 55.057, 11.904]);
     let no_root = Baumgarte::from_beta([100.0, 5.0, 50.0, 2.0]);
@@ -39,6 +39,17 @@ fn variants() -> Vec<CollisionSettings> {
         settings(show, 2.25, Some(1.0)),
         settings(show, 2.25, Some(0.0)),
     ]
+}
+
+/// The show's keep-right sidestep (reach 4.5 m).
+pub(in crate::swarm::safe) fn sidestep_settings() -> SidestepSettings {
+    SidestepSettings {
+        rho: 0.75,
+        side: 1.0,
+        tie: Vector3::x(),
+        reach: 4.5,
+        d_safe: 1.5,
+    }
 }
 
 fn vec3(rng: &mut impl Rng, scale: f64) -> [f64; 3] {
@@ -121,13 +132,7 @@ fn uncovered_gains_keep_every_pair() {
 #[test]
 fn sidestep_drops_only_zero_shifts() {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(19);
-    let side = SidestepSettings {
-        rho: 0.75,
-        side: 1.0,
-        tie: Vector3::x(),
-        reach: 4.5,
-        d_safe: 1.5,
-    };
+    let side = sidestep_settings();
     let col = settings(Baumgarte::from_pairs([3.0, 3.5], [1.0, 1.0]), 2.25, None);
     let f = PairFilter::new(&col, Some(&side));
     let (mut dropped, mut nonzero) = (0, 0);
@@ -163,7 +168,7 @@ fn sidestep_drops_only_zero_shifts() {
 }
 
 /// A swarm in a show transition: positions in a layer, velocities up to 3 m/s in all directions.
-fn swarm(n: usize, rng: &mut impl Rng) -> Vec<Kinematics> {
+pub(in crate::swarm::safe) fn swarm(n: usize, rng: &mut impl Rng) -> Vec<Kinematics> {
     let edge = 3.0 * (n as f64).sqrt();
     (0..n)
         .map(|_| {
@@ -192,13 +197,7 @@ fn swarm(n: usize, rng: &mut impl Rng) -> Vec<Kinematics> {
 #[test]
 fn filtered_grid_output_is_the_exact_subsequence() {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(20);
-    let side = SidestepSettings {
-        rho: 0.75,
-        side: 1.0,
-        tie: Vector3::x(),
-        reach: 4.5,
-        d_safe: 1.5,
-    };
+    let side = sidestep_settings();
     let mut grid = Grid::new();
     for (n, col) in [200usize, 1000, 3000].into_iter().zip(variants()) {
         let drones = swarm(n, &mut rng);
