@@ -32,7 +32,7 @@
 // `!(x < y)` is deliberate: it is true for NaN as well.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
-use super::{Packed, PairFilter};
+use super::{dot, sub, Packed, PairFilter};
 
 /// The search runs only where the swarm-wide reach exceeds this many times the median pair's
 /// `2ρ'`. Where the radii are all alike (a swarm at rest or flying in formation: the optimal
@@ -102,13 +102,15 @@ impl RadiusSearch {
     ) -> bool {
         out.clear();
         let n = packed.len();
+        let Some(terms) = filter.radius_terms() else {
+            return false;
+        };
         // Every `ρ'` is at least the floor: a reach within WORTH of it cannot pay (and costs
         // nothing to tell).
-        let floor = filter.radius_terms().map_or(0.0, |t| t.0);
-        if n < 2 || n >= u32::MAX as usize || !(swarm_reach > WORTH * 2.0 * floor) {
+        if n < 2 || n >= u32::MAX as usize || !(swarm_reach > WORTH * 2.0 * terms.0) {
             return false;
         }
-        if !self.radii(filter, packed) {
+        if !self.radii(terms, packed) {
             return false;
         }
         let median = self.median_radius();
@@ -126,12 +128,9 @@ impl RadiusSearch {
         true
     }
 
-    /// `ρ'` of every drone (module docs); `false` when the filter is off or an entry is not
-    /// finite.
-    fn radii(&mut self, filter: &PairFilter, packed: &[Packed]) -> bool {
-        let Some((floor, half_b, k)) = filter.radius_terms() else {
-            return false;
-        };
+    /// `ρ'` of every drone (module docs) from the filter's
+    /// [`radius_terms`](PairFilter::radius_terms); `false` when an entry is not finite.
+    fn radii(&mut self, (floor, half_b, k): (f64, f64, [f64; 3]), packed: &[Packed]) -> bool {
         let n = packed.len() as f64;
         let mut mean = [[0.0; 3]; 4];
         for d in packed {
@@ -151,8 +150,8 @@ impl RadiusSearch {
         for d in packed {
             let mut r = half_b;
             for x in 1..4 {
-                let e = [0, 1, 2].map(|a| d[x][a] - mean[x][a]);
-                r += k[x - 1] * (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt();
+                let e = sub(&d[x], &mean[x]);
+                r += k[x - 1] * dot(&e, &e).sqrt();
             }
             // Checked before the `max`, which would read a NaN as `floor`.
             finite &= r.is_finite() && d[0].iter().all(|p| p.is_finite());
