@@ -3,7 +3,9 @@
 //! path, where every component goes through the KKT solver on one thread: compared here tick by
 //! tick over whole closed-loop flights (commands, `ẋ`, `λ`, rows, counters), on a spread-out show
 //! (few drones coupled at a time) and on the §IV-3 swarm (which ends crushed into one cluster,
-//! solved by CG), with and without the yaw-damping row.
+//! solved by CG), with and without the yaw-damping row. Safe mode's active-set iteration
+//! re-solves only the drones whose rows changed (`src/swarm/safe/resolve.rs`): compared in the same
+//! way against full re-solves.
 
 use std::path::PathBuf;
 
@@ -102,6 +104,52 @@ fn closed_form_drones_fly_the_general_path_bit_for_bit() {
         Simulation::new(sc),
         fresh,
     );
+}
+
+/// The shipped config `name` as written (safe mode), flown to `t_end`.
+fn safe_flight(name: &str, t_end: f64) -> Scenario {
+    let path = root().join(format!("configs/{name}.toml"));
+    let cfg = config::load(&path).expect("a shipped config is valid");
+    let sc = bench::scenario_of(&cfg, cfg.vehicles.len(), 0, Some(t_end)).expect("scenario");
+    assert!(sc.safe.is_some(), "{name} is a safe-mode flight");
+    sc
+}
+
+#[test]
+fn partial_re_solves_fly_the_full_re_solves_bit_for_bit() {
+    // The show's crossing (the busiest ticks are between 8 and 16 s), the Table I crush (one
+    // cluster at the end: the partial re-solve declines there) and the spiral (10 drones in
+    // one cluster: it always declines).
+    for (name, sc, some_partial) in [
+        ("show100", safe_flight("show100", 16.0), true),
+        ("table1-safe", safe_flight("table1-safe", 4.0), true),
+        ("spiral10-safe", safe_flight("spiral10-safe", 10.0), false),
+    ] {
+        let mut part = Simulation::new(sc.clone());
+        let mut full = Simulation::new(sc);
+        full.law.set_partial_resolves(false);
+        let (mut partial, mut solves) = (0, 0);
+        for _ in 0..part.scenario.steps() {
+            let mut sa = part.control().expect("control, partial");
+            let sb = full.control().expect("control, full");
+            let t = part.t;
+            assert_eq!(sb.partial_solves, 0, "{name}: switched off at t = {t}");
+            partial += sa.partial_solves;
+            solves += sa.solves;
+            sa.partial_solves = 0;
+            assert_eq!(sa, sb, "{name}: stats at t = {t}");
+            assert_eq!(part.inputs, full.inputs, "{name}: commands at t = {t}");
+            assert_eq!(part.law.xdot(), full.law.xdot(), "{name}: ẋ at t = {t}");
+            assert_eq!(part.law.lambda(), full.law.lambda(), "{name}: λ at t = {t}");
+            part.integrate().expect("integrate, partial");
+            full.integrate().expect("integrate, full");
+        }
+        println!("{name}: {partial} of {solves} solves partial");
+        assert!(
+            solves > part.scenario.steps() && (partial > 0 || !some_partial),
+            "{name}: {partial} partial of {solves} solves"
+        );
+    }
 }
 
 #[test]

@@ -94,6 +94,8 @@ pub struct StepStats {
     pub released_rows: usize,
     /// Safe mode: eq. 12 solves this tick (1 + the active-set iterations).
     pub solves: usize,
+    /// Safe mode: of those, the re-solves on the drones whose rows changed (`safe/resolve.rs`).
+    pub partial_solves: usize,
     /// Safe mode: off candidate separation rows the final command violates (0: the active-set
     /// iteration reached a fixed point).
     pub violated_rows: usize,
@@ -245,7 +247,11 @@ impl SwarmLaw {
         // Called right after `solve_kkt` on these rows.
         self.fc.resize(self.m_diag.len(), 0.0);
         let (m, f, x, l) = (&self.m_diag, &self.f_nc, &self.xdot, &self.lambda);
-        if self.safe_settings.is_some() {
+        if self.safe_settings.is_some() && self.safe.partial.last_was_partial() {
+            // Partial re-solves use no CG (`safe/resolve.rs`): every component's force is
+            // its rows' `−a_k λ_k` in row order, as `control_force` sums it.
+            crate::ggplc::kkt::constraint_force(&self.rows, l, &mut self.fc)
+        } else if self.safe_settings.is_some() {
             self.solver
                 .control_force(m, f, &self.rows, x, l, &mut self.fc)
         } else {

@@ -45,7 +45,8 @@
 //!    contact hysteresis) and that *pull* (λ > 0: the row holds the command back to its boundary
 //!    instead of pushing it off) are released, and candidate separation rows and envelope rows
 //!    that are off but violated by the new command are switched on (attitude rows only where
-//!    they fit step 5's rule of two); eq. 12 is solved again until the set is a
+//!    they fit step 5's rule of two); eq. 12 is solved again (on the drones coupled to a row
+//!    that changed, `safe/resolve.rs`: the same bits as a full solve) until the set is a
 //!    fixed point or `max_solves` (64) solves ran. The last tick's set is the warm start (rows
 //!    that pushed stay on), so most ticks take one solve. A released separation row is only
 //!    asked for again by the last command next tick (step 4). The stats count the solves
@@ -83,6 +84,7 @@ use super::{active_set, neighbors, LawError, LawSettings, Obstacle, StepStats, S
 
 mod active_rows;
 mod candidates;
+mod resolve;
 mod settings;
 
 use active_rows::{EnvOff, KeyCursor, OffRow};
@@ -272,6 +274,8 @@ pub(crate) struct SafeState {
     side_pairs: Vec<(u32, u32)>,
     /// The pair search with a reach per drone.
     search: candidates::search::RadiusSearch,
+    /// The active-set iteration's re-solves on the drones whose rows changed.
+    pub(super) partial: resolve::Partial,
 }
 
 impl SwarmLaw {
@@ -288,6 +292,13 @@ impl SwarmLaw {
     /// The tracking-only predictor `s⁰` of the last tick, one per drone.
     pub fn predictor(&self) -> &[Vector3<f64>] {
         &self.safe.pred
+    }
+
+    /// Re-solve only the drones whose rows changed in the active-set iteration (`true`, the
+    /// default; `safe/resolve.rs`), or the whole swarm on every solve (`false`). Both give the
+    /// same bits; the full re-solve is the reference of the tests.
+    pub fn set_partial_resolves(&mut self, on: bool) {
+        self.safe.partial.set_enabled(on);
     }
 
     /// One safe-mode tick (module docs, steps 1-7).
@@ -333,14 +344,15 @@ impl SwarmLaw {
         }
 
         // Eq. 12.
-        self.solve_kkt()?;
+        self.safe.partial.begin_tick(n);
+        self.solve_full()?;
 
         // The active-set iteration (module docs, step 7).
         let alpha_e = safe
             .envelope
             .as_ref()
             .map_or(s.alpha, |e| s.alpha / e.priority);
-        let (solves, released_rows) =
+        let (solves, released_rows, partial_solves) =
             self.iterate_active_set(tracking_rows, alpha_c, alpha_e, col)?;
         let (violated_rows, row_shortfall) = self.separation_residuals(tracking_rows);
         let violated_envelope_rows = self.envelope_residuals();
@@ -367,6 +379,7 @@ impl SwarmLaw {
             set_changes,
             released_rows,
             solves,
+            partial_solves,
             violated_rows,
             violated_envelope_rows,
             row_shortfall,

@@ -168,15 +168,15 @@ impl SwarmLaw {
     /// and that pull (λ > 0) are released, candidate separation rows the command violates are
     /// switched on, and so are the envelope rows it violates (`alpha_e`: their regularization);
     /// eq. 12 is solved again, until nothing changes or `max_solves` solves ran. Returns
-    /// (solves, rows released).
+    /// (solves, rows released, partial re-solves).
     pub(super) fn iterate_active_set(
         &mut self,
         tracking_rows: usize,
         alpha_c: f64,
         alpha_e: f64,
         col: &CollisionSettings,
-    ) -> Result<(usize, usize), LawError> {
-        let (mut solves, mut released) = (1, 0);
+    ) -> Result<(usize, usize, usize), LawError> {
+        let (mut solves, mut released, mut partial_solves) = (1, 0, 0);
         while col.release_pulling && solves < col.max_solves {
             let st = &mut self.safe;
             let n_off = st.off.len();
@@ -186,6 +186,7 @@ impl SwarmLaw {
             for k in 0..st.keys.len() {
                 let r = self.rows[tracking_rows + k];
                 if st.pred_on[k] && self.lambda[tracking_rows + k] > 0.0 {
+                    st.partial.mark(&r);
                     if st.keys[k] >> 60 == K_SEP >> 60 {
                         // Only the last command may ask for it next tick (as for a row that
                         // pulled when on).
@@ -197,6 +198,8 @@ impl SwarmLaw {
                     continue;
                 }
                 self.rows[tracking_rows + w] = r;
+                // The partial re-solve keeps the λ of the rows it does not solve.
+                self.lambda[tracking_rows + w] = self.lambda[tracking_rows + k];
                 st.keys[w] = st.keys[k];
                 st.pred_on[w] = st.pred_on[k];
                 w += 1;
@@ -204,19 +207,27 @@ impl SwarmLaw {
             let dropped = st.keys.len() - w;
             released += dropped;
             self.rows.truncate(tracking_rows + w);
+            self.lambda.truncate(tracking_rows + w);
             st.keys.truncate(w);
             st.pred_on.truncate(w);
             // Switch on the off rows (of before this pass) that the command violates.
             let mut added = 0;
-            let (xdot, rows, keys, pred_on) =
-                (&self.xdot, &mut self.rows, &mut st.keys, &mut st.pred_on);
+            let (xdot, rows, keys, pred_on, partial) = (
+                &self.xdot,
+                &mut self.rows,
+                &mut st.keys,
+                &mut st.pred_on,
+                &mut st.partial,
+            );
             let mut idx = 0;
             st.off.retain(|o| {
                 idx += 1;
                 if idx > n_off || !o.violated(xdot) {
                     return true;
                 }
-                rows.push(o.row(alpha_c));
+                let r = o.row(alpha_c);
+                partial.mark(&r);
+                rows.push(r);
                 keys.push(o.key);
                 pred_on.push(true);
                 added += 1;
@@ -226,10 +237,34 @@ impl SwarmLaw {
             if dropped == 0 && added == 0 {
                 break;
             }
-            self.solve_kkt()?;
+            partial_solves += usize::from(self.resolve_kkt()?);
             solves += 1;
         }
-        Ok((solves, released))
+        Ok((solves, released, partial_solves))
+    }
+
+    /// A re-solve of the iteration: on the drones whose rows changed where it pays
+    /// ([`resolve::Partial`](super::resolve::Partial)), else of the whole system. Returns
+    /// whether it was partial.
+    fn resolve_kkt(&mut self) -> Result<bool, LawError> {
+        self.lambda.resize(self.rows.len(), 0.0);
+        let settings = self.solver.settings();
+        let (m, f) = (&self.m_diag, &self.f_nc);
+        let (x, l) = (&mut self.xdot, &mut self.lambda);
+        if self.safe.partial.solve(settings, m, f, &self.rows, x, l) {
+            return Ok(true);
+        }
+        self.solve_full()?;
+        Ok(false)
+    }
+
+    /// Eq. 12 on the whole system; tells the partial re-solves whether it took CG.
+    pub(super) fn solve_full(&mut self) -> Result<(), LawError> {
+        self.solve_kkt()?;
+        self.safe
+            .partial
+            .after_full_solve(self.last_solve.cg_components > 0);
+        Ok(())
     }
 
     /// Switch on the off envelope rows (the first `n_env_off`, of before this pass) that the
@@ -242,8 +277,13 @@ impl SwarmLaw {
         alpha_e: f64,
     ) -> usize {
         let st = &mut self.safe;
-        let (xdot, rows, keys, pred_on) =
-            (&self.xdot, &mut self.rows, &mut st.keys, &mut st.pred_on);
+        let (xdot, rows, keys, pred_on, partial) = (
+            &self.xdot,
+            &mut self.rows,
+            &mut st.keys,
+            &mut st.pred_on,
+            &mut st.partial,
+        );
         let (mut added, mut idx) = (0, 0);
         st.env_off.retain(|o| {
             idx += 1;
@@ -253,7 +293,9 @@ impl SwarmLaw {
             if o.attitude && !o.fits(attitude_rows_on(keys, &rows[tracking_rows..], o.i)) {
                 return true;
             }
-            rows.push(snap_row(o.i, &o.a, o.b, alpha_e));
+            let r = snap_row(o.i, &o.a, o.b, alpha_e);
+            partial.mark(&r);
+            rows.push(r);
             keys.push(o.key);
             pred_on.push(true);
             added += 1;

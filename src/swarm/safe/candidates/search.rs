@@ -20,6 +20,14 @@
 //! reported once. A few drones with a large reach scan far; the many with a small one scan
 //! their own neighbourhood.
 //!
+//! **Pair list.** The pairs change little from one tick to the next, so the scan runs only now
+//! and then: it lists the pairs within radii grown by a skin, `ρ⁺_i = ρ'_i (1 + SKIN)`, and
+//! each tick takes from that list the pairs within `ρ'_i + ρ'_j` (a Verlet list). A pair left
+//! out of the list had `|Δp⁰| ≥ ρ⁺_i + ρ⁺_j` at the scan, so it is still outside the current
+//! radii while every drone has `|p_i − p⁰_i| + ρ'_i ≤ ρ⁺_i` (checked every tick, with margin;
+//! else the scan runs again). The pairs taken are exactly those the scan would find now (the
+//! same test on the same numbers), in the list's order.
+//!
 //! **Order.** The law sorts what the filter keeps of them `(i, j)`, `i < j`,
 //! lexicographically ([`RadiusSearch::sort`], after the filter: it keeps ~1/10 of them): the
 //! order of the all-pairs loop (the law's order up to `BRUTE_FORCE_MAX` drones, `safe.rs`),
@@ -52,11 +60,24 @@ const CELLS_MIN: usize = 512;
 /// (`Σ count² / n`).
 const CROWDED: usize = 64;
 
+/// The pair list's skin: the scan lists the pairs within radii `ρ' (1 + SKIN)`.
+const SKIN: f64 = 0.1;
+
+/// Relative margin of the list's validity check over the round-off of the distances.
+const LIST_MARGIN: f64 = 1e-9;
+
 /// The search's buffers, kept between ticks (no allocation in the steady state).
 #[derive(Debug, Default, Clone)]
 pub(in crate::swarm::safe) struct RadiusSearch {
     /// `ρ'` by drone index.
     rho: Vec<f64>,
+    /// The pair list (module docs): the pairs within the grown radii at the last scan, and
+    /// per drone its position then and its grown radius `ρ⁺`.
+    list: Vec<(u32, u32)>,
+    listed_at: Vec<[f64; 3]>,
+    grown: Vec<f64>,
+    /// Scans run (for the tests and the trace).
+    pub(in crate::swarm::safe) scans: u64,
     /// Scratch for the median radius.
     scratch: Vec<f64>,
     /// Cell start offsets into the sorted arrays (`cells + 1`).
@@ -123,9 +144,50 @@ impl RadiusSearch {
         if self.count(packed, &cells) > CROWDED * n {
             return false;
         }
-        self.sort_by_cell(packed);
-        self.scan(&cells, out);
+        if !self.list_holds(packed) {
+            self.grown.clear();
+            self.grown.extend(self.rho.iter().map(|r| r * (1.0 + SKIN)));
+            self.listed_at.clear();
+            self.listed_at.extend(packed.iter().map(|d| d[0]));
+            self.sort_by_cell(packed);
+            let mut list = std::mem::take(&mut self.list);
+            self.scan(&cells, &mut list);
+            self.list = list;
+            self.scans += 1;
+        }
+        self.take_from_list(packed, out);
         true
+    }
+
+    /// Whether the pair list still holds every pair within the current radii: every drone has
+    /// `|p − p⁰| + ρ' ≤ ρ⁺` (module docs), with margin.
+    fn list_holds(&self, packed: &[Packed]) -> bool {
+        packed.len() == self.grown.len()
+            && packed
+                .iter()
+                .zip(&self.listed_at)
+                .zip(self.grown.iter().zip(&self.rho))
+                .all(|((d, p0), (grown, rho))| {
+                    let room = grown * (1.0 - LIST_MARGIN) - rho;
+                    let e = sub(&d[0], p0);
+                    room >= 0.0 && dot(&e, &e) <= room * room
+                })
+    }
+
+    /// The listed pairs within the current radii, `|Δp|² < (ρ'_i + ρ'_j)²` (the scan's test),
+    /// into `out`, in the list's order.
+    fn take_from_list(&self, packed: &[Packed], out: &mut Vec<(u32, u32)>) {
+        out.clear();
+        out.resize(self.list.len(), (0, 0));
+        let mut len = 0;
+        for &(i, j) in &self.list {
+            let (p, q) = (&packed[i as usize][0], &packed[j as usize][0]);
+            let (ex, ey, ez) = (q[0] - p[0], q[1] - p[1], q[2] - p[2]);
+            let r = self.rho[i as usize] + self.rho[j as usize];
+            out[len] = (i, j);
+            len += (ex * ex + ey * ey + ez * ez < r * r) as usize;
+        }
+        out.truncate(len);
     }
 
     /// `ρ'` of every drone (module docs) from the filter's
@@ -214,7 +276,8 @@ impl RadiusSearch {
         self.start.iter().map(|&k| k as usize * k as usize).sum()
     }
 
-    /// Stable counting sort of the drones by cell (counts in `start[c + 1]`).
+    /// Stable counting sort of the drones, with their grown radii, by cell (counts in
+    /// `start[c + 1]`).
     fn sort_by_cell(&mut self, packed: &[Packed]) {
         let mut acc = 0;
         for s in self.start.iter_mut() {
@@ -232,7 +295,7 @@ impl RadiusSearch {
             let slot = self.start[c] as usize;
             self.order[slot] = i as u32;
             let p = packed[i][0];
-            self.sorted[slot] = [p[0], p[1], p[2], self.rho[i]];
+            self.sorted[slot] = [p[0], p[1], p[2], self.grown[i]];
         }
         // Every start[c + 1] moved back to the first slot of cell c: shift by one.
         self.start.rotate_left(1);

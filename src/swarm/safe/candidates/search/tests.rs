@@ -133,3 +133,40 @@ fn declines_without_a_bound_a_finite_swarm_or_room() {
         "usable again"
     );
 }
+
+/// The pair list gives, tick after tick, exactly the pairs a fresh scan finds, while the drones
+/// move and their radii change; it scans again only now and then.
+#[test]
+fn the_pair_list_gives_a_fresh_scan_s_pairs_every_tick() {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(24);
+    let col = variants().remove(0);
+    let f = PairFilter::new(&col, Some(&sidestep_settings()));
+    let mut drones = fast_few(1000, &mut rng);
+    let mut kept = RadiusSearch::default();
+    let (mut got, mut want, mut pk) = (vec![], vec![], vec![]);
+    let ticks = 200;
+    for tick in 0..ticks {
+        let dt = 0.005;
+        for d in drones.iter_mut() {
+            d.p += d.v * dt;
+            // Radii grow and shrink with the deviations of v, a and j.
+            d.v += Vector3::from([0, 1, 2].map(|_| rng.gen_range(-0.01..0.01)));
+            d.a += Vector3::from([0, 1, 2].map(|_| rng.gen_range(-0.05..0.05)));
+        }
+        pack(&drones, &mut pk);
+        assert!(kept.pairs(&f, &pk, f64::INFINITY, &mut got), "tick {tick}");
+        let mut fresh = RadiusSearch::default();
+        assert!(
+            fresh.pairs(&f, &pk, f64::INFINITY, &mut want),
+            "tick {tick}"
+        );
+        got.sort_unstable();
+        want.sort_unstable();
+        assert!(!want.is_empty() && got == want, "tick {tick}");
+    }
+    assert!(
+        kept.scans > 1 && kept.scans * 4 < ticks,
+        "{} scans in {ticks} ticks",
+        kept.scans
+    );
+}
