@@ -23,13 +23,17 @@
 //!   `SATURATION_TIME_S` without a break;
 //! * **non-finite state**: the simulator stopped on a NaN or infinite state ([`VerdictAcc::halt`]);
 //! * **divergence**: no drone farther from its leader than its bound
-//!   `2 R + DIVERGENCE_MARGIN_M + DIVERGENCE_LAG_S · v`, where `R` is the largest distance of a
-//!   drone from its leader at the start (the first tick) and `v` the fastest its own leader has
-//!   moved so far (from consecutive samples), and no drone faster than its bound per second. The
-//!   speed term lets a drone held back by the crowd fall that many seconds behind a fast leader
-//!   without counting as a divergence: in a 1000-drone show at 5 m/s one drone fell 28 m (5.6 s)
-//!   behind its leader in the crossing traffic and was at its slot when the leader arrived.
-//!   Whether drones arrive is judged by the arrival checks, not by this bound.
+//!   `B + max(DIVERGENCE_LAG_S · v, L)`, with `B = 2 R + DIVERGENCE_MARGIN_M`, where `R` is the
+//!   largest distance of a drone from its leader at the start (the first tick), `v` the fastest
+//!   its own leader has moved so far and `L` the path its leader has flown since the drone was
+//!   last within `B` of it (both from consecutive samples); and no drone faster than
+//!   `B + DIVERGENCE_LAG_S · v` per second. The lag terms let a drone held back by the crowd
+//!   fall behind a moving leader without counting as a divergence: a drone that stops while its
+//!   leader flies on is at most `B + L` from it, so only a drone that moves away from where its
+//!   leader went is judged diverged. In the 1000-drone random show at 5 m/s (seed 0) one drone
+//!   fell 34 m (about 9 s of its leader's top speed) behind in the crossing traffic, and every
+//!   drone was at its slot when the leaders arrived. Being late is not unsafe: whether drones
+//!   arrive is judged by the show sweeps' arrival checks, not by this bound.
 
 use nalgebra::Vector3;
 use serde::{Deserialize, Deserializer, Serialize};
@@ -295,6 +299,10 @@ pub struct VerdictAcc {
     /// leader positions it is measured from.
     lead_speed: Vec<f64>,
     last_leaders: Option<(f64, Vec<[f64; 3]>)>,
+    /// Per drone: the path its leader has flown so far (m), and that path when the drone was
+    /// last within the bound `B` of its leader (module docs).
+    lead_path: Vec<f64>,
+    path_on_track: Vec<f64>,
     /// Per drone: since when it has been at a thrust limit.
     saturated_since: Vec<Option<f64>>,
     closest: ClosestPair,
@@ -312,6 +320,8 @@ impl VerdictAcc {
             bound_m: None,
             lead_speed: Vec::new(),
             last_leaders: None,
+            lead_path: Vec::new(),
+            path_on_track: Vec::new(),
             closest: ClosestPair::new(),
             grid: Grid::default(),
             pairs: Vec::new(),
@@ -518,16 +528,22 @@ impl VerdictAcc {
         }
     }
 
-    /// Update each drone's fastest leader speed from the last sample to `x`.
-    fn leader_speeds(&mut self, x: &Sample) {
-        self.lead_speed.resize(x.leaders.len(), 0.0);
+    /// Update each drone's fastest leader speed and its leader's path from the last sample to
+    /// `x`.
+    fn leader_motion(&mut self, x: &Sample) {
+        let n = x.leaders.len();
+        self.lead_speed.resize(n, 0.0);
+        self.lead_path.resize(n, 0.0);
+        self.path_on_track.resize(n, 0.0);
         if let Some((t0, l0)) = &self.last_leaders {
             let dt = x.t - t0;
-            if dt > 0.0 && l0.len() == x.leaders.len() {
-                for ((s, a), b) in self.lead_speed.iter_mut().zip(l0).zip(&x.leaders) {
-                    let v = (Vector3::from(*b) - Vector3::from(*a)).norm() / dt;
-                    if v.is_finite() {
-                        *s = s.max(v);
+            if dt > 0.0 && l0.len() == n {
+                let motion = self.lead_speed.iter_mut().zip(&mut self.lead_path);
+                for ((s, path), (a, b)) in motion.zip(l0.iter().zip(&x.leaders)) {
+                    let step = (Vector3::from(*b) - Vector3::from(*a)).norm();
+                    if step.is_finite() {
+                        *s = s.max(step / dt);
+                        *path += step;
                     }
                 }
             }
@@ -540,25 +556,43 @@ impl VerdictAcc {
             let r = x.tracking_error.iter().copied().fold(0.0, f64::max);
             2.0 * r + DIVERGENCE_MARGIN_M
         });
-        self.leader_speeds(x);
+        self.leader_motion(x);
         for (i, (&e, v)) in x.tracking_error.iter().zip(&x.vel).enumerate() {
             let lead = self.lead_speed.get(i).copied().unwrap_or(0.0);
-            let bound = base + DIVERGENCE_LAG_S * lead;
-            let speed = Vector3::from(*v).norm();
-            let (value, limit, what, unit) = if e > bound {
-                (e, bound, "from its leader", "m")
-            } else if speed > bound {
-                (speed, bound, "speed", "m/s")
-            } else {
-                continue;
+            let lag = match (self.lead_path.get(i), self.path_on_track.get_mut(i)) {
+                (Some(&path), Some(on_track)) => {
+                    if e <= base {
+                        *on_track = path;
+                    }
+                    path - *on_track
+                }
+                _ => 0.0,
             };
-            let who = self.lim.names[i].clone();
-            let message = format!(
-                "{who} diverged at t = {t:.3} s: {value:.3} {unit} {what}, bound {limit:.3} {unit} \
-                 (2 × the largest start distance from a leader + {DIVERGENCE_MARGIN_M} m \
-                 + {DIVERGENCE_LAG_S} s × its leader's top speed {lead:.2} m/s; per s for speed)",
-                t = x.t
-            );
+            let bound = base + DIVERGENCE_LAG_S * lead;
+            let far = base + (DIVERGENCE_LAG_S * lead).max(lag);
+            let speed = Vector3::from(*v).norm();
+            let (from_leader, too_fast) = (e > far, speed > bound);
+            if !from_leader && !too_fast {
+                continue;
+            }
+            let (t, who) = (x.t, self.lim.names[i].clone());
+            let base_terms =
+                format!("2 × the largest start distance from a leader + {DIVERGENCE_MARGIN_M} m");
+            let (value, limit, unit, why) = if from_leader {
+                let why = format!(
+                    "{e:.3} m from its leader, bound {far:.3} m ({base_terms} + the larger of \
+                     {DIVERGENCE_LAG_S} s × its leader's top speed {lead:.2} m/s and the \
+                     {lag:.3} m its leader flew since the drone was last within {base:.3} m of it)"
+                );
+                (e, far, "m", why)
+            } else {
+                let why = format!(
+                    "{speed:.3} m/s speed, bound {bound:.3} m/s ({base_terms} + \
+                     {DIVERGENCE_LAG_S} s × its leader's top speed {lead:.2} m/s, per s)"
+                );
+                (speed, bound, "m/s", why)
+            };
+            let message = format!("{who} diverged at t = {t:.3} s: {why}");
             let r = reason(Check::Divergence, who, x.t, value, limit, unit, message);
             self.note(value / limit, r);
         }

@@ -187,7 +187,8 @@ fn a_drone_held_back_behind_a_fast_leader_is_not_a_divergence() {
         &lagging_flight(5.0, 28.0),
     );
     assert_eq!(v.result, "pass", "{v:#?}");
-    // 41 m behind the same leader is.
+    // 41 m behind the same leader by 5 s, when it has flown 25 m, is: the drone flew away
+    // from where its leader went.
     let v = of_samples(
         Limits::unjudged(vec!["d".into()]),
         &lagging_flight(5.0, 41.0),
@@ -195,6 +196,32 @@ fn a_drone_held_back_behind_a_fast_leader_is_not_a_divergence() {
     let d = reason_of(&v, Check::Divergence);
     assert!((d.limit - 40.0).abs() < 1e-6, "{d:?}");
     assert!(d.message.contains("top speed 5.00 m/s"), "{}", d.message);
+}
+
+#[test]
+fn a_drone_held_back_for_long_is_not_a_divergence() {
+    // A leader flies at 5 m/s for 16 s while its drone creeps at 1 m/s: 64 m behind at the end,
+    // beyond 10 m + 6 s × 5 m/s = 40 m, but never farther than the leader flew since the drone
+    // was last within 10 m of it (77.5 m by the end).
+    let samples: Vec<Sample> = (0..=160)
+        .map(|k| {
+            let t = k as f64 * 0.1;
+            trailing(t, 5.0 * t, 4.0 * t, 1.0)
+        })
+        .collect();
+    let v = of_samples(Limits::unjudged(vec!["d".into()]), &samples);
+    assert_eq!(v.result, "pass", "{v:#?}");
+    // The same drone flying backwards at 1 m/s moves away from where its leader went.
+    let samples: Vec<Sample> = (0..=160)
+        .map(|k| {
+            let t = k as f64 * 0.1;
+            trailing(t, 5.0 * t, 6.0 * t, -1.0)
+        })
+        .collect();
+    let v = of_samples(Limits::unjudged(vec!["d".into()]), &samples);
+    let d = reason_of(&v, Check::Divergence);
+    assert!(d.value > d.limit, "{d:?}");
+    assert!(d.message.contains("its leader flew since"), "{}", d.message);
 }
 
 #[test]
